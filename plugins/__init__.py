@@ -1,0 +1,19 @@
+"""Mitsuba plugins written in Python, registered by :func:`plugins.register` after the
+variant is set (``vhr.backend.init`` calls it)."""
+
+from __future__ import annotations
+
+_REGISTERED: set[str] = set()
+
+
+def register() -> None:
+    """Register every vhr plugin with Mitsuba for the current variant (idempotent)."""
+    import mitsuba as mi
+
+    key = mi.variant()
+    if key in _REGISTERED:
+        return
+    from plugins.olat_integrator import register as register_olat
+
+    register_olat()
+    _REGISTERED.add(key)

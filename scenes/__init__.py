@@ -1,0 +1,1 @@
+"""Stage and rig presets (YAML), shipped with vhr; read through ``vhr.stage.presets``."""

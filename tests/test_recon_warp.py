@@ -1,0 +1,123 @@
+"""Seed 3.4.1: hole filling, smooth warp fields, cv2.remap warps, flow and its concatenation."""
+
+import cv2
+import numpy as np
+import pytest
+
+from vhr.errors import InputError
+from vhr.recon.warp import (
+    FlowBenchmark,
+    compute_flow,
+    concatenate,
+    fill_holes,
+    identity_field,
+    select_flow_method,
+    smooth_warp_field,
+    textured_pair,
+    warp_image,
+)
+
+
+def affine_field(H, W, A):
+    """(H, W, 2): pixel p -> A[:, :2] p + A[:, 2]."""
+    f = identity_field(H, W).astype(np.float64)
+    return (f @ A[:, :2].T + A[:, 2]).astype(np.float32)
+
+
+def texture(size, rng, sigma=1.5):
+    return cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), sigma)
+
+
+A_TRUE = np.array([[0.97, 0.05, 4.0], [-0.04, 1.02, -3.0]])
+
+
+def test_fill_holes_laplace_exact_on_affine_pushpull_close():
+    rng = np.random.default_rng(0)
+    f = affine_field(80, 90, A_TRUE)
+    valid = rng.random((80, 90)) > 0.5
+    valid[20:50, 30:70] = False
+    valid[0] = valid[-1] = valid[:, 0] = valid[:, -1] = True
+    lap = fill_holes(f, valid, "laplace")
+    assert np.abs(lap - f).max() < 1e-3
+    assert np.array_equal(lap[valid], f[valid])
+    pp = fill_holes(f, valid, "push-pull")
+    assert np.array_equal(pp[valid], f[valid])
+    assert np.abs(pp - f)[~valid].mean() < 1.0 and np.isfinite(pp).all()
+    with pytest.raises(InputError, match="fill_holes\\(\\): 'method'"):
+        fill_holes(f, valid, "nearest")
+    with pytest.raises(InputError, match="'valid'"):
+        fill_holes(f, np.zeros((80, 90), bool))
+
+
+def test_warp_image_matches_affine_warp():
+    rng = np.random.default_rng(1)
+    src = texture(96, rng)
+    field = affine_field(96, 96, A_TRUE)
+    out = warp_image(src, field)
+    ref = cv2.warpAffine(src, A_TRUE.astype(np.float32), (96, 96), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_REPLICATE)
+    assert np.abs(out - ref)[4:-4, 4:-4].max() < 2e-3
+
+
+def test_smooth_warp_field_recovers_affine_through_holes():
+    f = affine_field(64, 64, A_TRUE)
+    valid = np.zeros((64, 64), bool)
+    valid[10:54, 12:50] = True                         # the "face"; background and a hole missing
+    valid[25:35, 25:35] = False
+    coords = np.where(valid[..., None], f, np.float32(-1e6))  # garbage where invalid
+    sm = smooth_warp_field(coords, valid, blur_sigma_px=1.5)
+    assert np.abs(sm - f)[valid].max() < 0.05
+    assert np.isfinite(sm).all()
+
+
+def test_dis_recovers_shift_within_0p2_px():
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(3)
+    shift = (2.6, -1.3)
+    i0, i1 = textured_pair(128, shift, rng)
+    for method in ("dis", "deepflow"):
+        f = compute_flow(i0, i1, method)[12:-12, 12:-12]
+        err = np.hypot(f[..., 0] - shift[0], f[..., 1] - shift[1])
+        assert err.mean() < 0.2, method
+        assert np.percentile(err, 95) < 0.4, method
+
+
+def test_concatenated_field_recovers_true_correspondence():
+    """Mesh-based warp slightly wrong (1.5 px off, 1 % scale); flow fixes the rest."""
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(4)
+    H = W = 128
+    big = texture(200, rng)
+    true_map = affine_field(H, W, A_TRUE) + 30.0            # view k pixel -> view l pixel
+    img_k = warp_image(big, true_map)
+    A_est = A_TRUE @ np.array([[1.01, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]) + np.array([[0, 0, 1.5], [0, 0, -0.8]])
+    field = affine_field(H, W, A_est) + 30.0
+    warped = warp_image(big, field)                         # view l made to look like view k
+    before = np.hypot(*(field - true_map)[16:-16, 16:-16].transpose(2, 0, 1))
+    flow = compute_flow(img_k, warped, "dis")
+    full = concatenate(field, flow)
+    err = np.hypot(*(full - true_map)[16:-16, 16:-16].transpose(2, 0, 1))
+    assert before.mean() > 1.5
+    assert err.mean() < 0.2
+
+
+def test_select_flow_method_by_accuracy_per_time():
+    b = [FlowBenchmark("dis", 0.08, 0.05), FlowBenchmark("deepflow", 0.05, 1.0)]
+    assert select_flow_method(b, px_per_second=0.05) == "dis"
+    assert select_flow_method(b, px_per_second=0.0) == "deepflow"
+    assert select_flow_method(b, px_per_second=0.01) == "deepflow"
+    with pytest.raises(InputError):
+        select_flow_method([])
+
+
+def test_biharmonic_fill_reproduces_affine_up_to_the_border():
+    rng = np.random.default_rng(5)
+    f = affine_field(60, 70, A_TRUE)
+    valid = np.zeros((60, 70), bool)
+    valid[15:45, 20:50] = rng.random((30, 30)) > 0.3
+    full = fill_holes(f, valid, "biharmonic")
+    assert np.abs(full - f).max() < 0.02
+    banded = fill_holes(f, valid, "biharmonic", band_px=5)
+    near = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3) <= 5
+    assert np.abs(banded - f)[near].max() < 0.02
+    assert np.isfinite(banded).all()

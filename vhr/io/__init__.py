@@ -1,0 +1,1 @@
+"""File formats: images (EXR linear, PNG sRGB), meshes, calibration, atomic writes."""

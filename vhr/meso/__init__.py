@@ -1,0 +1,82 @@
+"""Mesoscopic facial detail from textures (seed chapter 4).
+
+Pipeline (Fig. 4.1): a 1K texture -> :mod:`~vhr.meso.texture2disp` (two pix2pix branches)
+-> 1K medium (D_L) and high (D_H) frequency displacement -> D_L upsampled bicubically,
+D_H by the patch super-resolution network (:mod:`~vhr.meso.superres`) stitched by image
+quilting (:mod:`~vhr.meso.quilting`) -> summed (:func:`infer`) -> embossed onto the base
+mesh (:mod:`~vhr.meso.emboss`). Training data come from the frequency split of
+:mod:`~vhr.meso.separation`; :mod:`~vhr.meso.darkdeep` holds the "dark is deep" and
+"darker is deeper" baselines; :mod:`~vhr.meso.train` the training loops.
+
+Only numpy/OpenCV/trimesh are imported here; the network modules import torch when a
+network is built or run (a missing torch raises an ImportError naming ``vhr[torch]``).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vhr.errors import check
+
+__all__ = ["infer", "resize"]
+
+
+def resize(img: np.ndarray, size: int) -> np.ndarray:
+    """Resize a square (n, n) map to (size, size): bicubic up, area down (OpenCV)."""
+    import cv2
+
+    img = np.asarray(img, dtype=np.float32)
+    if img.shape[0] == size and img.shape[1] == size:
+        return img.copy()
+    interp = cv2.INTER_CUBIC if size > img.shape[0] else cv2.INTER_AREA
+    return cv2.resize(img, (size, size), interpolation=interp)
+
+
+def _pow2(n: int) -> bool:
+    return n >= 1 and (n & (n - 1)) == 0
+
+
+def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: dict | None = None) -> dict:
+    """Displacement (mm) from a texture (Fig. 4.1, 4.2, 4.5).
+
+    Parameters
+    ----------
+    texture: (n, n, 3) linear texture in [0, 1], n a power of two (1K in the seed).
+    t2d: a Texture2Disp network (:func:`vhr.meso.texture2disp.build` / ``load``).
+    sr: a super-resolution network (:func:`vhr.meso.superres.build` / ``load``).
+    out_size: output side, a power of two; default ``sr.cfg.scale * n`` (4K from 1K).
+    timings: if a dict is given, filled with wall-clock seconds per stage
+        (``texture2disp``, ``medium_up``, ``sr_net``, ``quilting``, ``total``) and the
+        process CPU seconds of the same (``cpu_texture2disp``, ..., ``cpu_total``).
+
+    Returns
+    -------
+    dict with ``total``, ``medium``, ``high``: (out_size, out_size) float32 maps in mm.
+    D_L is upsampled bicubically; D_H goes through the SR network on overlapping patches
+    and quilting (x ``scale``), then is resampled to ``out_size`` if that differs
+    (area down, bicubic up).
+    """
+    from vhr.meso import superres, texture2disp
+
+    t_start, c_start = time.perf_counter(), time.process_time()
+    tex = np.asarray(texture, dtype=np.float32)
+    check(tex.ndim == 3 and tex.shape[0] == tex.shape[1] and _pow2(tex.shape[0]), "infer()", "texture",
+          "a square (n, n, 3) texture with n a power of two", tex.shape)
+    n = tex.shape[0]
+    out_size = sr.cfg.scale * n if out_size is None else int(out_size)
+    check(_pow2(out_size), "infer()", "out_size", "a power of two", out_size)
+    low, high = texture2disp.predict(t2d, tex)
+    t1, c1 = time.perf_counter(), time.process_time()
+    medium = resize(low, out_size)
+    t2, c2 = time.perf_counter(), time.process_time()
+    enc = t2d.cfg.encoding
+    up = superres.upscale(sr, enc.encode_high(high))
+    high_up = resize(enc.decode_high(up.image), out_size)
+    t3, c3 = time.perf_counter(), time.process_time()
+    if timings is not None:
+        timings.update(texture2disp=t1 - t_start, medium_up=t2 - t1, sr_net=up.net_s, quilting=up.quilt_s,
+                       total=t3 - t_start, cpu_texture2disp=c1 - c_start, cpu_medium_up=c2 - c1,
+                       cpu_sr_net=up.net_cpu_s, cpu_quilting=up.quilt_cpu_s, cpu_total=c3 - c_start)
+    return {"total": (medium + high_up).astype(np.float32), "medium": medium, "high": high_up}

@@ -1,0 +1,37 @@
+"""Chapter 3 of the seed: multi-view stereo on a consistent face topology.
+
+The data-independent math of the reconstruction, one module per step (sections of
+Huynh 2021, ch. 3):
+
+- :mod:`vhr.recon.triangulation` (3.3.1, 3.4.2 eq 3.1/3.2): weighted ray intersection,
+  DLT and robust multi-view triangulation of landmarks.
+- :mod:`vhr.recon.confidence` (3.4.2): flow confidences (matching cost, round trip,
+  epipolar, visibility, (n . d)^2) and the 20 degree head-rotation skip.
+- :mod:`vhr.recon.warp` (3.4.1): smooth image-space warp fields, optical flow (DIS or
+  DeepFlow) and their concatenation.
+- :mod:`vhr.recon.dense_mesh` (3.4.3): the 512 x 512 UV-grid dense mesh.
+- :mod:`vhr.recon.laplacian` (3.4.4 eq 3.3): surface and volumetric Laplacians, the
+  constrained solve and ARAP local rotations.
+- :mod:`vhr.recon.eyes` (3.4.5): rigid eyeballs, the eyelid barrier, pupil direction.
+- :mod:`vhr.recon.pca` (3.5): rigid (Procrustes) fits, rotation and translation
+  alignment, PCA dimension reduction.
+- :mod:`vhr.recon.landmarks` (3.3.1): dlib detection, similarity registration and the
+  Laplacian fit of the template to 3D landmarks.
+
+Length units. Geometry is in metres (docs/CONTRACTS.md). The seed states three constants
+whose length unit it does not give: the epipolar strictness lambda = 500 (applied to a
+squared ray distance), the barrier exponent 10 in f(a, b) = (a - b)^2 exp(10 (b - a)),
+and the Tukey cut of 1 cm. vhr reads the first two in centimetres
+(:data:`SEED_LENGTH_UNIT_M`), the unit of the third: lambda = 500 / cm^2 puts the 1/e
+point of the epipolar factor at 0.45 mm (about 3 pixels of the seed's 2048 px cameras on a
+face), where metres (4.5 cm) would accept every match and millimetres (0.045 mm) would
+reject all but sub-pixel ones; exp(10 (b - a)) per cm grows by e for every millimetre of
+eyelid penetration. Every function takes the unit as a parameter.
+"""
+
+from __future__ import annotations
+
+#: Length unit (in metres) in which vhr reads the seed's unitless length constants.
+SEED_LENGTH_UNIT_M: float = 0.01
+
+__all__ = ["SEED_LENGTH_UNIT_M"]

@@ -1,0 +1,342 @@
+"""Image warping and optical flow (seed 3.4.1).
+
+A warp field is an (H, W, 2) float32 map of absolute pixel coordinates: ``field[v, u]``
+is where the surface point seen at pixel (u, v) of view k appears in the source image
+(view l, or a template photograph). The renderer rasterises mesh 1 into view k writing
+view l's projected coordinates of mesh 2, with occluded pixels marked invalid; here:
+
+- :func:`fill_holes`: smooth interpolation of the invalid pixels: a membrane (Laplace) or
+  thin-plate (biharmonic, reproduces affine fields) solve with scipy.sparse, or push-pull
+  (a masked image pyramid, linear time, for the far background of large frames);
+- :func:`smooth_warp_field`: fill, then a small Gaussian blur (``cv2.GaussianBlur``);
+- :func:`warp_image`: ``cv2.remap`` of the source image by the field (view l made to
+  resemble view k);
+- :func:`compute_flow`: DIS (``cv2.DISOpticalFlow``) or DeepFlow (``cv2.optflow``);
+  :func:`benchmark_flow` / :func:`select_flow_method` pick one from measured accuracy and
+  time on a textured pair with a known shift;
+- :func:`concatenate`: the complete correspondence ``field(p + flow(p))``, i.e. the warp
+  field warped by the flow (3.4.1 last paragraph).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from vhr.errors import check
+
+FLOW_METHODS = ("dis", "deepflow")
+
+
+def _grid(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    return u, v
+
+
+def identity_field(height: int, width: int) -> np.ndarray:
+    """(H, W, 2) field mapping every pixel to itself."""
+    u, v = _grid(height, width)
+    return np.stack([u, v], axis=2)
+
+
+def _laplace_fill(F: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Harmonic interpolation of the unknown pixels (4-neighbour Laplacian, Dirichlet data)."""
+    H, W, C = F.shape
+    unk = ~valid
+    idx = -np.ones((H, W), dtype=np.int64)
+    n = int(unk.sum())
+    idx[unk] = np.arange(n)
+    rows, cols, vals = [], [], []
+    rhs = np.zeros((n, C))
+    deg = np.zeros(n)
+    ys, xs = np.nonzero(unk)
+    me = idx[ys, xs]
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        y2, x2 = ys + dy, xs + dx
+        inside = (y2 >= 0) & (y2 < H) & (x2 >= 0) & (x2 < W)
+        deg += inside
+        y2, x2, mi = y2[inside], x2[inside], me[inside]
+        nb = idx[y2, x2]
+        isu = nb >= 0
+        rows.append(mi[isu])
+        cols.append(nb[isu])
+        vals.append(-np.ones(int(isu.sum())))
+        np.add.at(rhs, mi[~isu], F[y2[~isu], x2[~isu]])
+    A = sp.coo_matrix((np.concatenate(vals + [deg]), (np.concatenate(rows + [np.arange(n)]),
+                                                     np.concatenate(cols + [np.arange(n)]))), shape=(n, n)).tocsc()
+    sol = spla.splu(A).solve(rhs)
+    out = F.copy()
+    out[unk] = sol
+    return out
+
+
+def _push_pull(F: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Masked pyramid fill: average down (premultiplied by the weights), fill up bilinearly."""
+    H, W, C = F.shape
+    if min(H, W) <= 2 or w.min() > 0:
+        if w.sum() == 0:
+            return np.zeros_like(F)
+        fill = (F * w[..., None]).sum((0, 1)) / w.sum()
+        return np.where(w[..., None] > 0, F, fill)
+    h2, w2 = (H + 1) // 2, (W + 1) // 2
+    Fp = cv2.resize(F * w[..., None], (w2, h2), interpolation=cv2.INTER_AREA).reshape(h2, w2, C)
+    wp = cv2.resize(w, (w2, h2), interpolation=cv2.INTER_AREA)
+    coarse = np.where(wp[..., None] > 0, Fp / np.maximum(wp, 1e-12)[..., None], 0.0)
+    coarse = _push_pull(coarse.astype(np.float64), np.minimum(wp * 4.0, 1.0))
+    up = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_LINEAR).reshape(H, W, C)
+    return w[..., None] * F + (1.0 - w[..., None]) * up
+
+
+def _biharmonic_fill(F: np.ndarray, valid: np.ndarray, unknown: np.ndarray, eps: float = 1e-8) -> np.ndarray:
+    """Discrete thin-plate fill: minimise ``sum u_xx^2 + 2 u_xy^2 + u_yy^2`` over the unknown
+    pixels, each second difference taken where its stencil lies in ``valid | unknown``
+    (natural boundary conditions), plus ``eps |u - u0|^2`` towards the push-pull fill for
+    uniqueness. Affine fields have zero energy, so they are reproduced exactly."""
+    H, W, C = F.shape
+    dom = (valid | unknown).ravel()
+    n = int(unknown.sum())
+    idx = -np.ones(H * W, dtype=np.int64)
+    idx[np.flatnonzero(unknown)] = np.arange(n)
+    u0 = _push_pull(F, valid.astype(np.float64))
+    yy, xx = np.mgrid[0:H, 0:W]
+    yy, xx = yy.ravel(), xx.ravel()
+    p = yy * W + xx
+    stencils = []
+    sel = (xx > 0) & (xx < W - 1)                                      # u_xx
+    stencils.append((np.stack([p - 1, p, p + 1], 1)[sel], np.array([1.0, -2.0, 1.0])))
+    sel = (yy > 0) & (yy < H - 1)                                      # u_yy
+    stencils.append((np.stack([p - W, p, p + W], 1)[sel], np.array([1.0, -2.0, 1.0])))
+    sel = (xx < W - 1) & (yy < H - 1)                                  # sqrt(2) u_xy
+    r2 = np.sqrt(2.0)
+    stencils.append((np.stack([p, p + 1, p + W, p + W + 1], 1)[sel], np.array([r2, -r2, -r2, r2])))
+    rows_l, cols_l, vals_l, krow_l, kval_l, kpix_l = [], [], [], [], [], []
+    m = 0
+    for pts, coef in stencils:
+        keep = dom[pts].all(1) & (idx[pts] >= 0).any(1)
+        pts = pts[keep]
+        k = len(pts)
+        r = np.repeat(np.arange(m, m + k), pts.shape[1])
+        cvals = np.tile(coef, k)
+        cc = idx[pts.ravel()]
+        isu = cc >= 0
+        rows_l.append(r[isu])
+        cols_l.append(cc[isu])
+        vals_l.append(cvals[isu])
+        krow_l.append(r[~isu])
+        kval_l.append(cvals[~isu])
+        kpix_l.append(pts.ravel()[~isu])
+        m += k
+    A = sp.coo_matrix((np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))), shape=(m, n)).tocsr()
+    Ff = F.reshape(-1, C)
+    kr, kv, kp = np.concatenate(krow_l), np.concatenate(kval_l), np.concatenate(kpix_l)
+    b = -np.stack([np.bincount(kr, kv * Ff[kp, c], m) for c in range(C)], 1)
+    M = (A.T @ A + eps * sp.identity(n)).tocsc()
+    sol = spla.splu(M).solve(A.T @ b + eps * u0[unknown])
+    out = F.copy()
+    out[unknown] = sol
+    return out
+
+
+def fill_holes(field: np.ndarray, valid: np.ndarray, method: str = "auto", *,
+               band_px: int | None = None, max_laplace_unknowns: int = 300_000) -> np.ndarray:
+    """Smoothly fill the invalid pixels of an (H, W, C) field from the valid ones.
+
+    method:
+    - "laplace": harmonic interpolation, one sparse solve; exact for affine fields when the
+      holes do not touch the image border (there it has a zero-slope condition);
+    - "biharmonic": a discrete thin-plate fill (squared second differences, natural boundary
+      conditions), so affine fields are reproduced everywhere, within ``band_px`` pixels of the valid
+      region (all holes if None); the rest is then filled by push-pull;
+    - "push-pull": a masked image pyramid, linear time, approximate;
+    - "auto": biharmonic in a band of ``band_px`` (default 8) pixels, then push-pull;
+      plain biharmonic when the holes have at most ``max_laplace_unknowns`` pixels.
+    Valid pixels are returned unchanged.
+    """
+    where = "fill_holes()"
+    check(method in ("auto", "laplace", "biharmonic", "push-pull"), where, "method",
+          "'auto', 'laplace', 'biharmonic' or 'push-pull'", method)
+    check(band_px is None or int(band_px) >= 1, where, "band_px", "None or >= 1", band_px)
+    F = np.asarray(field, dtype=np.float64)
+    squeeze = F.ndim == 2
+    if squeeze:
+        F = F[..., None]
+    check(F.ndim == 3, where, "field", "an (H, W) or (H, W, C) array", F.shape)
+    m = np.asarray(valid, dtype=bool)
+    check(m.shape == F.shape[:2], where, "valid", f"shape {F.shape[:2]}", m.shape)
+    m = m & np.isfinite(F).all(2)
+    check(bool(m.any()), where, "valid", "true somewhere", "no valid pixel")
+    F = np.where(m[..., None], F, 0.0)
+    holes = int((~m).sum())
+    if holes == 0:
+        out = F
+    elif method == "laplace":
+        out = _laplace_fill(F, m)
+    elif method == "push-pull":
+        out = _push_pull(F, m.astype(np.float64))
+    else:
+        if method == "auto" and band_px is None and holes > max_laplace_unknowns:
+            band_px = 8
+        if band_px is None:
+            unknown = ~m
+        else:
+            dist = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3)
+            unknown = (~m) & (dist <= float(band_px))
+        out = _biharmonic_fill(F, m, unknown)
+        rest = ~(m | unknown)
+        if rest.any():
+            out = _push_pull(out, (~rest).astype(np.float64))
+    out = out.astype(np.float32)
+    return out[..., 0] if squeeze else out
+
+
+def smooth_warp_field(coords: np.ndarray, valid: np.ndarray, *, blur_sigma_px: float = 2.0,
+                      method: str = "auto") -> np.ndarray:
+    """(H, W, 2) smooth, hole-free warp field from rasterised coordinates (seed 3.4.1).
+
+    coords: (H, W, 2) view-l pixel coordinates written per pixel of view k; valid: (H, W)
+    pixels visible in both views. Holes are filled (:func:`fill_holes`; "auto" fills a band
+    of ``3 sigma + 2`` pixels biharmonically so the blur sees affine-consistent values next to
+    the valid pixels) and the result is blurred by a Gaussian of ``blur_sigma_px`` (0: none).
+    """
+    check(blur_sigma_px >= 0, "smooth_warp_field()", "blur_sigma_px", ">= 0", blur_sigma_px)
+    c = np.asarray(coords, dtype=np.float32)
+    check(c.ndim == 3 and c.shape[2] == 2, "smooth_warp_field()", "coords", "an (H, W, 2) array", c.shape)
+    band = int(np.ceil(3 * blur_sigma_px)) + 2 if method == "auto" else None
+    f = fill_holes(c, valid, method, band_px=band)
+    if blur_sigma_px > 0:
+        f = cv2.GaussianBlur(f, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return f
+
+
+def warp_image(image: np.ndarray, field: np.ndarray, *, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+    """``out[v, u] = image(field[v, u])`` by ``cv2.remap`` (border replicated).
+
+    image: (h, w[, C]) the source (view l); field: (H, W, 2); out: (H, W[, C]) like view k.
+    """
+    f = np.asarray(field, dtype=np.float32)
+    check(f.ndim == 3 and f.shape[2] == 2, "warp_image()", "field", "an (H, W, 2) array", f.shape)
+    img = np.asarray(image)
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        img = img.astype(np.float32)
+    return cv2.remap(img, np.ascontiguousarray(f[..., 0]), np.ascontiguousarray(f[..., 1]),
+                     interpolation, borderMode=cv2.BORDER_REPLICATE)
+
+
+def concatenate(field: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """(H, W, 2) complete correspondence k -> l: ``field(p + flow(p))``.
+
+    flow: OpenCV flow from view k to the warped image (``I_k(p) ~ warped(p + flow(p))``);
+    since ``warped = I_l o field``, pixel p of view k matches ``field(p + flow(p))`` in l.
+    Implemented, as in the seed, by warping the field with the flow.
+    """
+    f = np.asarray(flow, dtype=np.float32)
+    check(f.ndim == 3 and f.shape[2] == 2, "concatenate()", "flow", "an (H, W, 2) flow", f.shape)
+    H, W = f.shape[:2]
+    u, v = _grid(H, W)
+    target = np.stack([u + f[..., 0], v + f[..., 1]], axis=2)
+    return warp_image(np.asarray(field, dtype=np.float32), target)
+
+
+def to_flow(field: np.ndarray) -> np.ndarray:
+    """Displacement form ``field(p) - p`` of an absolute (H, W, 2) map."""
+    f = np.asarray(field, dtype=np.float32)
+    return f - identity_field(*f.shape[:2])
+
+
+def to_uint8(image: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """Grey 8-bit image for the flow methods: mean over channels, scaled from [lo, hi] (default
+    the 0.5 and 99.5 percentiles)."""
+    a = np.asarray(image, dtype=np.float32)
+    if a.ndim == 3:
+        a = a.mean(2)
+    if a.dtype == np.uint8:
+        return a
+    lo = float(np.percentile(a, 0.5)) if lo is None else lo
+    hi = float(np.percentile(a, 99.5)) if hi is None else hi
+    return np.clip((a - lo) * (255.0 / max(hi - lo, 1e-12)) + 0.5, 0, 255).astype(np.uint8)
+
+
+def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
+                 preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM) -> np.ndarray:
+    """(H, W, 2) float32 OpenCV flow with ``image0(p) ~ image1(p + flow(p))``.
+
+    method: "dis" (``cv2.DISOpticalFlow``, ``preset`` one of its presets) or "deepflow"
+    (``cv2.optflow.createOptFlow_DeepFlow``, the seed's [106]). Both images are converted
+    to 8-bit grey with a common intensity range.
+    """
+    where = "compute_flow()"
+    check(method in FLOW_METHODS, where, "method", f"one of {FLOW_METHODS}", method)
+    a = np.asarray(image0)
+    b = np.asarray(image1)
+    check(a.shape[:2] == b.shape[:2], where, "image1", f"the size of image0 {a.shape[:2]}", b.shape[:2])
+    if a.dtype == np.uint8 and b.dtype == np.uint8 and a.ndim == 2 and b.ndim == 2:
+        g0, g1 = a, b
+    else:
+        both = np.concatenate([np.asarray(a, np.float32).ravel(), np.asarray(b, np.float32).ravel()])
+        lo, hi = float(np.percentile(both, 0.5)), float(np.percentile(both, 99.5))
+        g0, g1 = to_uint8(a, lo, hi), to_uint8(b, lo, hi)
+    if method == "dis":
+        algo = cv2.DISOpticalFlow_create(preset)
+    else:
+        algo = cv2.optflow.createOptFlow_DeepFlow()
+    return algo.calc(g0, g1, None).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class FlowBenchmark:
+    """One method's measurement: mean end-point error (px) and seconds per flow field."""
+
+    method: str
+    epe_px: float
+    seconds: float
+
+
+def textured_pair(size: int, shift: tuple[float, float], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A (size, size) band-limited noise texture and its copy shifted by ``shift`` = (du, dv) px.
+
+    ``image1(p + shift) = image0(p)``, so the true flow from image0 to image1 is ``shift``.
+    """
+    pad = int(np.ceil(max(abs(shift[0]), abs(shift[1])))) + 8
+    big = rng.random((size + 2 * pad, size + 2 * pad)).astype(np.float32)
+    big = cv2.GaussianBlur(big, (0, 0), 1.5)
+    u, v = _grid(size, size)
+    img0 = big[pad:pad + size, pad:pad + size].copy()
+    img1 = cv2.remap(big, u + pad - np.float32(shift[0]), v + pad - np.float32(shift[1]), cv2.INTER_CUBIC)
+    return img0, img1
+
+
+def benchmark_flow(size: int = 512, shift: tuple[float, float] = (3.3, -1.7), *, methods=FLOW_METHODS,
+                   seed: int = 0, border: int = 16) -> list[FlowBenchmark]:
+    """Measure each method's end-point error and time on :func:`textured_pair` (interior only)."""
+    check(size >= 4 * border, "benchmark_flow()", "size", f">= {4 * border}", size)
+    rng = np.random.default_rng(seed)
+    i0, i1 = textured_pair(size, shift, rng)
+    out = []
+    for m in methods:
+        t0 = time.perf_counter()
+        f = compute_flow(i0, i1, m)
+        dt = time.perf_counter() - t0
+        e = np.hypot(f[..., 0] - shift[0], f[..., 1] - shift[1])[border:-border, border:-border]
+        out.append(FlowBenchmark(m, float(e.mean()), dt))
+    return out
+
+
+def flow_score(b: FlowBenchmark, px_per_second: float = 0.05) -> float:
+    """Cost of a method: ``epe_px + px_per_second * seconds`` (lower is better).
+
+    ``px_per_second`` is the accuracy a user trades for a second per flow field; with the
+    default a method must be 0.05 px more accurate per extra second to win.
+    """
+    return b.epe_px + px_per_second * b.seconds
+
+
+def select_flow_method(benchmarks: list[FlowBenchmark], px_per_second: float = 0.05) -> str:
+    """The method of lowest :func:`flow_score` among measured ``benchmarks``."""
+    check(len(benchmarks) >= 1, "select_flow_method()", "benchmarks", "a non-empty list", 0)
+    check(px_per_second >= 0, "select_flow_method()", "px_per_second", ">= 0", px_per_second)
+    return min(benchmarks, key=lambda b: flow_score(b, px_per_second)).method

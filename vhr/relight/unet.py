@@ -1,0 +1,231 @@
+"""The reflectance-field U-Net of the seed's section 5.2.2 (figure 5.1).
+
+Encoder: ``depth`` blocks. Block 0 is a 7x7 convolution with a leaky ReLU and no batch
+norm; blocks 1 .. depth-1 are a 3x3 convolution, batch norm, leaky ReLU and a blur
+pooling (Zhang 2019, "Making convolutional networks shift-invariant again": a fixed
+[1, 2, 1] x [1, 2, 1] / 16 binomial low-pass, then stride 2) that halves the
+resolution; channels grow as ``min(base_width * 2^i, max_width)``.
+
+Decoder: ``depth`` blocks. Blocks 1 .. depth-1 are a bilinear 2x upsampling, a 3x3
+convolution, batch norm and ReLU, and end by concatenating the encoder activation of the
+same resolution (the skip connection); the last block is a 3x3 convolution followed by a
+sigmoid that outputs ``out_conditions * channels`` maps, returned as
+(B, out_conditions, channels, H, W).
+
+Resolution: the first (7x7) block keeps full resolution, so a network of depth N halves
+the resolution N - 1 times and needs H and W divisible by ``2^(N-1)``; with the seed's
+depth 10 the 512x512 crops of 5.2.1 reach exactly a 1x1 bottleneck (a blur pooling in
+all 10 blocks would need 1024x1024 input). Inputs of another size raise
+:class:`~vhr.errors.InputError` (no silent padding: pad or crop the crops yourself, the
+seed pads its crops to 512x512).
+
+Checkpoints (:func:`save_unet`, :func:`load_unet`) store the :class:`UNetConfig` beside
+the weights; loading into a network of another architecture raises InputError naming
+the fields that differ.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, fields
+
+from vhr.errors import InputError, check
+from vhr.relight import require_torch
+
+torch = require_torch()
+nn = torch.nn
+F = torch.nn.functional
+
+__all__ = ["UNetConfig", "UNet", "BlurPool2d", "save_unet", "load_unet", "CHECKPOINT_KIND"]
+
+CHECKPOINT_KIND = "vhr.relight.unet"
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    """Architecture of :class:`UNet` (section 5.2.2).
+
+    Attributes
+    ----------
+    depth: encoder blocks = decoder blocks (seed: 10). H and W must be divisible by
+        ``2^(depth-1)``.
+    base_width: channels of the first block; block i has ``min(base_width 2^i, max_width)``.
+    max_width: channel cap.
+    in_conditions: lighting conditions in the input (1: the flat-lit interview frame);
+        input tensor (B, in_conditions * channels, H, W).
+    out_conditions: OLAT conditions predicted (seed: 41); output
+        (B, out_conditions, channels, H, W) in (0, 1).
+    channels: colour channels per condition (3).
+    negative_slope: slope of the encoder's leaky ReLU.
+    """
+
+    depth: int = 10
+    base_width: int = 32
+    max_width: int = 512
+    in_conditions: int = 1
+    out_conditions: int = 41
+    channels: int = 3
+    negative_slope: float = 0.2
+
+    def __post_init__(self):
+        where = "UNetConfig()"
+        check(isinstance(self.depth, int) and self.depth >= 1, where, "depth", "an int >= 1",
+              self.depth)
+        check(isinstance(self.base_width, int) and self.base_width >= 1, where, "base_width",
+              "an int >= 1", self.base_width)
+        check(isinstance(self.max_width, int) and self.max_width >= self.base_width, where,
+              "max_width", f"an int >= base_width ({self.base_width})", self.max_width)
+        for name in ("in_conditions", "out_conditions", "channels"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, where, name, "an int >= 1", v)
+        check(self.negative_slope >= 0, where, "negative_slope", ">= 0", self.negative_slope)
+
+    @property
+    def widths(self) -> tuple[int, ...]:
+        """Channels of encoder block i, i = 0 .. depth-1."""
+        return tuple(min(self.base_width * 2 ** i, self.max_width) for i in range(self.depth))
+
+    @property
+    def multiple(self) -> int:
+        """H and W must be divisible by this (``2^(depth-1)``)."""
+        return 2 ** (self.depth - 1)
+
+
+class BlurPool2d(nn.Module):
+    """Anti-aliased downsampling (Zhang 2019): binomial [1, 2, 1]^2 / 16 low-pass, stride 2.
+
+    Depthwise and fixed (a non-persistent buffer, not a parameter); reflect padding.
+    (B, C, H, W) -> (B, C, ceil(H/2), ceil(W/2)).
+    """
+
+    def __init__(self, channels: int):
+        super().__init__()
+        k = torch.tensor([1.0, 2.0, 1.0])
+        k2 = (k[:, None] * k[None, :]) / 16.0
+        self.register_buffer("kernel", k2.expand(channels, 1, 3, 3).clone(), persistent=False)
+        self.channels = channels
+
+    def forward(self, x):
+        pad = "reflect" if min(x.shape[-2:]) > 1 else "replicate"
+        x = F.pad(x, (1, 1, 1, 1), mode=pad)
+        return F.conv2d(x, self.kernel.to(x.dtype), stride=2, groups=self.channels)
+
+
+class UNet(nn.Module):
+    """Input frame (B, in_conditions*channels, H, W) -> OLAT set (B, C, channels, H, W).
+
+    See the module docstring for the blocks; ``config`` is a :class:`UNetConfig`.
+    """
+
+    def __init__(self, config: UNetConfig | None = None):
+        super().__init__()
+        self.config = cfg = config or UNetConfig()
+        w = cfg.widths
+        cin = cfg.in_conditions * cfg.channels
+        slope = cfg.negative_slope
+        enc = [nn.Sequential(nn.Conv2d(cin, w[0], 7, padding=3), nn.LeakyReLU(slope))]
+        for i in range(1, cfg.depth):
+            enc.append(nn.Sequential(
+                nn.Conv2d(w[i - 1], w[i], 3, padding=1, bias=False), nn.BatchNorm2d(w[i]),
+                nn.LeakyReLU(slope), BlurPool2d(w[i])))
+        self.encoder = nn.ModuleList(enc)
+        dec = []
+        for j in range(cfg.depth - 1, 0, -1):
+            c_in = w[j] if j == cfg.depth - 1 else 2 * w[j]
+            dec.append(nn.Sequential(
+                nn.Conv2d(c_in, w[j - 1], 3, padding=1, bias=False), nn.BatchNorm2d(w[j - 1]),
+                nn.ReLU()))
+        self.decoder = nn.ModuleList(dec)
+        c_last = 2 * w[0] if cfg.depth > 1 else w[0]
+        self.head = nn.Conv2d(c_last, cfg.out_conditions * cfg.channels, 3, padding=1)
+
+    def check_input(self, x) -> None:
+        """Raise InputError unless ``x`` is (B, in_conditions*channels, H, W) with H, W % 2^(depth-1) == 0."""
+        cfg = self.config
+        cin = cfg.in_conditions * cfg.channels
+        check(x.ndim == 4 and x.shape[1] == cin, "UNet.forward()", "x",
+              f"of shape (B, {cin}, H, W)", tuple(x.shape))
+        h, w = x.shape[-2:]
+        check(h % cfg.multiple == 0 and w % cfg.multiple == 0, "UNet.forward()", "x",
+              f"of H and W divisible by 2^(depth-1) = {cfg.multiple} for depth {cfg.depth} "
+              f"(pad or crop the input)", tuple(x.shape))
+
+    def forward(self, x):
+        self.check_input(x)
+        cfg = self.config
+        skips = []
+        h = x
+        for block in self.encoder:
+            h = block(h)
+            skips.append(h)
+        d = skips[-1]
+        for k, block in enumerate(self.decoder):
+            skip = skips[cfg.depth - 2 - k]
+            d = F.interpolate(d, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            d = torch.cat([block(d), skip], dim=1)
+        out = torch.sigmoid(self.head(d))
+        b, _, hh, ww = out.shape
+        return out.reshape(b, cfg.out_conditions, cfg.channels, hh, ww)
+
+
+def checkpoint_dict(model: UNet) -> dict:
+    """The dictionary :func:`save_unet` writes: kind, format, config, state_dict."""
+    return {"kind": CHECKPOINT_KIND, "format": CHECKPOINT_FORMAT,
+            "config": asdict(model.config), "state_dict": model.state_dict()}
+
+
+def save_unet(model: UNet, path: str | os.PathLike) -> None:
+    """Write ``model`` with its config to ``path`` (atomic)."""
+    from vhr.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        torch.save(checkpoint_dict(model), tmp)
+
+
+def _config_from(ckpt: object, where: str) -> UNetConfig:
+    if not (isinstance(ckpt, dict) and ckpt.get("kind") == CHECKPOINT_KIND
+            and isinstance(ckpt.get("config"), dict) and "state_dict" in ckpt):
+        raise InputError(f"{where}: 'checkpoint' must be a vhr U-Net checkpoint "
+                         f"(kind {CHECKPOINT_KIND!r}), got {type(ckpt).__name__} "
+                         f"with keys {sorted(ckpt)[:6] if isinstance(ckpt, dict) else '-'}")
+    if ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{where}: 'checkpoint' must have format {CHECKPOINT_FORMAT}, "
+                         f"got {ckpt.get('format')!r}")
+    names = {f.name for f in fields(UNetConfig)}
+    unknown = set(ckpt["config"]) - names
+    if unknown:
+        raise InputError(f"{where}: 'checkpoint' config must have fields of UNetConfig, "
+                         f"got unknown {sorted(unknown)}")
+    return UNetConfig(**ckpt["config"])
+
+
+def load_state_checked(model: UNet, ckpt: dict, where: str = "load_unet()") -> UNet:
+    """Load a checkpoint dict into ``model``; InputError if the architectures differ."""
+    saved = _config_from(ckpt, where)
+    if saved != model.config:
+        diff = {f.name: (getattr(saved, f.name), getattr(model.config, f.name))
+                for f in fields(UNetConfig) if getattr(saved, f.name) != getattr(model.config, f.name)}
+        raise InputError(f"{where}: 'checkpoint' must have the network's architecture; "
+                         f"fields differ (saved, expected): {diff}")
+    try:
+        model.load_state_dict(ckpt["state_dict"], strict=True)
+    except RuntimeError as exc:
+        raise InputError(f"{where}: 'checkpoint' state_dict must match its config "
+                         f"{saved}, got: {str(exc).splitlines()[0]}") from exc
+    return model
+
+
+def load_unet(path: str | os.PathLike, config: UNetConfig | None = None,
+              map_location: str = "cpu") -> UNet:
+    """Load a network saved by :func:`save_unet`.
+
+    ``config``: the architecture the caller expects; a checkpoint of another one raises
+    InputError naming the differing fields. None builds the saved architecture.
+    """
+    where = "load_unet()"
+    if not os.path.exists(path):
+        raise InputError(f"{where}: 'path' must be an existing checkpoint file, got {str(path)!r}")
+    ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    model = UNet(config or _config_from(ckpt, where))
+    return load_state_checked(model, ckpt, where)

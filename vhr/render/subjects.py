@@ -1,0 +1,46 @@
+"""Resolve the ``--subject`` argument of the CLI into render parts.
+
+``default``: the digital human (``vhr.subject.default_subject()``); ``seed:N`` or
+``seed:N:expression``: ``vhr.subject.make(N, expression)``; ``sphere``: a 10 cm
+sphere (quick checks); a path: a user OBJ/PLY with UVs and ``--albedo``.
+"""
+
+from __future__ import annotations
+
+from vhr.errors import InputError
+from vhr.mesh import Material, RenderPart
+
+
+def sphere_parts(radius: float = 0.1) -> list[RenderPart]:
+    """A head-sized skin-coloured sphere with a smaller one beside it (casts a shadow)."""
+    import trimesh
+
+    a = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    b = trimesh.creation.icosphere(subdivisions=3, radius=radius * 0.35)
+    b.apply_translation([radius * 1.1, radius * 0.5, radius * 0.6])
+    return [RenderPart("sphere", a.vertices, a.faces, material=Material(kind="skin", albedo=(0.62, 0.45, 0.38))),
+            RenderPart("ball", b.vertices, b.faces, material=Material(kind="diffuse", albedo=(0.7, 0.7, 0.7)))]
+
+
+def resolve_subject(spec: str = "default", albedo: str | None = None, texture_res: int = 512):
+    """(parts, info dict for manifests) of a subject spec."""
+    spec = str(spec)
+    if spec == "sphere":
+        return sphere_parts(), {"kind": "sphere"}
+    if spec == "default" or spec.startswith("seed:"):
+        try:
+            import vhr.subject as subject
+        except ImportError as exc:  # pragma: no cover - the subject package is part of vhr
+            raise InputError(f"subject: the digital human is not available ({exc})") from exc
+        if spec == "default":
+            subj = subject.make(0, "neutral", texture_res=texture_res)
+            return subj.render_parts(), {"kind": "digital-human", "seed": 0, "expression": "neutral"}
+        bits = spec.split(":")
+        if len(bits) not in (2, 3) or not bits[1].lstrip("-").isdigit():
+            raise InputError(f"subject: 'subject' must be default, sphere, seed:<int>[:<expression>] or a mesh path, got {spec!r}")
+        expr = bits[2] if len(bits) == 3 else "neutral"
+        subj = subject.make(int(bits[1]), expr, texture_res=texture_res)
+        return subj.render_parts(), {"kind": "digital-human", "seed": int(bits[1]), "expression": expr}
+    from vhr.io.mesh import load_render_part
+
+    return [load_render_part(spec, albedo)], {"kind": "mesh", "path": spec, "albedo": albedo}

@@ -1,0 +1,106 @@
+"""``vhr subject make`` and ``vhr subject sequence``: write subjects and performances to disk.
+
+Output directories are written atomically (a temporary directory renamed at the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from vhr.errors import check
+
+log = logging.getLogger("vhr.subject")
+
+
+def _parse_expression(text: str):
+    """A preset name, or a JSON dict of weights (``'{"jawOpen": 0.5}'``)."""
+    t = text.strip()
+    if t.startswith("{"):
+        try:
+            return json.loads(t)
+        except json.JSONDecodeError as exc:
+            check(False, "vhr subject", "--expression", "a preset name or a JSON dict of weights", text)
+            raise exc
+    return t
+
+
+def cmd_make(args) -> int:
+    from vhr.io.atomic import atomic_dir
+    from vhr.subject.io import write_subject
+    from vhr.subject.subject import make
+
+    s = make(args.seed, _parse_expression(args.expression), args.texture_res)
+    with atomic_dir(args.out) as tmp:
+        files = write_subject(s, tmp, tetrahedra=not args.no_tetrahedra)
+    log.info("wrote %d files to %s", len(files), args.out)
+    return 0
+
+
+def cmd_sequence(args) -> int:
+    from pathlib import Path
+
+    from vhr.io.atomic import atomic_dir
+    from vhr.progress import progress
+    from vhr.subject.io import write_json, write_obj
+    from vhr.subject.sequence import sequence
+    from vhr.subject.subject import make
+
+    check(args.frames >= 1, "vhr subject sequence", "--frames", "an int >= 1", args.frames)
+    check(args.fps > 0, "vhr subject sequence", "--fps", "> 0", args.fps)
+    frames = sequence(args.seed, args.frames, args.fps)
+    with atomic_dir(args.out) as tmp:
+        tmp = Path(tmp)
+        base = make(args.seed, "neutral", args.texture_res)
+        from vhr.subject.io import write_subject
+
+        write_subject(base, tmp / "neutral", tetrahedra=False)
+        gt = {"seed": args.seed, "fps": args.fps, "n_frames": args.frames,
+              "units": {"geometry": "m", "angles": "deg", "time": "s"},
+              "identity": base.identity.to_dict(), "landmark_ids": [int(i) for i in base.landmark_ids],
+              "textures": "neutral/ (UVs and textures shared by every frame)", "frames": []}
+        for fr in progress(frames, desc="frames", total=len(frames)):
+            s = fr.subject(args.seed, args.texture_res)
+            name = f"frame_{fr.index:04d}.obj"
+            write_obj(tmp / name, s.vertices, s.faces, s.uvs, s.face_uvs, s.face_part)
+            d = fr.to_dict()
+            d.update(mesh=name, eye_pivots=s.eye_pivots.tolist(), eye_directions=s.eye_directions.tolist(),
+                     wrinkle_weights=s.skin.wrinkle_weights)
+            gt["frames"].append(d)
+        write_json(tmp / "ground_truth.json", gt)
+    log.info("wrote %d frames to %s", args.frames, args.out)
+    return 0
+
+
+def register(subparsers, groups) -> None:
+    """Add the ``subject`` group (leaves ``make`` and ``sequence``)."""
+    from vhr.cli import add_common
+
+    p = subparsers.add_parser("subject", help="the digital human: make subjects and performances",
+                              description="Make digital humans with exact ground truth (geometry in metres, "
+                                          "displacement in mm).")
+    sub = p.add_subparsers(dest="subject_command", metavar="<subject command>")
+    sub.required = True
+    groups["subject"] = sub
+    m = sub.add_parser("make", help="write one subject (mesh, textures, tetrahedra, ground truth)",
+                       description="Write mesh.obj, textures (EXR/PNG), tetrahedra.npz and ground_truth.json.")
+    m.add_argument("--seed", type=int, default=0, help="identity seed (default 0)")
+    m.add_argument("--expression", default="neutral",
+                   help="a preset (neutral, smile, jaw-open, brow-raise, squint, pucker, frown, surprise, "
+                        "blink, mh-open) or a JSON dict of weights in [0, 1]")
+    m.add_argument("--texture-res", type=int, default=1024, help="texture size in texels (default 1024)")
+    m.add_argument("--no-tetrahedra", action="store_true", help="skip the tetrahedral mesh")
+    m.add_argument("--out", required=True, help="output directory")
+    add_common(m)
+    m.set_defaults(func=cmd_make)
+    s = sub.add_parser("sequence", help="write a performance (per-frame meshes and ground truth)",
+                       description="Write frame_NNNN.obj per frame, neutral/ textures and ground_truth.json "
+                                   "(rigid pose, expression weights, gaze per frame).")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--frames", type=int, default=24)
+    s.add_argument("--fps", type=float, default=24.0)
+    s.add_argument("--texture-res", type=int, default=512)
+    s.add_argument("--out", required=True)
+    add_common(s)
+    s.set_defaults(func=cmd_sequence)
