@@ -9,6 +9,10 @@ stage validation (:mod:`vhr.render.validate`). Mitsuba loads on first use.
 
 from __future__ import annotations
 
+# Imported eagerly (numpy only) so that the function, not the submodule of the same
+# name, is what ``vhr.render.relight`` refers to.
+from vhr.render.relight import relight
+
 _LAZY = {
     "render_olat": "vhr.render.olat",
     "render_patterns": "vhr.render.olat",
@@ -17,10 +21,9 @@ _LAZY = {
     "OLATSet": "vhr.render.olat",
     "env_weights": "vhr.render.envmap",
     "load_hdri": "vhr.render.envmap",
-    "relight": "vhr.render.relight",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = sorted([*_LAZY, "relight"])
 
 
 def __getattr__(name: str):

@@ -286,7 +286,7 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     alb *= (1 - 0.12 * lids[..., None] * np.array([0.6, 1.0, 0.9]))
     alb = alb * (1 - mouth[..., None]) + np.array([0.32, 0.07, 0.07]) * mouth[..., None]
     # brows (pigment, hairy): an arc above each eye
-    yb = 21.0 + 5.0 * (1 - ((ax - 31.0) / 22.0) ** 2)
+    yb = 16.5 + 4.0 * (1 - ((ax - 31.0) / 22.0) ** 2)
     brow = _soft(ax, 10, 15) * (1 - _soft(ax, 50, 56)) * _bump(y, yb, 3.5 + 1.2 * (1 - _soft(ax, 12, 30))) * front
     hair = 0.5 + 0.5 * _smooth_noise(rng, res, 0.6 * mm_per_px)
     browa = np.clip(brow * (0.9 + 0.5 * hair), 0, 1) * rng.uniform(0.85, 0.95)

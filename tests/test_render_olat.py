@@ -1,0 +1,299 @@
+"""The one-pass OLAT integrator (``vhr_olat``) and the rendering layer around it.
+
+Tiny renders (24-32 px, 16 spp) of a 10 cm skin-material icosphere:
+
+- agreement: per-condition image means of ``render_olat`` equal those of separate
+  Mitsuba ``direct`` renders (``hide_emitters``), within K_SIGMA standard errors. The
+  standard error of an image mean is measured in the test from two independent seeds
+  of each method (relative noise pooled over the conditions); pixel-wise, the
+  difference of the two methods is no larger than seed-to-seed noise;
+- linearity: a random pattern over 30 LEDs (one per condition), direct render at the
+  same total number of light samples vs the weighted OLAT sum: relative L1 after 2x2
+  pooling below LIN_TOL, which a shuffled weight vector fails;
+- chunking: ``max_per_pass`` < C gives the same images as one pass, in distribution;
+- ``OLATSet.save``/``load`` round trip is exact; bad input raises ``InputError``.
+
+Measured (this machine, 32x32, 16 spp, 8 banks of 6 LEDs): relative standard error of
+an OLAT image mean MEAN_SE_MEASURED; linearity rel. L1 LIN_MEASURED (noise), shuffled
+weights LIN_WRONG_MEASURED.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vhr.errors import InputError
+
+K_SIGMA = 5.0  # |mean difference| allowed, in standard errors
+LIN_TOL = 0.0  # set from measurement (module docstring)
+
+
+@pytest.fixture(scope="module")
+def mi():
+    from vhr import backend
+
+    return backend.init()
+
+
+@pytest.fixture(scope="module")
+def parts():
+    import trimesh
+
+    from vhr.mesh import Material, RenderPart
+
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    return [RenderPart("ball", np.asarray(s.vertices), np.asarray(s.faces),
+                       material=Material("skin", albedo=(0.6, 0.45, 0.38), roughness=0.4, specular=0.35))]
+
+
+@pytest.fixture(scope="module")
+def cam():
+    from vhr.stage.camera import Camera
+
+    return Camera.look_at("t", [0.0, 0.03, 0.6], [0.0, 0.0, 0.0], width=32, height=32, fov_deg=25.0)
+
+
+@pytest.fixture(scope="module")
+def dome8():
+    from vhr.stage.dome import Dome
+
+    return Dome.make("olat-test", n_leds=48, diameter=2.0, n_conditions=8, led_radius=0.05)
+
+
+def _means(stack):
+    return np.asarray(stack, np.float64).mean(axis=(1, 2, 3))
+
+
+def _rel_se(a, b):
+    """Relative standard error of one render's image mean, from two independent seeds
+    (pooled over the conditions: (m1 - m2)^2 / 2 estimates the variance of one mean)."""
+    m1, m2 = _means(a), _means(b)
+    m = 0.5 * (m1 + m2)
+    return float(np.sqrt(np.mean(((m1 - m2) / m) ** 2) / 2.0))
+
+
+def _z_scores(a1, a2, b1, b2):
+    """Per-condition (mean(a) - mean(b)) / its standard error, seeds averaged per method."""
+    ma = 0.5 * (_means(a1) + _means(a2))
+    mb = 0.5 * (_means(b1) + _means(b2))
+    se = np.sqrt(_rel_se(a1, a2) ** 2 / 2 + _rel_se(b1, b2) ** 2 / 2) * 0.5 * (ma + mb)
+    return (ma - mb) / se
+
+
+def _pix_rel_l1(a, b):
+    from vhr.render.validate import rel_l1
+
+    return float(np.mean([rel_l1(x, y) for x, y in zip(a, b)]))
+
+
+@pytest.fixture(scope="module")
+def olat_pair(mi, parts, dome8, cam):
+    from vhr.render.olat import render_olat
+
+    return tuple(render_olat(parts, dome8, cam, spp=16, seed=s, show_progress=False) for s in (0, 1))
+
+
+@pytest.fixture(scope="module")
+def direct_pair(mi, parts, dome8, cam):
+    from vhr.render.olat import render_patterns
+    from vhr.stage.patterns import olat_sequence
+
+    seq = olat_sequence(dome8)
+    return tuple(render_patterns(parts, dome8, cam, seq, spp=16, seed=s, show_progress=False) for s in (2, 3))
+
+
+# -- agreement with per-condition direct renders ------------------------------------------
+def test_one_pass_agrees_with_direct_renders(olat_pair, direct_pair, dome8):
+    a1, a2 = olat_pair
+    d1, d2 = direct_pair
+    assert a1.shape == (dome8.n_conditions, 32, 32, 3) and a1.dtype == np.float32
+    assert np.isfinite(a1).all() and (a1 >= 0).all()
+    means = _means(d1)
+    assert means.max() > 20 * means.min() > 0  # lit from the front vs from behind: a real spread
+    se = _rel_se(a1, a2)
+    assert se < 0.02, se  # the test resolves a few per cent of bias
+    z = _z_scores(a1, a2, d1, d2)
+    assert np.abs(z).max() < K_SIGMA, z
+    # a wrong estimator (the bank size factor |B_c| dropped) fails the same test
+    zb = _z_scores(a1 / dome8.bank_sizes[:, None, None, None], a2 / dome8.bank_sizes[:, None, None, None], d1, d2)
+    assert np.abs(zb).min() > 10 * K_SIGMA
+    # pixel-wise the two methods differ no more than two seeds of one method
+    avg_a, avg_d = 0.5 * (a1 + a2), 0.5 * (d1 + d2)
+    noise = max(_pix_rel_l1(a1, a2), _pix_rel_l1(d1, d2))
+    assert _pix_rel_l1(avg_a, avg_d) < 1.2 * noise, (_pix_rel_l1(avg_a, avg_d), noise)
+
+
+def test_background_is_black_and_seeds_differ(olat_pair):
+    a1, a2 = olat_pair
+    assert float(a1[:, 0, 0].max()) == 0.0  # corner pixels see no subject (LEDs are hidden)
+    assert not np.array_equal(a1, a2)
+
+
+# -- linearity -----------------------------------------------------------------------------
+def test_linearity_random_pattern(mi, parts, cam):
+    from vhr.render.olat import render_olat, render_patterns
+    from vhr.render.relight import relight
+    from vhr.render.validate import rel_l1
+    from vhr.stage.dome import Dome
+    from vhr.stage.patterns import from_weights
+
+    dome = Dome.make("lin-30", n_leds=30, diameter=2.0, led_radius=0.05)  # one LED per condition
+    assert dome.n_conditions == 30
+    rng = np.random.default_rng(5)
+    w = rng.uniform(0.1, 1.0, dome.n_leds)
+    spp = 16
+    olat = render_olat(parts, dome, cam, spp=spp, seed=0, show_progress=False)
+    by_olat = relight(olat, w)
+    direct = render_patterns(parts, dome, cam, [from_weights(dome, w, "random")], spp=spp * dome.n_leds,
+                             seed=1, show_progress=False)[0]
+    err = rel_l1(by_olat, direct)
+    assert err < LIN_TOL, err
+    flux = abs(by_olat.sum() / direct.sum() - 1.0)
+    assert flux < 0.02, flux
+    # deliberately wrong weights (the same values on the wrong LEDs) fail the threshold
+    wrong = relight(olat, rng.permutation(w))
+    assert rel_l1(wrong, direct) > 2 * LIN_TOL, rel_l1(wrong, direct)
+
+
+# -- chunking ------------------------------------------------------------------------------
+def test_chunked_passes_match_one_pass(mi, parts, dome8, cam, olat_pair):
+    from vhr.render.olat import render_olat
+
+    c1 = render_olat(parts, dome8, cam, spp=16, seed=10, max_per_pass=3, show_progress=False)  # 3 + 3 + 2
+    c2 = render_olat(parts, dome8, cam, spp=16, seed=11, max_per_pass=3, show_progress=False)
+    a1, a2 = olat_pair
+    assert c1.shape == a1.shape
+    z = _z_scores(c1, c2, a1, a2)
+    assert np.abs(z).max() < K_SIGMA, z
+    noise = _pix_rel_l1(a1, a2)
+    assert _pix_rel_l1(0.5 * (c1 + c2), 0.5 * (a1 + a2)) < 1.2 * noise
+    # chunk boundaries keep each condition in its place: a swap of two conditions fails
+    sw = c1.copy()
+    sw[[2, 3]] = sw[[3, 2]]
+    sw2 = c2.copy()
+    sw2[[2, 3]] = sw2[[3, 2]]
+    assert np.abs(_z_scores(sw, sw2, a1, a2)).max() > K_SIGMA
+
+
+def test_one_condition_per_pass(mi, parts, cam):
+    from vhr.render.olat import render_olat
+    from vhr.stage.dome import Dome
+
+    dome = Dome.make("tiny", n_leds=6, diameter=2.0, n_conditions=3, led_radius=0.05)
+    a = render_olat(parts, dome, cam, spp=4, seed=0, max_per_pass=1, show_progress=False)
+    assert a.shape == (3, 32, 32, 3) and np.isfinite(a).all() and a.max() > 0
+
+
+# -- OLATSet -------------------------------------------------------------------------------
+def test_olat_set_save_load_round_trip(mi, parts, tmp_path):
+    from vhr.render.olat import OLATSet, render_olat_set
+    from vhr.stage.camera import Camera
+    from vhr.stage.dome import Dome
+
+    dome = Dome.make("tiny", n_leds=8, diameter=2.0, n_conditions=4, led_radius=0.05)
+    cams = [Camera.look_at(f"cam{k}", [0.6 * np.sin(a), 0.0, 0.6 * np.cos(a)], [0, 0, 0], width=24, height=20,
+                           fov_deg=25.0) for k, a in enumerate((0.0, 0.7))]
+    s = render_olat_set(parts, dome, cams, spp=2, seed=3, show_progress=False)
+    assert s.images.shape == (2, 4, 20, 24, 3)
+    out = s.save(tmp_path / "olat")
+    back = OLATSet.load(out)
+    np.testing.assert_array_equal(back.images, s.images)
+    assert back.images.dtype == np.float32
+    man = dict(back.manifest)
+    assert len(man.pop("files")) == 8
+    assert json.loads(json.dumps(s.manifest)) == man
+    np.testing.assert_array_equal(back.condition_power, dome.condition_power)
+    one = OLATSet.load(out, cameras=[1])
+    np.testing.assert_array_equal(one.images[0], s.images[1])
+    assert one.manifest["cameras"][0]["name"] == "cam1"
+    # saving again over the directory replaces it atomically
+    s.save(out)
+    np.testing.assert_array_equal(OLATSet.load(out).images, s.images)
+
+
+def test_olat_set_load_bad_input(tmp_path):
+    from vhr.render.olat import OLATSet
+
+    with pytest.raises(InputError, match="OLATSet.load"):
+        OLATSet.load(tmp_path / "nothing")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "manifest.json").write_text("{not json")
+    with pytest.raises(InputError, match="OLATSet.load"):
+        OLATSet.load(bad)
+    (bad / "manifest.json").write_text(json.dumps({"cameras": []}))
+    with pytest.raises(InputError, match="OLATSet.load"):
+        OLATSet.load(bad)
+
+
+# -- bad input -----------------------------------------------------------------------------
+@pytest.mark.parametrize("spp", [0, -3])
+def test_render_olat_bad_spp(mi, parts, dome8, cam, spp):
+    from vhr.render.olat import render_olat
+
+    with pytest.raises(InputError, match="spp"):
+        render_olat(parts, dome8, cam, spp=spp, show_progress=False)
+
+
+def test_render_olat_bad_max_per_pass(mi, parts, dome8, cam):
+    from vhr.render.olat import render_olat
+
+    with pytest.raises(InputError, match="max_per_pass"):
+        render_olat(parts, dome8, cam, spp=1, max_per_pass=0, show_progress=False)
+
+
+@pytest.mark.parametrize("bad_parts", [[], ["not a part"], None])
+def test_render_bad_parts(mi, dome8, cam, bad_parts):
+    from vhr.render.olat import render_envmap, render_olat, render_patterns
+    from vhr.stage.patterns import olat
+
+    with pytest.raises(InputError, match="parts"):
+        render_olat(bad_parts or [], dome8, cam, spp=1, show_progress=False)
+    with pytest.raises(InputError, match="parts"):
+        render_patterns(bad_parts or [], dome8, cam, [olat(dome8, 0)], spp=1, show_progress=False)
+    with pytest.raises(InputError, match="parts"):
+        render_envmap(bad_parts or [], cam, np.ones((4, 8, 3), np.float32), spp=1)
+
+
+def test_render_duplicate_part_names(mi, parts, dome8, cam):
+    from vhr.render.olat import render_olat
+
+    with pytest.raises(InputError, match="unique"):
+        render_olat([parts[0], parts[0]], dome8, cam, spp=1, show_progress=False)
+
+
+def test_render_patterns_bad_input(mi, parts, dome8, cam):
+    from vhr.render.olat import render_patterns
+    from vhr.stage.dome import Dome
+    from vhr.stage.patterns import olat
+
+    other = Dome.make("other", n_leds=12, diameter=2.0, led_radius=0.05)
+    with pytest.raises(InputError, match="LEDs"):  # a pattern of the wrong LED count
+        render_patterns(parts, dome8, cam, [olat(other, 0)], spp=1, show_progress=False)
+    with pytest.raises(InputError, match="patterns"):
+        render_patterns(parts, dome8, cam, [], spp=1, show_progress=False)
+    with pytest.raises(InputError, match="patterns"):
+        render_patterns(parts, dome8, cam, [np.ones((dome8.n_leds, 3))], spp=1, show_progress=False)
+    with pytest.raises(InputError, match="spp"):
+        render_patterns(parts, dome8, cam, [olat(dome8, 0)], spp=0, show_progress=False)
+
+
+def test_render_patterns_all_off_is_black_and_duplicates_reuse(mi, parts, dome8, cam):
+    from vhr.render.olat import render_patterns
+    from vhr.stage.patterns import Pattern, olat
+
+    off = Pattern(np.zeros((dome8.n_leds, 3)), "off")
+    p = olat(dome8, 0)
+    out = render_patterns(parts, dome8, cam, [off, p, p], spp=2, show_progress=False)
+    assert out[0].max() == 0.0 and out[1].max() > 0
+    np.testing.assert_array_equal(out[1], out[2])
+
+
+def test_integrator_rejects_bad_banks(mi):
+    with pytest.raises(Exception, match="bank_sizes"):
+        mi.load_dict({"type": "vhr_olat", "emitter_ids": "0,1,2", "bank_sizes": "2,2"})
+    with pytest.raises(Exception, match="bank_sizes"):
+        mi.load_dict({"type": "vhr_olat", "emitter_ids": "0", "bank_sizes": "1,0"})
