@@ -37,6 +37,18 @@ def median_time(fn, reps: int) -> float:
     return statistics.median(ts)
 
 
+def relight_rgb_before(stack, w, power):
+    """The per-channel path of ``relight()`` before this benchmark (one matrix product per
+    channel over the strided (C, H*W) views), kept for the before/after comparison."""
+    C = stack.shape[0]
+    w = (w / power[:, None]).astype(stack.dtype)
+    flat = stack.reshape(C, -1, 3)
+    out = np.empty(flat.shape[1:], dtype=stack.dtype)
+    for k in range(3):
+        out[:, k] = w[:, k] @ flat[:, :, k]
+    return out.reshape(stack.shape[1:])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--conditions", type=int, default=41)
@@ -67,12 +79,14 @@ def main(argv=None) -> int:
     t_copy = median_time(lambda: dst.copy_(src), a.reps)
     t_scalar = median_time(lambda: relight(stack, w1, power), a.reps)
     t_rgb = median_time(lambda: relight(stack, w3, power), a.reps)
+    t_before = median_time(lambda: relight_rgb_before(stack, w3, power), max(3, a.reps // 3))
     mb = stack.nbytes / 1e6
     print(f"# stack {stack.shape} float32 ({mb:.0f} MB), median of {a.reps}, numpy {np.__version__}, "
           f"torch {torch.__version__} threads={torch.get_num_threads()}")
     print(f"torch copy_      : {1000 * t_copy:7.2f} ms ({2 * mb / 1000 / t_copy:5.1f} GB/s read+write)")
     print(f"relight (C,)     : {1000 * t_scalar:7.2f} ms ({mb / 1000 / t_scalar:5.1f} GB/s read)  ratio={t_scalar / t_copy:.3f}")
     print(f"relight (C, 3)   : {1000 * t_rgb:7.2f} ms ({mb / 1000 / t_rgb:5.1f} GB/s read)  ratio={t_rgb / t_copy:.3f}")
+    print(f"relight (C, 3) before the blocked path: {1000 * t_before:7.2f} ms  ratio={t_before / t_copy:.3f}")
     print(f"ratio={max(t_scalar, t_rgb) / t_copy:.3f}")
     return 0
 

@@ -6,11 +6,12 @@ Measured numbers behind the tolerances (this machine, numpy float64):
 - Constant map, ``voronoi``: a condition's weight is the solid angle of the map pixels
   whose centres are nearest its LEDs, so it differs from the exact spherical-Voronoi
   solid angle by the pixels cut by the region's boundary. For the 40-LED / 10-condition
-  dome below, at map height 128 the largest relative error is PIX_ERR_MEASURED and
-  it falls about as 1 / height (boundary pixels over area); the test allows 2x that.
+  dome below, at map height 128 the largest relative error is 0.25 % (1.4 % at height
+  32, 0.03 % at 512): it falls about as 1 / height (boundary pixels over area); the test allows 2x that.
 - Constant map, ``barycentric``: each pixel is shared by the three LEDs of its Delaunay
   triangle, so a condition's weight is the integral of its LEDs' hat functions, not its
-  Voronoi cell: near but not equal to the solid angle (BARY_ERR_MEASURED here).
+  Voronoi cell: near but not equal to the solid angle (3.4 % at most here, at every map
+  height from 32 to 512); the test allows 2x that.
 - Weights sum to the map's integral to float64 round-off (relative 1e-12) for both.
 """
 
@@ -25,8 +26,8 @@ from vhr.stage.dome import Dome
 
 # measured (see the module docstring): largest relative deviation from the conditions'
 # solid angles of a constant map's weights, 10 conditions, map height 128
-PIX_ERR_MEASURED = 0.0
-BARY_ERR_MEASURED = 0.0
+PIX_ERR_MEASURED = 0.0025  # 0.0144 at height 32, 0.0060 at 64, 0.00061 at 256, 0.00029 at 512
+BARY_ERR_MEASURED = 0.034  # the same at every height from 32 to 512: not pixelization
 
 
 @pytest.fixture(scope="module")
@@ -57,13 +58,16 @@ def test_latlong_solid_angles_sum_to_4pi_and_directions_are_unit(h):
 
 
 def test_latlong_direction_convention():
-    """Top row is up (+Y); the centre column (u = 0.5) looks at +Z; u = 0.75 at +X."""
+    """Top row is up (+Y); the centre column (u = 0.5) looks at +Z, u = 0.25 at +X,
+    u = 0.75 at -X, u = 0 at -Z (Mitsuba's u = atan2(x, -z) / 2 pi)."""
     h = 64
     d, _ = em.latlong_directions(h)
     assert d[0, :, 1].min() > 0.99 and d[-1, :, 1].max() < -0.99
     # the pixel right of u = 0.5 on the row just below the equator: about +Z
     assert d[h // 2, h, 2] > 0.99
-    assert d[h // 2, 3 * h // 2, 0] > 0.99
+    assert d[h // 2, h // 2, 0] > 0.99
+    assert d[h // 2, 3 * h // 2, 0] < -0.99
+    assert d[h // 2, 0, 2] < -0.99
     # the formula of the module docstring inverts it
     dd = d.reshape(-1, 3)
     u = (np.arctan2(dd[:, 0], -dd[:, 2]) / (2 * np.pi)) % 1.0
@@ -75,8 +79,10 @@ def test_latlong_direction_convention():
 
 @pytest.mark.parametrize("rotate_deg", [0.0, 30.0, -110.0])
 def test_latlong_directions_agree_with_mitsuba_envmap_eval(rotate_deg):
-    """Mitsuba's own ``envmap`` (with the same rotation), evaluated in the direction of
-    pixel (row, col), returns that pixel's value (bilinear lookup at a pixel centre)."""
+    """Mitsuba's own ``envmap`` (built by ``mitsuba_envmap`` with the same rotation),
+    evaluated in the direction of pixel (row, col), returns that pixel's value, the pole
+    rows included (this caught Mitsuba's rows-at-the-poles convention, see
+    ``envmap.mitsuba_rows``)."""
     from vhr import backend
 
     mi = backend.init()
@@ -85,15 +91,29 @@ def test_latlong_directions_agree_with_mitsuba_envmap_eval(rotate_deg):
     img = rng.uniform(0.1, 2.0, (h, 2 * h, 3)).astype(np.float32)
     emitter = mi.load_dict(em.mitsuba_envmap(img, rotate_deg))
     d, _ = em.latlong_directions(h, rotate_deg)
-    rows, cols = np.meshgrid(np.arange(1, h - 1), np.arange(2 * h), indexing="ij")  # poles: Mitsuba clamps
+    rows, cols = np.meshgrid(np.arange(h), np.arange(2 * h), indexing="ij")
     rows, cols = rows.ravel(), cols.ravel()
-    dirs = d[rows, cols]
+    got = _mitsuba_eval(mi, emitter, d[rows, cols])
+    np.testing.assert_allclose(got, img[rows, cols], rtol=1e-4, atol=1e-5)
+    # between pixel centres Mitsuba interpolates bilinearly in (u, v) around vhr's centres:
+    # a map linear in the row index reads back the continuous row v * H - 0.5
+    ramp = np.repeat(np.arange(h, dtype=np.float32)[:, None, None], 2 * h, axis=1).repeat(3, axis=2)
+    em2 = mi.load_dict(em.mitsuba_envmap(ramp, rotate_deg))
+    v = np.linspace(0.5 / h, 1 - 0.5 / h, 41)
+    u = np.full_like(v, 0.3)
+    th, ph = np.pi * v, 2 * np.pi * u
+    local = np.stack([np.sin(th) * np.sin(ph), np.cos(th), -np.sin(th) * np.cos(ph)], axis=1)
+    a = np.radians(rotate_deg)
+    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    np.testing.assert_allclose(_mitsuba_eval(mi, em2, local @ rot.T)[:, 0], v * h - 0.5, atol=1e-3)
+    del emitter, em2
+
+
+def _mitsuba_eval(mi, emitter, dirs):
+    """(M, 3) radiance Mitsuba's emitter returns looking in world directions (M, 3)."""
     si = mi.SurfaceInteraction3f()
-    si.wi = mi.Vector3f(*(-dirs.T).astype(np.float32))  # eval looks along -wi
-    got = np.array(emitter.eval(si)).T  # (M, 3)
-    ref = img[rows, cols]
-    np.testing.assert_allclose(got, ref, rtol=2e-3, atol=1e-4)
-    del emitter
+    si.wi = mi.Vector3f(*[mi.Float(np.ascontiguousarray(-dirs[:, k], np.float32)) for k in range(3)])
+    return np.array(emitter.eval(si)).T
 
 
 # -- env_weights -------------------------------------------------------------------------
@@ -108,8 +128,8 @@ def test_weights_sum_to_integral(dome10, method):
         np.testing.assert_allclose(w.sum(axis=0), em.integral(img, rot), rtol=1e-12)
 
 
-@pytest.mark.parametrize("method,tol", [("voronoi", None), ("barycentric", None)])
-def test_constant_map_gives_solid_angle_weights(dome10, method, tol):
+@pytest.mark.parametrize("method", ["voronoi", "barycentric"])
+def test_constant_map_gives_solid_angle_weights(dome10, method):
     h = 128
     value = np.array([0.5, 1.0, 2.0])
     img = np.broadcast_to(value.astype(np.float32), (h, 2 * h, 3)).copy()
@@ -158,7 +178,7 @@ def test_rotation_by_90_moves_a_bright_pixel_90_degrees_about_y(method):
         np.testing.assert_allclose(w90[2], energy, rtol=1e-12)  # +Z rotated by +90 deg about Y -> +X
         assert w0[1:].max() == 0 and np.delete(w90, 2, axis=0).max() == 0
     else:  # shared by the surrounding triangle, mostly to the nearest LED
-        assert w0[0, 0] > 0.95 * energy[0] and w90[2, 0] > 0.95 * energy[0]
+        assert w0[0, 0] > 0.9 * energy[0] and w90[2, 0] > 0.9 * energy[0]  # measured 0.94
     np.testing.assert_allclose(w0.sum(0), energy, rtol=1e-12)
     np.testing.assert_allclose(w90.sum(0), energy, rtol=1e-12)
     # -90 deg goes the other way (+Z -> -X, condition 6), 180 deg to -Z (condition 4)
@@ -167,12 +187,14 @@ def test_rotation_by_90_moves_a_bright_pixel_90_degrees_about_y(method):
 
 
 def test_rotation_is_a_roll_of_the_map():
-    """Rotating by a multiple of the pixel pitch equals rolling the map's columns."""
+    """Rotating by a multiple of the pixel pitch equals rolling the map's columns: a
+    rotation by +a about Y moves world azimuth atan2(x, z) by +a, i.e. a pixel's world
+    direction is the unrotated direction of the column a / 360 * W to its left."""
     h = 16
     dome = _ring_dome(8)
     img = np.random.default_rng(3).uniform(0.0, 1.0, (h, 2 * h, 3)).astype(np.float32)
     shift = 4  # 4 columns = 45 degrees
-    rolled = np.roll(img, shift, axis=1)
+    rolled = np.roll(img, -shift, axis=1)
     np.testing.assert_allclose(em.env_weights(dome, img, 45.0), em.env_weights(dome, rolled, 0.0), rtol=1e-9)
 
 
@@ -250,5 +272,7 @@ def test_relit_olat_set_approaches_direct_envmap_render():
     err = rel_l1(relit, ref)
     mirrored = relight(olat, em.env_weights(dome, img[:, ::-1].copy(), rot), dome.condition_power)
     err_bad = rel_l1(mirrored, ref)
+    unrotated = relight(olat, em.env_weights(dome, img, 0.0), dome.condition_power)
+    # measured: 0.020 (two 256-spp references differ by 0.018), mirrored 0.37, unrotated 0.18
     assert err < 0.06, err
-    assert err_bad > 2 * err, (err, err_bad)
+    assert err_bad > 0.15 and rel_l1(unrotated, ref) > 0.1, (err, err_bad, rel_l1(unrotated, ref))

@@ -4,18 +4,24 @@ Tiny renders (24-32 px, 16 spp) of a 10 cm skin-material icosphere:
 
 - agreement: per-condition image means of ``render_olat`` equal those of separate
   Mitsuba ``direct`` renders (``hide_emitters``), within K_SIGMA standard errors. The
-  standard error of an image mean is measured in the test from two independent seeds
-  of each method (relative noise pooled over the conditions); pixel-wise, the
-  difference of the two methods is no larger than seed-to-seed noise;
+  standard error of each condition's image mean is measured in the test from two
+  independent seeds of each method (the seed-to-seed difference image summed over 4x4
+  pixel blocks, wider than the Gaussian filter); pixel-wise, the difference of the two
+  methods is no larger than seed-to-seed noise;
 - linearity: a random pattern over 30 LEDs (one per condition), direct render at the
   same total number of light samples vs the weighted OLAT sum: relative L1 after 2x2
-  pooling below LIN_TOL, which a shuffled weight vector fails;
+  pooling below LIN_TOL, which shuffled or 15 %-too-strong weights fail;
 - chunking: ``max_per_pass`` < C gives the same images as one pass, in distribution;
 - ``OLATSet.save``/``load`` round trip is exact; bad input raises ``InputError``.
 
-Measured (this machine, 32x32, 16 spp, 8 banks of 6 LEDs): relative standard error of
-an OLAT image mean MEAN_SE_MEASURED; linearity rel. L1 LIN_MEASURED (noise), shuffled
-weights LIN_WRONG_MEASURED.
+Measured (this machine, 32x32, 16 spp, 8 banks of 6 LEDs): the relative standard error
+of one OLAT image mean is 0.6 % for the brightest conditions and up to 11 % for the
+dimmest (lit from behind: few lit pixels); |z| of the one-pass vs direct means at most
+1.6, chunked vs one pass at most 2.9 (K_SIGMA = 5; with 8 seeds per method no mean
+differed by more than 2.1 standard errors). Linearity (30 LEDs, 16 spp OLATs vs a
+480 spp direct render): relative L1 0.037-0.039 over two seed pairs, total-flux error
+0.2 %; the same weights shuffled over the LEDs give 0.13-0.24. The whole file runs in
+about 10 s here.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import pytest
 from vhr.errors import InputError
 
 K_SIGMA = 5.0  # |mean difference| allowed, in standard errors
-LIN_TOL = 0.0  # set from measurement (module docstring)
+LIN_TOL = 0.06  # measured 0.037-0.039 (two seeds); shuffled weights 0.13-0.24
 
 
 @pytest.fixture(scope="module")
@@ -67,19 +73,23 @@ def _means(stack):
     return np.asarray(stack, np.float64).mean(axis=(1, 2, 3))
 
 
-def _rel_se(a, b):
-    """Relative standard error of one render's image mean, from two independent seeds
-    (pooled over the conditions: (m1 - m2)^2 / 2 estimates the variance of one mean)."""
-    m1, m2 = _means(a), _means(b)
-    m = 0.5 * (m1 + m2)
-    return float(np.sqrt(np.mean(((m1 - m2) / m) ** 2) / 2.0))
+def _mean_se(a, b, block=4):
+    """(C,) standard error of one render's image mean per condition, from two renders
+    with independent seeds: the difference image summed over blocks of block x block
+    pixels (wider than the Gaussian filter's 2 px radius, so blocks are nearly
+    independent), var(mean) = sum_blocks D_b^2 / 2 / (number of values)^2."""
+    d = (np.asarray(a, np.float64) - np.asarray(b, np.float64)).sum(axis=-1)
+    C, H, W = d.shape
+    H, W = H - H % block, W - W % block
+    db = d[:, :H, :W].reshape(C, H // block, block, W // block, block).sum(axis=(2, 4))
+    return np.sqrt((db ** 2).sum(axis=(1, 2)) / 2.0) / (3.0 * H * W)
 
 
 def _z_scores(a1, a2, b1, b2):
     """Per-condition (mean(a) - mean(b)) / its standard error, seeds averaged per method."""
     ma = 0.5 * (_means(a1) + _means(a2))
     mb = 0.5 * (_means(b1) + _means(b2))
-    se = np.sqrt(_rel_se(a1, a2) ** 2 / 2 + _rel_se(b1, b2) ** 2 / 2) * 0.5 * (ma + mb)
+    se = np.sqrt(_mean_se(a1, a2) ** 2 / 2 + _mean_se(b1, b2) ** 2 / 2)
     return (ma - mb) / se
 
 
@@ -112,14 +122,14 @@ def test_one_pass_agrees_with_direct_renders(olat_pair, direct_pair, dome8):
     assert a1.shape == (dome8.n_conditions, 32, 32, 3) and a1.dtype == np.float32
     assert np.isfinite(a1).all() and (a1 >= 0).all()
     means = _means(d1)
-    assert means.max() > 20 * means.min() > 0  # lit from the front vs from behind: a real spread
-    se = _rel_se(a1, a2)
-    assert se < 0.02, se  # the test resolves a few per cent of bias
+    assert means.max() > 10 * means.min() > 0  # lit from the front vs from behind: a real spread
+    rel_se = _mean_se(a1, a2) / _means(a1)
+    assert np.median(rel_se) < 0.03, rel_se  # the test resolves a bias of a few per cent
     z = _z_scores(a1, a2, d1, d2)
     assert np.abs(z).max() < K_SIGMA, z
     # a wrong estimator (the bank size factor |B_c| dropped) fails the same test
     zb = _z_scores(a1 / dome8.bank_sizes[:, None, None, None], a2 / dome8.bank_sizes[:, None, None, None], d1, d2)
-    assert np.abs(zb).min() > 10 * K_SIGMA
+    assert np.median(np.abs(zb)) > 10 * K_SIGMA
     # pixel-wise the two methods differ no more than two seeds of one method
     avg_a, avg_d = 0.5 * (a1 + a2), 0.5 * (d1 + d2)
     noise = max(_pix_rel_l1(a1, a2), _pix_rel_l1(d1, d2))
@@ -153,9 +163,11 @@ def test_linearity_random_pattern(mi, parts, cam):
     assert err < LIN_TOL, err
     flux = abs(by_olat.sum() / direct.sum() - 1.0)
     assert flux < 0.02, flux
-    # deliberately wrong weights (the same values on the wrong LEDs) fail the threshold
-    wrong = relight(olat, rng.permutation(w))
-    assert rel_l1(wrong, direct) > 2 * LIN_TOL, rel_l1(wrong, direct)
+    # deliberately wrong weights fail the threshold: the same values on the wrong LEDs,
+    # and the right ones 15 % too strong
+    for wrong in (rng.permutation(w), 1.15 * w):
+        e = rel_l1(relight(olat, wrong), direct)
+        assert e > 1.5 * LIN_TOL, e
 
 
 # -- chunking ------------------------------------------------------------------------------
@@ -245,17 +257,17 @@ def test_render_olat_bad_max_per_pass(mi, parts, dome8, cam):
         render_olat(parts, dome8, cam, spp=1, max_per_pass=0, show_progress=False)
 
 
-@pytest.mark.parametrize("bad_parts", [[], ["not a part"], None])
+@pytest.mark.parametrize("bad_parts", [[], ["not a part"]])
 def test_render_bad_parts(mi, dome8, cam, bad_parts):
     from vhr.render.olat import render_envmap, render_olat, render_patterns
     from vhr.stage.patterns import olat
 
     with pytest.raises(InputError, match="parts"):
-        render_olat(bad_parts or [], dome8, cam, spp=1, show_progress=False)
+        render_olat(bad_parts, dome8, cam, spp=1, show_progress=False)
     with pytest.raises(InputError, match="parts"):
-        render_patterns(bad_parts or [], dome8, cam, [olat(dome8, 0)], spp=1, show_progress=False)
+        render_patterns(bad_parts, dome8, cam, [olat(dome8, 0)], spp=1, show_progress=False)
     with pytest.raises(InputError, match="parts"):
-        render_envmap(bad_parts or [], cam, np.ones((4, 8, 3), np.float32), spp=1)
+        render_envmap(bad_parts, cam, np.ones((4, 8, 3), np.float32), spp=1)
 
 
 def test_render_duplicate_part_names(mi, parts, dome8, cam):

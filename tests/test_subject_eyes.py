@@ -52,3 +52,15 @@ def test_point_triangle_distance_brute_force():
         samples = w @ tri[k]
         assert d[k] <= np.linalg.norm(samples - p, axis=1).min() + 1e-12
         assert d[k] >= np.linalg.norm(samples - p, axis=1).min() - 0.1
+
+
+def test_hausdorff_and_spec():
+    from vhr.subject.checks import hausdorff_mm
+
+    n, j = vs.make(0, "neutral", 64), vs.make(0, "jaw-open", 64)
+    h = hausdorff_mm(n.vertices, n.skin_faces, j.vertices, j.skin_faces)
+    assert 5.0 < h["max"] < 60.0 and h["mean"] < h["max"]
+    assert hausdorff_mm(n.vertices, n.skin_faces, n.vertices, n.skin_faces)["max"] < 1e-6
+    assert np.array_equal(vs.from_spec("seed:0:jaw-open", 64).vertices, j.vertices)
+    with pytest.raises(InputError, match="'spec'"):
+        vs.from_spec("person:7", 64)

@@ -56,3 +56,16 @@ def test_expressions_move_the_right_parts():
     assert (s.vertices[corner, 1] - n.vertices[corner, 1]).min() > 0.001  # mouth corners rise
     mh = vs.make(0, {"mh:mouth-open": 0.8}, 64)
     assert np.abs(mh.vertices - n.vertices).max() > 0.003
+
+
+def test_ground_truth_is_json():
+    import json
+
+    s = vs.make(4, "squint", 64, gaze=(5, 3))
+    gt = json.loads(json.dumps(s.ground_truth))
+    assert gt["units"]["geometry"] == "m" and gt["seed"] == 4 and gt["n_vertices"] == len(s.vertices)
+    assert gt["expression"]["eyeSquintLeft"] == 0.9 and len(gt["landmark_ids"]) == 68
+    assert np.allclose(gt["eyes"]["pivots"], s.eye_pivots) and gt["eyes"]["gaze_yaw_pitch_deg"][0] == [5, 3]
+    assert gt["identity"]["ethnicity"] == pytest.approx(s.identity.ethnicity)
+    moved = s.transformed(np.eye(3), [0.1, 0, 0]).ground_truth
+    assert moved["pose"]["translation"] == [0.1, 0, 0]

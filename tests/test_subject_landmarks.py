@@ -35,3 +35,17 @@ def test_dlib_finds_the_face():
     r = L.evaluate_detector(vs.make(0, "neutral", 256), res=320, spp=8)
     assert r["found"]
     assert r["inner"] < 0.06, r["inner"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("dlib") is None or importlib.util.find_spec("face_recognition_models") is None,
+                    reason="needs dlib-bin and face-recognition-models (vhr[landmarks])")
+def test_dlib_five_identities():
+    """The issue's check: 5 identities, face found, 51 inner points within 5 % of the
+    interocular distance on average (jaw reported, not asserted tightly)."""
+    pytest.importorskip("vhr.render.olat")
+    for seed in range(5):
+        r = L.evaluate_detector(vs.make(seed, "neutral", 512), res=512, spp=32)
+        assert r["found"], seed
+        assert r["inner"] < 0.05, (seed, r["inner"])
+        assert r["jaw"] < 0.10, (seed, r["jaw"])

@@ -66,3 +66,12 @@ def test_cli_bad_input(tmp_path, capsys):
     assert vhr.cli.main(["subject", "sequence", "--frames", "-3", "--out", str(tmp_path / "y"), "-q"]) == 2
     assert "'--frames'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    assert vhr.cli.main(["subject", "make", "--ethnicity", "martian", "--out", str(tmp_path / "z"), "-q"]) == 2
+    assert "'--ethnicity'" in capsys.readouterr().err
+
+
+def test_frame_geometry_matches_subject():
+    f = vs.sequence(2, 4, 24)[3]
+    v, piv, r = f.geometry(2)
+    s = f.subject(2, 64)
+    assert np.allclose(v, s.vertices) and np.allclose(piv, s.eye_pivots) and np.allclose(r, s.eye_radii)

@@ -1,7 +1,6 @@
 """Skin textures: albedo regions, flat pigment, displacement bands (seed 4.3, 4.6), render parts."""
 
 import numpy as np
-import pytest
 
 import vhr.subject as vs
 from vhr.mesh import RenderPart

@@ -10,7 +10,7 @@ diameter: 2.5
 n_conditions: 346
 layout: fibonacci
 led_radius: 0.02
-led_radiance: 1.0
+led_radiance: null  # auto: the dome fully on lights the centre like a uniform environment of radiance 1
 seed: 0
 min_elevation_deg: -90.0
 default_pattern: flat

@@ -8,6 +8,6 @@ diameter: 2.0
 n_conditions: 156
 layout: fibonacci
 led_radius: 0.02
-led_radiance: 1.0
+led_radiance: null  # auto: the dome fully on lights the centre like a uniform environment of radiance 1
 seed: 0
 min_elevation_deg: -90.0

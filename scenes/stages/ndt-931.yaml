@@ -10,6 +10,6 @@ diameter: 8.0
 n_conditions: 41
 layout: fibonacci
 led_radius: 0.05
-led_radiance: 1.0
+led_radiance: null  # auto: the dome fully on lights the centre like a uniform environment of radiance 1
 seed: 0
 min_elevation_deg: -90.0

@@ -12,7 +12,6 @@ from vhr.errors import InputError
 from vhr.io.atomic import atomic_path
 
 
-
 def _cv2():
     import cv2
 

@@ -43,7 +43,5 @@ def load_render_part(path: str | os.PathLike, albedo: str | os.PathLike | None =
             raise InputError(f"subject: mesh {str(p)!r} has no texture image; give one with --albedo")
         tex = np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0
         tex = np.where(tex <= 0.04045, tex / 12.92, ((tex + 0.055) / 1.055) ** 2.4).astype(np.float32)
-    # OBJ's v runs upwards, images' rows downwards: flip so Mitsuba's bitmap lookup matches
-    tex = np.ascontiguousarray(tex[::-1])
     return RenderPart(name, np.asarray(mesh.vertices) * scale, np.asarray(mesh.faces), np.asarray(uv),
                       None, Material(kind=kind, albedo=tex))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 # Imported eagerly (numpy only) so that the function, not the submodule of the same
 # name, is what ``vhr.render.relight`` refers to.
-from vhr.render.relight import relight
+from vhr.render.relight import relight as relight
 
 _LAZY = {
     "render_olat": "vhr.render.olat",

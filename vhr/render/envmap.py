@@ -210,7 +210,29 @@ def mitsuba_envmap(hdri, rotate_deg: float = 0.0, scale: float = 1.0) -> dict:
     img = load_hdri(hdri)
     return {
         "type": "envmap",
-        "bitmap": mi.Bitmap(np.array(img, dtype=np.float32, order="C")),  # a writable copy
+        "bitmap": mi.Bitmap(mitsuba_rows(img)),
         "scale": float(scale),
         "to_world": mi.ScalarTransform4f().rotate([0, 1, 0], float(rotate_deg)),
     }
+
+
+def mitsuba_rows(img: np.ndarray) -> np.ndarray:
+    """The (2H + 1, 2H, 3) float32 bitmap to hand Mitsuba's ``envmap`` for a (H, 2H, 3) map.
+
+    Mitsuba 3's ``envmap`` puts its first and last bitmap rows *at* the poles (row
+    ``v * (rows - 1)``; measured on 3.9.1) while its columns, and vhr's rows
+    (:func:`latlong_directions`), have pixel centres at ``(i + 0.5) / n``. Rows at
+    the pixel centres (odd rows) and the mean of neighbours at the pixel edges (even
+    rows; the poles repeat the first/last row) make Mitsuba's bilinear lookup equal
+    vhr's pixel-centred one in every direction, so ``envmap`` renders and
+    :func:`env_weights` see the same map (without it, Mitsuba showed row r at polar
+    angle pi r / (H - 1) instead of pi (r + 0.5) / H: up to half a row nearer the poles).
+    """
+    a = np.asarray(img, dtype=np.float32)
+    out = np.empty((2 * a.shape[0] + 1,) + a.shape[1:], dtype=np.float32)
+    out[1::2] = a
+    out[2:-1:2] = 0.5 * (a[:-1] + a[1:])
+    out[0] = a[0]
+    out[-1] = a[-1]
+    return out
+

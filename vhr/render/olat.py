@@ -37,7 +37,8 @@ def _free(scene) -> None:
 
 
 def render_olat(parts: Sequence[RenderPart], dome: Dome, camera: Camera, spp: int = 16, seed: int = 0,
-                rfilter: str = "gaussian", max_per_pass: int = 64, show_progress: bool = True) -> np.ndarray:
+                rfilter: str = "gaussian", max_per_pass: int = 64, show_progress: bool = True,
+                sampler: str = "independent") -> np.ndarray:
     """(C, H, W, 3) float32: the image under each of the dome's conditions, LEDs fully on.
 
     One camera ray per sample, next-event estimation to each condition's bank inside a
@@ -58,12 +59,12 @@ def render_olat(parts: Sequence[RenderPart], dome: Dome, camera: Camera, spp: in
             w[dome.banks[c]] = 1.0
         # a placeholder integrator first, to learn which emitter is which LED
         scene, led_of_emitter = build_scene(parts, camera, dome=dome, led_weights=w, spp=spp,
-                                            seed=seed + 7919 * ci, rfilter=rfilter)
-        emitter_of_led = {int(l): k for k, l in enumerate(led_of_emitter) if l >= 0}
+                                            seed=seed + 7919 * ci, rfilter=rfilter, sampler=sampler)
+        emitter_of_led = {int(led): k for k, led in enumerate(led_of_emitter) if led >= 0}
         ids: list[int] = []
         sizes: list[int] = []
         for c in chunk:
-            ids.extend(emitter_of_led[int(l)] for l in dome.banks[c])
+            ids.extend(emitter_of_led[int(led)] for led in dome.banks[c])
             sizes.append(len(dome.banks[c]))
         integ = mi.load_dict({"type": "vhr_olat", "emitter_ids": ",".join(map(str, ids)),
                               "bank_sizes": ",".join(map(str, sizes))})
@@ -76,7 +77,8 @@ def render_olat(parts: Sequence[RenderPart], dome: Dome, camera: Camera, spp: in
 
 
 def render_patterns(parts: Sequence[RenderPart], dome: Dome, camera: Camera, patterns: Sequence[Pattern],
-                    spp: int = 16, seed: int = 0, rfilter: str = "gaussian", show_progress: bool = True) -> np.ndarray:
+                    spp: int = 16, seed: int = 0, rfilter: str = "gaussian", show_progress: bool = True,
+                    sampler: str = "independent") -> np.ndarray:
     """(P, H, W, 3) float32: Mitsuba ``direct`` renders with each pattern's LEDs on.
 
     Identical patterns (same weights) are rendered once. An all-off pattern gives black.
@@ -99,20 +101,22 @@ def render_patterns(parts: Sequence[RenderPart], dome: Dome, camera: Camera, pat
         cache[key] = i
         if p.weights.max() <= 0:
             continue
-        scene, _ = build_scene(parts, camera, dome=dome, led_weights=p.weights, spp=spp, seed=seed, rfilter=rfilter)
+        scene, _ = build_scene(parts, camera, dome=dome, led_weights=p.weights, spp=spp, seed=seed, rfilter=rfilter,
+                               sampler=sampler)
         out[i] = np.asarray(mi.render(scene, seed=seed, spp=spp))[..., :3]
         _free(scene)
     return out
 
 
 def render_envmap(parts: Sequence[RenderPart], camera: Camera, hdri, spp: int = 16, rotate_deg: float = 0.0,
-                  seed: int = 0, rfilter: str = "gaussian", integrator: str = "direct") -> np.ndarray:
+                  seed: int = 0, rfilter: str = "gaussian", integrator: str = "direct",
+                  sampler: str = "independent") -> np.ndarray:
     """(H, W, 3) float32: the subject lit by an HDRI (Mitsuba ``envmap``), background black."""
     from vhr.render.envmap import mitsuba_envmap
 
     mi = backend.init()
     scene, _ = build_scene(parts, camera, envmap=mitsuba_envmap(hdri, rotate_deg), spp=spp, seed=seed,
-                           rfilter=rfilter, integrator={"type": integrator, "hide_emitters": True})
+                           rfilter=rfilter, integrator={"type": integrator, "hide_emitters": True}, sampler=sampler)
     img = np.asarray(mi.render(scene, seed=seed, spp=spp))[..., :3]
     _free(scene)
     return img.astype(np.float32)
@@ -121,8 +125,11 @@ def render_envmap(parts: Sequence[RenderPart], camera: Camera, hdri, spp: int = 
 def render_alpha(parts: Sequence[RenderPart], camera: Camera, spp: int = 16, seed: int = 0) -> np.ndarray:
     """(H, W) float32 exact pixel coverage of the subject (box filter), in [0, 1]."""
     mi = backend.init()
+    # a ``direct`` integrator in a scene without emitters: RGB is black and the film's
+    # alpha channel is the fraction of a pixel's samples that hit the subject (an ``aov``
+    # integrator on its own returns only its AOV channels, no alpha)
     scene, _ = build_scene(parts, camera, spp=spp, seed=seed, rfilter="box", pixel_format="rgba",
-                           integrator={"type": "aov", "aovs": "dd.y:depth"})
+                           integrator={"type": "direct", "hide_emitters": True})
     img = np.asarray(mi.render(scene, seed=seed, spp=spp))
     _free(scene)
     return np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)

@@ -19,9 +19,13 @@ def relight(stack: np.ndarray, weights: np.ndarray, power: np.ndarray | None = N
     stack: (C, H, W, 3) float32. weights: (C,) or (C, 3) (per colour channel).
     power: (C,) per-condition normalization (default 1). Returns (H, W, 3) float32.
 
-    Implemented as one matrix product per colour channel over the stack viewed as
-    (C, H*W) (``np.tensordot`` streams the stack once at memory bandwidth, ~3x faster
-    than a default ``einsum``).
+    The scalar path is one matrix product over the stack viewed as (C, H*W*3)
+    (``np.tensordot`` streams the stack once at memory bandwidth, ~3x faster than a
+    default ``einsum``). The per-channel path streams the contiguous stack once too, in
+    blocks of pixels, each block multiplied by the weights tiled over its pixels
+    (``einsum("cp,cp->p")``): a product per channel over the strided (C, H*W) views would
+    copy or gather the stack three times (about 12x slower, ``benchmarks/relight_stack.py``).
+    Weights with exactly equal channels take the scalar path.
     """
     s = np.asarray(stack)
     if s.ndim != 4 or s.shape[-1] != 3:
@@ -36,14 +40,22 @@ def relight(stack: np.ndarray, weights: np.ndarray, power: np.ndarray | None = N
         raise InputError("relight(): 'weights' must be finite")
     if power is not None:
         p = np.asarray(power, dtype=np.float64).reshape(-1)
-        if p.shape != (C,) or (p <= 0).any():
-            raise InputError(f"relight(): 'power' must be ({C},) positive values, got {p.shape}")
+        if p.shape != (C,) or not np.isfinite(p).all() or (p <= 0).any():
+            raise InputError(f"relight(): 'power' must be ({C},) finite positive values, got shape {p.shape}")
         w = w / p[:, None]
-    w = w.astype(s.dtype)
-    if np.allclose(w, w[:, :1]):
-        return np.tensordot(w[:, 0], s, axes=(0, 0))
-    flat = s.reshape(C, -1, 3)
-    out = np.empty(flat.shape[1:], dtype=s.dtype)
-    for k in range(3):
-        out[:, k] = w[:, k] @ flat[:, :, k]
+    dt = s.dtype if np.issubdtype(s.dtype, np.floating) else np.dtype(np.float32)
+    w = w.astype(dt)
+    if (w == w[:, :1]).all():  # exact: np.allclose's atol would merge small, different channels
+        return np.tensordot(w[:, 0], s.astype(dt, copy=False), axes=(0, 0))
+    flat = np.ascontiguousarray(s, dtype=dt).reshape(C, -1)
+    n = flat.shape[1]
+    step = min(n, _BLOCK_PIXELS * 3)
+    tiled = np.repeat(w[:, None, :], step // 3, axis=1).reshape(C, step)
+    out = np.empty(n, dtype=dt)
+    for i in range(0, n, step):
+        m = min(step, n - i)
+        np.einsum("cp,cp->p", flat[:, i:i + m], tiled[:, :m], out=out[i:i + m])
     return out.reshape(s.shape[1:])
+
+
+_BLOCK_PIXELS = 1024  # pixels per block of the per-channel path (a C x 12 KB slab per step)

@@ -19,9 +19,12 @@ from vhr.stage.dome import Dome
 
 
 def _texture(arr: np.ndarray, raw: bool = True) -> dict:
+    """A ``bitmap`` texture of an (H, W[, C]) array whose row 0 is at v = 1 (the OBJ
+    convention of :class:`~vhr.mesh.Material`); Mitsuba's bitmap puts row 0 at v = 0, so
+    the rows are flipped here, once, for every texture vhr hands to Mitsuba."""
     import mitsuba as mi
 
-    a = np.array(arr, dtype=np.float32, order="C")  # writable: nanobind refuses read-only arrays
+    a = np.array(np.asarray(arr, dtype=np.float32)[::-1], order="C")  # a writable copy (nanobind)
     return {"type": "bitmap", "bitmap": mi.Bitmap(a), "raw": raw, "filter_type": "bilinear", "wrap_mode": "clamp"}
 
 
@@ -82,8 +85,12 @@ def led_shape(dome: Dome, i: int, rgb) -> dict:
     up = [0.0, 1.0, 0.0] if abs(dome.led_directions[i][1]) < 0.99 else [1.0, 0.0, 0.0]
     to_world = mi.ScalarTransform4f().look_at(origin=p.tolist(), target=[0.0, 0.0, 0.0], up=up) @ \
         mi.ScalarTransform4f().scale([dome.led_radius, dome.led_radius, 1.0])
+    # emitter sampling proportional to the LED's power: under a pattern, bright LEDs get
+    # the shadow rays (mitsuba3 PR #721); all LEDs share one disk size, so radiance it is
+    weight = float(np.mean(rgb))
     return {"type": "disk", "to_world": to_world,
-            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [float(x) for x in rgb]}}}
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [float(x) for x in rgb]},
+                        "sampling_weight": max(weight, 1e-12)}}
 
 
 def check_parts(parts: Sequence[RenderPart], where: str) -> list[RenderPart]:
@@ -99,11 +106,13 @@ def check_parts(parts: Sequence[RenderPart], where: str) -> list[RenderPart]:
 def build_scene(parts: Sequence[RenderPart], camera: Camera, *, dome: Dome | None = None,
                 led_weights: np.ndarray | None = None, envmap: dict | None = None,
                 integrator: dict | None = None, spp: int = 16, seed: int = 0,
-                rfilter: str = "gaussian", pixel_format: str = "rgb", extra: dict | None = None):
+                rfilter: str = "gaussian", pixel_format: str = "rgb", extra: dict | None = None,
+                sampler: str = "independent"):
     """Load a Mitsuba scene; return ``(scene, led_of_emitter)``.
 
     led_weights: (N, 3) per-LED radiance multipliers (0 = off, LED not instantiated).
     led_of_emitter: (E,) the LED index of each of ``scene.emitters()`` (-1 for others).
+    sampler: Mitsuba sampler plugin ("independent", "stratified", "multijitter", "ldsampler", ...).
     """
     mi = backend.init()
     where = "build_scene()"
@@ -122,7 +131,7 @@ def build_scene(parts: Sequence[RenderPart], camera: Camera, *, dome: Dome | Non
     if envmap is not None:
         d["envmap"] = envmap
     d["integrator"] = integrator or {"type": "direct", "hide_emitters": True}
-    d["sensor"] = camera.to_mitsuba(spp=spp, rfilter=rfilter, pixel_format=pixel_format, seed=seed)
+    d["sensor"] = camera.to_mitsuba(spp=spp, rfilter=rfilter, pixel_format=pixel_format, seed=seed, sampler=sampler)
     if extra:
         d.update(extra)
     scene = mi.load_dict(d)

@@ -286,3 +286,61 @@ def extract_texture(images: Sequence[np.ndarray], cameras: Sequence[Camera], par
     return Extracted(texture=tex.astype(np.float32), weight=weight.reshape(H, W).astype(np.float32), seen=seen,
                      covered=geo.covered, best_cos=bc.reshape(H, W).astype(np.float32),
                      n_views=n_views.reshape(H, W))
+
+
+# ----------------------------------------------------------------------------- UV convention
+def renderer_row0_is_v0() -> bool:
+    """True when the renderer's bitmap lookup puts image row 0 at v = 0.
+
+    :class:`vhr.mesh.Material` documents textures with row 0 at v = 1 (OBJ), and
+    :mod:`vhr.subject.skin` builds its maps that way, but :func:`vhr.render.scene._texture`
+    hands the array to Mitsuba unflipped and Mitsuba's ``bitmap`` reads row 0 at v = 0
+    (``vhr.io.mesh`` flips the images it loads for that reason). This probes the texture
+    lookup itself (one 2x1 bitmap evaluated at v = 0.25), so :func:`for_renderer` stays
+    right whichever way ``scene.py`` ends up.
+    """
+    return _probe_row0()
+
+
+def _probe_row0() -> bool:
+    global _ROW0
+    if _ROW0 is None:
+        from vhr import backend
+        from vhr.render.scene import _texture
+
+        mi = backend.init()
+        img = np.zeros((2, 1, 3), np.float32)
+        img[0] = 1.0
+        tex = mi.load_dict(_texture(img))
+        si = mi.SurfaceInteraction3f()
+        si.uv = mi.Point2f(0.5, 0.25)
+        val = float(np.asarray(tex.eval(si))[0].ravel()[0])
+        _ROW0 = val > 0.5
+    return _ROW0
+
+
+_ROW0: bool | None = None
+
+
+def for_renderer(parts: Sequence[RenderPart]) -> list[RenderPart]:
+    """Copies of ``parts`` whose textures (albedo, roughness, normal map) are flipped
+    vertically when :func:`renderer_row0_is_v0`, so that Mitsuba shades each point with the
+    texel the OBJ convention (row 0 at v = 1) assigns to it. An adapter for vhr.meso's
+    renders written while vhr.render.scene handed the arrays to Mitsuba unflipped; a no-op
+    now that ``scene._texture`` flips them (the probe sees row 0 at v = 1)."""
+    from dataclasses import replace
+
+    if not renderer_row0_is_v0():
+        return list(parts)
+    out = []
+    for p in parts:
+        m = p.material
+        kw = {}
+        if np.asarray(m.albedo).ndim == 3:
+            kw["albedo"] = np.ascontiguousarray(np.asarray(m.albedo)[::-1])
+        if np.ndim(m.roughness) == 2:
+            kw["roughness"] = np.ascontiguousarray(np.asarray(m.roughness)[::-1])
+        if m.normal_map is not None:
+            kw["normal_map"] = np.ascontiguousarray(np.asarray(m.normal_map)[::-1])
+        out.append(replace(p, material=replace(m, **kw)) if kw else p)
+    return out

@@ -16,7 +16,12 @@
   sphere (x100, the same solid angles), and the 8 m numbers are reported beside them.
 
 Errors are relative L1 over the image, ``sum |a - b| / sum |b|``, after a 2x2 box
-downsampling that averages out per-pixel Monte Carlo noise at equal cost for both.
+downsampling. All renders use Mitsuba's ``multijitter`` sampler (stratified pixel
+positions): with independent samples, at 64 px and 32 spp the sum of 931 OLATs of the
+digital human differs from a second seed's by 1.0 % relative L1 (pores and texture
+aliasing), which would hide the 0.1-0.3 % that linearity is about; multijitter brings
+that self-noise to 0.23 %. Multijitter rounds sample counts to a near-square grid
+(32 -> 35); the numbers are reported with the counts actually used.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ class StageValidation:
 
     def table(self) -> str:
         rows = [("check", "value", "seconds"),
-                ("linearity rel. L1 (931 single-LED OLATs vs direct)", f"{self.linearity_rel_err:.4%}", f"{self.seconds.get('linearity', 0):.1f}"),
+                (f"linearity rel. L1 (931 single-LED OLATs at {self.spp} spp vs direct)", f"{self.linearity_rel_err:.4%}", f"{self.seconds.get('linearity', 0):.1f}"),
                 ("linearity total-flux error", f"{self.linearity_flux_err:.4%}", "")]
         for n, v in sorted(self.env_err.items()):
             rows.append((f"env rel. L1, {n} conditions, far field ({self.hdri})", f"{v:.4%}", f"{self.seconds.get(f'env_{n}', 0):.1f}"))
@@ -79,6 +84,17 @@ class StageValidation:
 def validation_camera(res: int) -> Camera:
     """A frontal camera 0.9 m away framing a head."""
     return Camera.look_at("val", [0.0, 0.02, 0.9], [0.0, 0.0, 0.0], width=res, height=res, fov_deg=20.0)
+
+
+SAMPLER = "multijitter"
+
+
+def sampler_count(spp: int) -> int:
+    """The sample count the validation's sampler actually uses for a requested ``spp``."""
+    from vhr import backend
+
+    mi = backend.init()
+    return int(mi.load_dict({"type": SAMPLER, "sample_count": int(spp)}).sample_count())
 
 
 def far_field(dome: Dome, factor: float = 100.0) -> Dome:
@@ -99,6 +115,7 @@ def validate_stage(parts, res: int = 64, spp: int = 32, hdri: str = "courtyard",
 
     cam = validation_camera(res)
     secs: dict[str, float] = {}
+    spp = sampler_count(spp)
     if domes is None:
         base = load_stage("ndt-931")
         domes = {41: base, 146: load_stage("ndt-146"), 931: base.regroup(base.n_leds)}
@@ -108,30 +125,31 @@ def validate_stage(parts, res: int = 64, spp: int = 32, hdri: str = "courtyard",
     rng = np.random.default_rng(seed)
     w = np.zeros(single.n_leds)
     w[single.active_leds] = rng.uniform(0.0, 1.0, size=len(single.active_leds))
-    olat = render_olat(parts, single, cam, spp=spp, seed=seed, show_progress=show_progress)
+    olat = render_olat(parts, single, cam, spp=spp, seed=seed, show_progress=show_progress, sampler=SAMPLER)
     by_olat = relight(olat, np.array([w[b].mean() for b in single.banks]))
     pattern = from_weights(single, _bank_constant(single, w), "random")
-    direct = render_patterns(parts, single, cam, [pattern], spp=spp * single.n_conditions, seed=seed + 1,
-                             show_progress=False)[0]
+    direct = render_patterns(parts, single, cam, [pattern], spp=sampler_count(spp * single.n_conditions),
+                             seed=seed + 1, show_progress=False, sampler=SAMPLER)[0]
     lin = rel_l1(by_olat, direct)
     flux = float(abs(by_olat.sum() - direct.sum()) / max(direct.sum(), 1e-30))
     secs["linearity"] = time.perf_counter() - t
     # -- convergence ------------------------------------------------------------------
     img = load_hdri(hdri)
     t = time.perf_counter()
-    ref = render_envmap(parts, cam, img, spp=ref_spp or max(8192, 8 * spp), seed=seed + 2)
+    ref = render_envmap(parts, cam, img, spp=sampler_count(ref_spp or max(8192, 8 * spp)), seed=seed + 2,
+                        sampler=SAMPLER)
     secs["env_reference"] = time.perf_counter() - t
     errs, near = {}, {}
     for n, dome in sorted(domes.items()):
         t = time.perf_counter()
         fdome = far_field(dome)
-        st = render_olat(parts, fdome, cam, spp=spp, seed=seed + 3, show_progress=show_progress)
+        st = render_olat(parts, fdome, cam, spp=spp, seed=seed + 3, show_progress=show_progress, sampler=SAMPLER)
         errs[n] = rel_l1(relight(st, env_weights(fdome, img), fdome.condition_power), ref)
         secs[f"env_{n}"] = time.perf_counter() - t
         if near_field:
             t = time.perf_counter()
             st = olat if dome is single else render_olat(parts, dome, cam, spp=spp, seed=seed + 3,
-                                                         show_progress=show_progress)
+                                                         show_progress=show_progress, sampler=SAMPLER)
             near[n] = rel_l1(relight(st, env_weights(dome, img), dome.condition_power), ref)
             secs[f"near_{n}"] = time.perf_counter() - t
     return StageValidation(lin, flux, errs, near, str(hdri), res, spp, secs)

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from vhr.subject.expression import ARKIT, MH_UNITS, PRESETS
 from vhr.subject.identity import ETHNICITIES, Identity, random_identity
-from vhr.subject.subject import Subject, default_subject, make
+from vhr.subject.sequence import Frame, sequence  # noqa: E402  (binds the function over the submodule)
+from vhr.subject.subject import Subject, default_subject, from_spec, make
 from vhr.subject.template import PARTS, load_template, symmetrized
 
-from vhr.subject.sequence import Frame, sequence  # noqa: E402  (binds the function over the submodule)
-
 __all__ = ["ARKIT", "ETHNICITIES", "MH_UNITS", "PARTS", "PRESETS", "Frame", "Identity", "Subject",
-           "default_subject", "load_template", "make", "random_identity", "sequence", "symmetrized"]
+           "default_subject", "from_spec", "load_template", "make", "random_identity", "sequence", "symmetrized"]

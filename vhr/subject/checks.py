@@ -80,9 +80,13 @@ def hausdorff_mm(va: np.ndarray, fa: np.ndarray, vb: np.ndarray, fb: np.ndarray)
         import pymeshlab
     except ImportError as exc:  # pragma: no cover
         raise ImportError("hausdorff_mm() needs pymeshlab: pip install 'vhr[geometry]'") from exc
+    def compact(v, f):  # pymeshlab samples every vertex: drop the unreferenced ones
+        ids, inv = np.unique(np.asarray(f), return_inverse=True)
+        return np.asarray(v, np.float64)[ids] * 1e3, inv.reshape(-1, 3).astype(np.int32)
+
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(va, np.float64) * 1e3, np.asarray(fa, np.int32)))
-    ms.add_mesh(pymeshlab.Mesh(np.asarray(vb, np.float64) * 1e3, np.asarray(fb, np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(*compact(va, fa)))
+    ms.add_mesh(pymeshlab.Mesh(*compact(vb, fb)))
     ab = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True)
     ba = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplevert=True, sampleface=True)
     return {"max": float(max(ab["max"], ba["max"])), "mean": float(0.5 * (ab["mean"] + ba["mean"])),

@@ -5,7 +5,6 @@ Output directories are written atomically (a temporary directory renamed at the 
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 
@@ -31,7 +30,16 @@ def cmd_make(args) -> int:
     from vhr.subject.io import write_subject
     from vhr.subject.subject import make
 
-    s = make(args.seed, _parse_expression(args.expression), args.texture_res)
+    identity = None
+    if args.ethnicity:
+        from dataclasses import replace
+
+        from vhr.subject.identity import ETHNICITIES, random_identity
+
+        check(args.ethnicity in ETHNICITIES, "vhr subject make", "--ethnicity", f"one of {ETHNICITIES}",
+              args.ethnicity)
+        identity = replace(random_identity(args.seed), ethnicity={args.ethnicity: 1.0})
+    s = make(args.seed, _parse_expression(args.expression), args.texture_res, identity=identity)
     with atomic_dir(args.out) as tmp:
         files = write_subject(s, tmp, tetrahedra=not args.no_tetrahedra)
     log.info("wrote %d files to %s", len(files), args.out)
@@ -60,13 +68,18 @@ def cmd_sequence(args) -> int:
               "units": {"geometry": "m", "angles": "deg", "time": "s"},
               "identity": base.identity.to_dict(), "landmark_ids": [int(i) for i in base.landmark_ids],
               "textures": "neutral/ (UVs and textures shared by every frame)", "frames": []}
+        from vhr.subject.eyes import gaze_direction
+        from vhr.subject.skin import wrinkle_weights
+
         for fr in progress(frames, desc="frames", total=len(frames)):
-            s = fr.subject(args.seed, args.texture_res)
+            v, piv, radii = fr.geometry(args.seed)
             name = f"frame_{fr.index:04d}.obj"
-            write_obj(tmp / name, s.vertices, s.faces, s.uvs, s.face_uvs, s.face_part)
+            write_obj(tmp / name, v, base.faces, base.uvs, base.face_uvs, base.face_part)
             d = fr.to_dict()
-            d.update(mesh=name, eye_pivots=s.eye_pivots.tolist(), eye_directions=s.eye_directions.tolist(),
-                     wrinkle_weights=s.skin.wrinkle_weights)
+            d.update(mesh=name, eye_pivots=piv.tolist(), eye_radii=radii.tolist(),
+                     eye_directions=[(fr.rotation @ gaze_direction(*g)).tolist() for g in fr.gaze],
+                     landmarks_m=v[base.landmark_ids].tolist(),
+                     wrinkle_weights=wrinkle_weights(fr.expression, base.identity.age))
             gt["frames"].append(d)
         write_json(tmp / "ground_truth.json", gt)
     log.info("wrote %d frames to %s", args.frames, args.out)
@@ -90,6 +103,8 @@ def register(subparsers, groups) -> None:
                    help="a preset (neutral, smile, jaw-open, brow-raise, squint, pucker, frown, surprise, "
                         "blink, mh-open) or a JSON dict of weights in [0, 1]")
     m.add_argument("--texture-res", type=int, default=1024, help="texture size in texels (default 1024)")
+    m.add_argument("--ethnicity", default=None,
+                   help="override the seeded ethnicity mix with one of african, asian, caucasian")
     m.add_argument("--no-tetrahedra", action="store_true", help="skip the tetrahedral mesh")
     m.add_argument("--out", required=True, help="output directory")
     add_common(m)

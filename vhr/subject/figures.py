@@ -29,9 +29,11 @@ def _save_png(path: Path, rgb8: np.ndarray) -> None:
 
 
 def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "brow-raise"), res: int = 256,
-                spp: int = 32, olat_condition: int = 5) -> dict:
+                spp: int = 32, olat_condition: int = 5, tile: int = 200) -> dict:
     """Render the identity x expression grids (flat and OLAT); returns timing info."""
     import time
+
+    import cv2
 
     from vhr.render import render_patterns
     from vhr.stage import patterns
@@ -49,8 +51,8 @@ def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "br
             s = make(seed, ex, 1024)
             cam = frontal_camera(s, res, distance=1.0)
             img = render_patterns(renderer_parts(s), dome, cam, pats, spp=spp)
-            rf.append(img[0])
-            ro.append(img[1])
+            rf.append(cv2.resize(img[0], (tile, tile), interpolation=cv2.INTER_AREA))
+            ro.append(cv2.resize(img[1], (tile, tile), interpolation=cv2.INTER_AREA))
         rows_f.append(np.hstack(rf))
         rows_o.append(np.hstack(ro))
     flat, olat = np.vstack(rows_f), np.vstack(rows_o)
@@ -77,7 +79,7 @@ def texture_panel(out: Path, seed: int = 3, expression: str = "smile", res: int 
 
     tiles = [_tonemap(sk.albedo, 1.0), gray(sk.displacement_medium_mm), gray(sk.displacement_high_mm),
              (normal_map(sk.displacement_mm) * 255).astype(np.uint8)]
-    tiles = [cv2.resize(t, (384, 384), interpolation=cv2.INTER_AREA) for t in tiles]
+    tiles = [cv2.resize(t, (256, 256), interpolation=cv2.INTER_AREA) for t in tiles]
     _save_png(out / "subject_textures.png", np.hstack(tiles))
 
 
@@ -132,7 +134,7 @@ def main(argv=None) -> int:  # pragma: no cover - a docs script
     ap = argparse.ArgumentParser(prog="python -m vhr.subject.figures")
     ap.add_argument("--out", default="docs/img")
     ap.add_argument("--res", type=int, default=256)
-    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--spp", type=int, default=64)
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -72,7 +72,7 @@ def write_subject(subject, out_dir, textures: bool = True, tetrahedra: bool = Tr
             files.append(d / name)
         _write_png(d / "albedo.png", sk.albedo)
         files.append(d / "albedo.png")
-    gt = subject.ground_truth()
+    gt = subject.ground_truth
     if tetrahedra:
         vol = subject.tetrahedra
         with atomic_path(d / "tetrahedra.npz") as tmp:

@@ -44,7 +44,7 @@ LANDMARK_IDS = np.array([
     2199, 2067, 1532, 1676, 1674, 749, 911, 920, 732, 3072, 3063, 2917, 3805, 3807, 3669, 4186, 4318,
     255, 232, 229, 223, 228, 2450, 2446, 2451, 2454, 2473, 132, 131, 164, 294, 344, 313, 317,
     2525, 2554, 1297, 1745, 1320, 2213, 47, 41, 4332, 3462, 3872, 3439, 2274, 2280, 429, 1785, 460,
-    466, 2668, 3909, 2638, 2688, 2694, 496, 490, 484, 437, 472, 537, 2677, 2646, 3155, 848, 1013,
+    466, 2668, 3909, 2638, 2688, 2694, 496, 490, 484, 437, 472, 537, 2677, 2646, 2728, 523, 534,
 ], dtype=np.int64)
 
 
@@ -140,10 +140,12 @@ def snap_points(points2d: np.ndarray, vertices: np.ndarray, faces: np.ndarray, c
     """dlib points (68, 2) -> template vertex ids: rays for inner points, nearest visible
     vertex in the image for jaw points."""
     tri = vertices[faces]
-    o, d = camera.rays(points2d)
-    fid, t = ray_mesh(o, d, tri)
-    proj = camera.project(vertices)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    facing = np.flatnonzero((n * (camera.center - tri.mean(1))).sum(1) > 0)   # front faces only
+    o, d = camera.rays(points2d)
+    fid, t = ray_mesh(o, d, tri[facing])
+    fid = np.where(fid >= 0, facing[np.maximum(fid, 0)], -1)
+    proj = camera.project(vertices)
     vn = np.zeros_like(vertices)
     for k in range(3):
         np.add.at(vn, faces[:, k], n)
@@ -207,7 +209,6 @@ def split_inner_lips(ids, vertices, faces, proj, pts, mirror):
 
 def bootstrap_ids(res: int = 512, spp: int = 32, pattern: str = "interview") -> tuple[np.ndarray, dict]:
     """Recompute :data:`LANDMARK_IDS` (needs vhr.render and dlib; about a minute)."""
-    from vhr.stage.camera import Camera
     from vhr.subject.identity import Identity
     from vhr.subject.subject import make
     from vhr.subject.template import load_template, symmetrized

@@ -55,6 +55,13 @@ class Frame:
         s = make(seed, self.expression, texture_res, gaze=self.gaze)
         return s.transformed(self.rotation, self.translation)
 
+    def geometry(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Posed (vertices (V, 3), eye pivots (2, 3), eye radii (2,)) without textures."""
+        from vhr.subject.subject import geometry
+
+        v, piv, r = geometry(seed, self.expression, self.gaze)
+        return v @ self.rotation.T + self.translation, piv @ self.rotation.T + self.translation, r
+
     def to_dict(self) -> dict:
         return {"index": self.index, "time": self.time, "rotation": self.rotation.tolist(),
                 "translation_m": self.translation.tolist(), "angles_deg": self.angles_deg.tolist(),

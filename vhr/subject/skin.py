@@ -255,7 +255,6 @@ SKIN_TONES = {"african": (0.16, 0.085, 0.05), "asian": (0.50, 0.33, 0.22), "cauc
 def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: bool = True) -> SkinTextures:
     """All skin maps of a subject at ``res`` x ``res`` (``spots=False``: no freckles or moles;
     every other map is unchanged: the spots draw from their own random stream)."""
-    import cv2
 
     check(isinstance(res, (int, np.integer)) and 64 <= res <= 8192, "make_skin()", "texture_res",
           "an int in [64, 8192]", res)
@@ -364,6 +363,7 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     lipsmooth = 1 - 0.7 * np.maximum(lips, mouth)
     total = (total * lipsmooth).astype(np.float32)
     total = total * (1 - ears * 0.5)
+    total = total[skin_raster(res).nearest]       # outside the UV islands: the nearest skin texel
     med, high = split_bands(total)
 
     # ---- roughness / specular
@@ -398,4 +398,7 @@ def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
     sv = -np.gradient(h, axis=0) / lv
     n = np.stack([-su, -sv * hand, np.ones_like(h)], -1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(sm.mask[..., None], n, [0.0, 0.0, 1.0])
+    # one texel ring inside the islands has one-sided differences: take the next texel in
+    n = n[skin_raster(res).nearest]
     return ((n + 1) * 0.5).astype(np.float32)

@@ -58,6 +58,19 @@ def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
             + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)
 
 
+def _welded_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Vertex normals with coincident (seam-split) vertices sharing one normal."""
+    key = np.round(v / 1e-7).astype(np.int64)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    acc = np.zeros((inv.max() + 1, 3))
+    for k in range(3):
+        np.add.at(acc, inv[f[:, k]], n)
+    acc /= np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-20)
+    return acc[inv]
+
+
 def _subdivide(v, uv, n, f, levels):
     """Midpoint subdivision of a seam-split mesh (positions, uvs, normals interpolated)."""
     for _ in range(levels):
@@ -91,6 +104,8 @@ class Subject:
     eye_pivots: (2, 3) m (left = +X first); eye_radii: (2,) m; gaze: (2, 2) yaw/pitch degrees.
     iris: iris colour name; eye_albedo: (h, 2h, 3) lat-long eyeball texture.
     landmark_ids: (68,) template vertex ids of dlib's 68 points (iBUG 300-W order).
+    ground_truth (property): a JSON-able dict (units, seed, identity, expression, eyes,
+        landmarks, pose, pigment spots, wrinkle weights).
     rotation: (3, 3), translation: (3,): the rigid pose applied since :func:`make`.
     """
 
@@ -204,7 +219,7 @@ class Subject:
                 pv, puv, pn, f = _subdivide(pv, puv, pn, f, int(subdivisions))
                 d = _bilinear(self.skin.displacement_mm, puv) * 1e-3
                 pv = pv + pn * d[:, None]
-                pn = None
+                pn = _welded_normals(pv, f)
             out.append(RenderPart(name, pv, f, puv, pn, Material(normal_map=nmap, **skin_mat_kw)))
         for name, alb, kind, rough in (("teeth-upper", TEETH_ALBEDO, "glossy", 0.25),
                                        ("teeth-lower", TEETH_ALBEDO, "glossy", 0.25),
@@ -225,6 +240,7 @@ class Subject:
         return out
 
     # ---- ground truth
+    @property
     def ground_truth(self) -> dict:
         """JSON-able ground truth (units, seed, identity, expression, eyes, landmarks, pose)."""
         sk = self.skin
@@ -258,7 +274,30 @@ def _identity_shape(seed: int):
     return ident, v + shift, piv + shift, esc
 
 
-@functools.lru_cache(maxsize=16)
+def _pose_geometry(v_id, piv, esc, weights, ident, gaze):
+    """Expression offsets, eyelid clearance and eyeballs on an identity's neutral shape."""
+    t = load_template()
+    v = v_id + expression_offsets(weights, ident, t.n_vertices)
+    radii = _eyes.EYE_RADIUS_M * np.clip(esc, 0.95, 1.05)
+    v = _eyes.clear_eyelids(v, t.skin_vertices, piv, radii, faces=t.faces[t.face_part <= PARTS.index("mouth")])
+    ev = _eyes.place_eyes(t.eye_rest, piv, radii, gaze)
+    v[t.part_vertices("eye-l")] = ev[0]
+    v[t.part_vertices("eye-r")] = ev[1]
+    return v, radii
+
+
+def geometry(seed: int, expression: str | Mapping[str, float] = "neutral", gaze=(0.0, 0.0)):
+    """Only the geometry of :func:`make` (no textures): (vertices (V, 3) m, eye pivots (2, 3),
+    eye radii (2,)). Fast path for sequences."""
+    where = "vhr.subject.geometry()"
+    check(isinstance(seed, (int, np.integer)) and seed >= 0, where, "seed", "an int >= 0", seed)
+    weights = resolve(expression, where)
+    ident, v_id, piv, esc = _identity_shape(int(seed))
+    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, _eyes.check_gaze(gaze, where))
+    return v, piv.copy(), radii
+
+
+@functools.lru_cache(maxsize=4)
 def _skin_cached(seed: int, expr_key: tuple, res: int) -> SkinTextures:
     ident = _identity_shape(seed)[0]
     return make_skin(seed, ident, dict(expr_key), res)
@@ -286,12 +325,7 @@ def make(seed: int = 0, expression: str | Mapping[str, float] = "neutral", textu
         shift = -piv.mean(0)
         v_id, piv = v_id + shift, piv + shift
         skin = make_skin(int(seed), ident, weights, int(texture_res))
-    v = v_id + expression_offsets(weights, ident, t.n_vertices)
-    radii = _eyes.EYE_RADIUS_M * np.clip(esc, 0.95, 1.05)
-    v = _eyes.clear_eyelids(v, t.skin_vertices, piv, radii, faces=t.faces[t.face_part <= PARTS.index("mouth")])
-    ev = _eyes.place_eyes(t.eye_rest, piv, radii, g)
-    v[t.part_vertices("eye-l")] = ev[0]
-    v[t.part_vertices("eye-r")] = ev[1]
+    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, g)
     rng = np.random.default_rng([int(seed), 5])
     iris = list(IRIS_COLOURS)[int(rng.integers(len(IRIS_COLOURS)))] if ident.dominant_ethnicity == "caucasian" \
         else ("brown" if rng.random() < 0.85 else "hazel")
@@ -312,3 +346,16 @@ def _eye_tex(iris: str, seed: int) -> np.ndarray:
 def default_subject() -> Subject:
     """Seed 0, neutral, 1K textures (cached for the process)."""
     return make(0, "neutral", 1024)
+
+
+def from_spec(spec: str, texture_res: int = 1024) -> Subject:
+    """A subject from a command-line spec: ``seed:7``, ``seed:7:smile`` or ``default``
+    (for ``vhr olat render --subject seed:7``)."""
+    where = "vhr.subject.from_spec()"
+    check(isinstance(spec, str) and (spec == "default" or spec.startswith("seed:")), where, "spec",
+          "'default', 'seed:<int>' or 'seed:<int>:<expression preset>'", spec)
+    if spec == "default":
+        return default_subject() if texture_res == 1024 else make(0, "neutral", texture_res)
+    parts = spec.split(":")
+    check(len(parts) in (2, 3) and parts[1].isdigit(), where, "spec", "'seed:<int>[:<expression>]'", spec)
+    return make(int(parts[1]), parts[2] if len(parts) == 3 else "neutral", texture_res)

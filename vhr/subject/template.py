@@ -249,7 +249,7 @@ def load_template() -> Template:
 
     order = [("skin", skin_q)] + [(p, helper_q[p]) for p in ("teeth-upper", "teeth-lower", "tongue")]
     base_ids, vpart = [], []
-    for k, (p, q) in enumerate(order):
+    for p, q in order:
         ids = np.unique(base.faces[q])
         ids = ids[~np.isin(ids, np.concatenate(base_ids))] if base_ids else ids
         base_ids.append(ids)

@@ -1,0 +1,134 @@
+"""vhr.meso data and evaluation side: dataset build (cached, atomic), train / infer / evaluate
+and the ``vhr meso`` CLI, at tiny sizes (128 atlas, 64 px cameras, a few epochs)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)
+
+from vhr.cli import main  # noqa: E402
+from vhr.errors import InputError  # noqa: E402
+from vhr.meso import dataset as mds  # noqa: E402
+from vhr.meso import evaluate as mev  # noqa: E402
+
+TINY = mev.Settings(scale=2, t2d_epochs=2, t2d_width=4, sr_epochs=1, sr_steps=2, sr_batch=2, sr_patch=16,
+                    sr_overlap=4)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("meso") / "data"
+    rc = main(["meso", "dataset", "--identities", "2", "--expressions", "2", "--res", "128", "--width", "64",
+               "--spp", "2", "--cameras", "1,2,3,4,8,9", "--out", str(out), "-q"])
+    assert rc == 0
+    return out
+
+
+def test_dataset_layout_split_and_cache(data_dir):
+    ds = mds.Dataset.open(data_dir)
+    assert ds.res == 128
+    assert ds.manifest["train_seeds"] == [0] and ds.manifest["test_seeds"] == [1]
+    assert set(ds.names("train")).isdisjoint(ds.names("test"))
+    assert all(n.startswith("id000") for n in ds.names("train"))
+    s = ds.load(ds.names("test")[0])
+    for k in ("texture", "disp_total", "disp_medium", "disp_high", "pigment", "skin", "face", "seen"):
+        assert k in s
+    assert s["texture"].shape == (128, 128, 3) and np.isfinite(s["texture"]).all()
+    assert np.allclose(s["disp_medium"] + s["disp_high"], s["disp_total"], atol=1e-5)
+    assert s["seen"][s["face"]].mean() > 0.7            # the rig sees the face
+    assert not s["pigment"][~s["skin"]].any()
+    assert not list(data_dir.rglob("*.part*"))            # atomic writes leave nothing behind
+    # a rebuild with the same settings reuses every sample
+    stamp = {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
+    mds.build(data_dir, mds.DatasetConfig(identities=2, expressions=2, res=128, width=64, spp=2,
+                                                 cameras=(1, 2, 3, 4, 8, 9)),
+              show_progress=False)
+    assert stamp == {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
+    # the extracted texture is the albedo times the flat light's shading (~1), up to pores/specular
+    ev = s["skin"] & s["face"] & (s["best_cos"] > 0.7)
+    rel = np.median(np.abs(s["texture"][ev] / s["albedo"][ev].astype(np.float32) - 1))
+    assert rel < 0.25
+
+
+def test_pigment_mask_is_dark_and_flat():
+    from vhr import subject
+    from vhr.meso.darkdeep import luminance
+
+    subj = subject.make(3, "neutral", texture_res=128)
+    m = mds.pigment_mask(subj)
+    assert 0 < m.sum() < 0.2 * subj.skin.mask.sum()
+    y = luminance(subj.albedo)
+    assert y[m].mean() < y[subj.skin.mask & ~m].mean()
+
+
+def test_dataset_config_errors():
+    with pytest.raises(InputError):
+        mds.DatasetConfig(identities=1)
+    with pytest.raises(InputError):
+        mds.DatasetConfig(res=100)
+    with pytest.raises(InputError):
+        mds.Dataset.open("/nonexistent/meso")
+
+
+def test_evaluate_train_infer_cli(data_dir, tmp_path):
+    ds = mds.Dataset.open(data_dir)
+    res = mev.evaluate(ds, tmp_path / "ev", TINY, show_progress=False)
+    s = res["summary"]
+    for m in ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean"):
+        assert m in s and np.isfinite(s[m]["l1_mm"]) and s[m]["texels"] > 0
+    assert s["full"]["pigment_texels"] > 0
+    line = mev.final_line(s)
+    assert line.startswith("l1_mm=") and len(line.split()) == 4
+    assert [kv.split("=")[0] for kv in line.split()] == ["l1_mm", "l1_darkdeep_mm", "l1_pigment_mm",
+                                                         "l1_pigment_darkdeep_mm"]
+    assert (tmp_path / "ev" / "report.html").is_file()
+    assert json.loads((tmp_path / "ev" / "results.json").read_text())["info"]["test_seeds"] == [1]
+    html = (tmp_path / "ev" / "report.html").read_text()
+    assert "_err.png" in html and "_shade.png" in html
+
+    # resumable training: a second call with more epochs continues the checkpoint
+    train_d = mev.load_split(ds, "train", TINY.scale)
+    ck = tmp_path / "m.pt"
+    meta1 = mev.train_model(train_d, ck, TINY)
+    from dataclasses import replace
+
+    meta2 = mev.train_model(train_d, ck, replace(TINY, t2d_epochs=3))
+    assert meta1["t2d_history"][-1]["epoch"] == 2 and meta2["t2d_history"][-1]["epoch"] == 3
+
+    # infer through the CLI: a texture of the model's input size
+    from vhr.io.images import read_exr, write_png
+
+    model = mev.load_model(ck)
+    n = model.input_size
+    tex = tmp_path / "t.png"
+    write_png(tex, train_d["tex_in"][0])
+    out = tmp_path / "d.exr"
+    assert main(["meso", "infer", "--texture", str(tex), "--model", str(ck), "--out", str(out), "-q"]) == 0
+    d = read_exr(out)
+    assert d.shape == (model.output_size, model.output_size)
+    # bad input: wrong size, wrong channel count, missing checkpoint, another architecture
+    import cv2
+
+    small = tmp_path / "small.png"
+    write_png(small, np.zeros((n // 2, n // 2, 3), np.float32))
+    gray = tmp_path / "gray.png"
+    cv2.imwrite(str(gray), np.zeros((n, n), np.uint8))
+    from vhr.meso import texture2disp
+
+    other = tmp_path / "other.pt"
+    texture2disp.save(texture2disp.build(texture2disp.T2DConfig.small()), other)
+    bad = tmp_path / "bad.pt"
+    ckd = torch.load(ck, weights_only=True)
+    ckd["t2d"]["config"]["ngf"] = 6                          # weights no longer fit the architecture
+    torch.save(ckd, bad)
+    for args in (["--texture", str(small), "--model", str(ck)], ["--texture", str(gray), "--model", str(ck)],
+                 ["--texture", str(tex), "--model", str(tmp_path / "missing.pt")],
+                 ["--texture", str(tex), "--model", str(other)], ["--texture", str(tex), "--model", str(bad)]):
+        assert main(["meso", "infer", *args, "--out", str(tmp_path / "x.exr"), "-q"]) == 2, args
+    with pytest.raises(InputError):
+        mev.load_model(other)

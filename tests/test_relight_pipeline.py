@@ -1,0 +1,299 @@
+"""Chapter 5 data and evaluation side: simulated capture, baselines, inference, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("cv2")
+
+from vhr.errors import InputError  # noqa: E402
+from vhr.relight import baselines as bl  # noqa: E402
+from vhr.relight.data import (  # noqa: E402
+    DataConfig,
+    RelightDataset,
+    build_dataset,
+    check_olat,
+    grabcut_mask,
+    load_dataset,
+    load_heldout,
+    mask_iou,
+)
+
+TINY = DataConfig(size=32, exemplars=2, frames=2, spp=2, video_spp=2, texture_res=64, probe_res=32, probe_spp=4)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(monkeypatch):
+    torch.set_num_threads(1)
+    monkeypatch.setenv("VHR_NO_PROGRESS", "1")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("relight-data")
+    return build_dataset(TINY, root, show_progress=False)
+
+
+# -- the simulated capture ---------------------------------------------------------------------
+def test_dataset_shapes_and_dtypes(tiny):
+    ds = load_dataset(tiny)
+    e, t, c, s = 2, 2, 41, 32
+    assert ds.exemplar_olat.shape == (e, c, s, s, 3) and ds.exemplar_olat.dtype == np.float32
+    assert ds.exemplar_encoded.shape == (e, s, s, 3) and ds.exemplar_encoded.dtype == np.float32
+    assert ds.video_encoded.shape == (t, s, s, 3)
+    assert 0.0 <= ds.video_encoded.min() and ds.video_encoded.max() <= 1.0
+    # 8-bit camcorder codes
+    assert np.allclose(ds.video_encoded * 255, np.round(ds.video_encoded * 255), atol=1e-3)
+    for a in (ds.exemplar_alpha, ds.exemplar_grabcut, ds.video_alpha, ds.video_grabcut):
+        assert a.dtype == np.float32 and a.min() >= 0 and a.max() <= 1
+    assert ds.video_normals.shape == (t, s, s, 3)
+    n = np.linalg.norm(ds.video_normals, axis=-1)
+    assert np.allclose(n[ds.video_alpha > 0.99], 1.0, atol=1e-4)
+    assert ds.interview_weights.shape == (c, 3) and (ds.interview_weights >= 0).all()
+    assert ds.probe_latlong.shape[1] == 2 * ds.probe_latlong.shape[0]
+    assert np.isfinite(ds.exemplar_olat).all() and ds.exemplar_olat.max() > 0
+    # the held-out OLATs of the video frames are not part of what the method loads
+    assert not any("heldout" in k for k in vars(ds))
+    gt = load_heldout(tiny)
+    assert gt.shape == (t, c, s, s, 3) and gt.dtype == np.float32
+    man = ds.manifest
+    assert man["hidden"]["g1"] == TINY.g1 and man["n_conditions"] == c
+    assert len(man["video_poses"]) == t and len(man["exemplar_poses"]) == e
+
+
+def test_dataset_is_cached(tiny):
+    import time
+
+    t0 = time.perf_counter()
+    again = build_dataset(TINY, tiny.parent, show_progress=False)
+    assert again == tiny and time.perf_counter() - t0 < 2.0
+
+
+def test_grabcut_iou_reported(tiny):
+    iou = load_dataset(tiny).manifest["grabcut_iou"]
+    assert len(iou["exemplars"]) == 2 and len(iou["video"]) == 2
+    assert 0.5 < iou["mean"] <= 1.0
+
+
+def test_grabcut_on_a_disk():
+    h = w = 48
+    yy, xx = np.mgrid[:h, :w]
+    disk = (yy - 24) ** 2 + (xx - 22) ** 2 < 14 ** 2
+    img = np.zeros((h, w, 3))
+    img[disk] = (0.8, 0.55, 0.4)
+    img += np.random.default_rng(0).normal(0, 0.02, img.shape)
+    m = grabcut_mask(np.clip(img, 0, 1))
+    assert m.dtype == bool and mask_iou(m, disk) > 0.9
+    assert mask_iou(disk, disk) == 1.0 and mask_iou(np.zeros((2, 2)), np.zeros((2, 2))) == 1.0
+
+
+def test_calibration_runs(tiny):
+    from vhr.relight.evaluate import fit_calibration, linearize_frames
+
+    ds = load_dataset(tiny)
+    cal = fit_calibration(ds, "dual")
+    assert np.isfinite([cal.g1, cal.g2, cal.scale]).all() and cal.scale > 0
+    lin = linearize_frames(ds.video_encoded, cal)
+    assert lin.shape == ds.video_encoded.shape and lin.dtype == np.float32
+    single = fit_calibration(ds, "single")
+    assert single.g1 == single.g2 == 2.2
+
+
+# -- baselines -----------------------------------------------------------------------------------
+def _band_limited(d, coef):
+    """A positive radiance field of order <= 2 in the direction (..., 3)."""
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    return coef[0] + coef[1] * y + coef[2] * x * z + coef[3] * (3 * y * y - 1) + coef[4] * x
+
+
+def test_sh_baseline_exact_on_lambertian():
+    from vhr.render.envmap import latlong_directions
+
+    h = 256
+    d, sa = latlong_directions(h)
+    src_map = np.stack([_band_limited(d, c) for c in ([1.0, 0.5, 0.3, 0.1, 0.0], [1.2, 0.4, 0.2, 0.1, 0.1],
+                                                      [0.9, 0.6, 0.3, 0.05, -0.1])], -1)
+    dst_map = np.stack([_band_limited(d, c) for c in ([2.0, -0.3, 0.1, 0.2, 0.5], [1.5, 0.2, 0.0, 0.1, -0.4],
+                                                      [1.0, 0.0, 0.4, -0.1, 0.2])], -1)
+    assert src_map.min() > 0 and dst_map.min() > 0
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(6, 5, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    albedo = rng.uniform(0.2, 0.9, size=(6, 5, 3))
+
+    def irradiance(env, nrm):   # brute force: integral of L(w) max(0, n.w) dw
+        cos = np.clip(np.einsum("hwk,pk->phw", d, nrm.reshape(-1, 3)), 0, None)
+        return np.einsum("phw,hwc->pc", cos * sa, env).reshape(*nrm.shape[:-1], 3)
+
+    frame = albedo / np.pi * irradiance(src_map, n)
+    truth = albedo / np.pi * irradiance(dst_map, n)
+    out = bl.sh_relight(frame, n, bl.sh_project_latlong(src_map), bl.sh_project_latlong(dst_map))
+    assert np.allclose(out, truth, rtol=2e-3, atol=1e-6)
+    # the SH irradiance itself matches the brute-force integral
+    e = bl.sh_irradiance(bl.sh_project_latlong(src_map), n)
+    assert np.allclose(e, irradiance(src_map, n), rtol=2e-3)
+
+
+def test_sh_olat_matches_point_light_projection():
+    n = np.zeros((2, 2, 3))
+    n[..., 2] = 1.0
+    frame = np.full((2, 2, 3), 0.5)
+    src = bl.sh_project_lights(np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 1.0, 1.0]]))
+    olat = bl.sh_olat(frame, n, src, np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]), np.ones((2, 3)))
+    assert olat.shape == (2, 2, 2, 3)
+    assert np.allclose(olat[0], frame, rtol=1e-6)       # the same light as the source
+    assert olat[1].max() <= olat[0].max() * 0.2          # the light from behind: little (SH ringing)
+
+
+def test_nearest_exemplar_and_warp():
+    rng = np.random.default_rng(0)
+    ex = rng.uniform(0.0, 1.0, size=(3, 32, 32, 3)).astype(np.float32)
+    masks = np.ones((3, 32, 32))
+    k, dist = bl.nearest_exemplar(ex[2], masks[2], ex, masks)
+    assert k == 2 and dist.shape == (3,) and dist[2] < 1e-9
+    olat = rng.uniform(size=(41, 32, 32, 3)).astype(np.float32)
+    assert np.allclose(bl.warp_olat(olat, np.zeros((32, 32, 2), np.float32)), olat, atol=1e-6)
+    shift = np.zeros((32, 32, 2), np.float32)
+    shift[..., 0] = 1.0
+    assert np.allclose(bl.warp_olat(olat, shift)[:, :, :-1], olat[:, :, 1:], atol=1e-5)
+    out, kk = bl.nearest_olat(ex[1], masks[1], ex, masks, np.stack([olat] * 3))
+    assert out.shape == olat.shape and kk == 1
+
+
+# -- bad input -------------------------------------------------------------------------------------
+def test_olat_set_with_the_wrong_count():
+    with pytest.raises(InputError, match="41 conditions"):
+        check_olat(np.zeros((40, 8, 8, 3)))
+    with pytest.raises(InputError, match="exemplar_olat"):
+        z = np.zeros
+        RelightDataset(z((1, 40, 8, 8, 3)), z((1, 8, 8, 3)), z((1, 8, 8)), z((1, 8, 8)), z((1, 8, 8, 3)),
+                       z((1, 8, 8, 3)), z((1, 8, 8)), z((1, 8, 8)), z((1, 8, 8, 3)), z((40, 3)), z((40, 3)),
+                       z((4, 8, 3)), z((40,)), z((40, 3)), manifest={"n_conditions": 41})
+
+
+def test_missing_manifest(tmp_path):
+    with pytest.raises(InputError, match="manifest.json"):
+        load_dataset(tmp_path)
+    with pytest.raises(InputError, match="manifest.json"):
+        load_heldout(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps({"kind": "something else"}))
+    with pytest.raises(InputError, match="vhr.relight.dataset"):
+        load_dataset(tmp_path)
+
+
+def _tiny_model_dir(tmp_path, depth=3, size=(32, 32)):
+    from vhr.relight.evaluate import Calibration
+    from vhr.relight.unet import UNet, UNetConfig, save_unet
+
+    torch.manual_seed(0)
+    model = UNet(UNetConfig(depth=depth, base_width=4, max_width=8))
+    d = tmp_path / f"model-d{depth}"
+    save_unet(model, d / "final.pt")
+    cal = Calibration(2.4, 1.9, 1.0, "dual", 0.0, tuple(tuple(r) for r in np.full((41, 3), 0.02)))
+    (d / "calibration.json").write_text(json.dumps({**cal.to_dict(), "stage": "ndt-931", "size": list(size)}))
+    return d
+
+
+def test_checkpoint_of_another_architecture(tmp_path):
+    from vhr.relight.infer import load_relighter
+    from vhr.relight.unet import UNetConfig
+
+    d = _tiny_model_dir(tmp_path, depth=3)
+    rl = load_relighter(d, expect=UNetConfig(depth=3, base_width=4, max_width=8))
+    assert rl.model.config.depth == 3 and rl.size == (32, 32)
+    with pytest.raises(InputError, match="architecture"):
+        load_relighter(d / "final.pt", expect=UNetConfig(depth=4, base_width=4, max_width=8))
+    (d / "calibration.json").unlink()
+    with pytest.raises(InputError, match="calibration.json"):
+        load_relighter(d)
+    with pytest.raises(InputError, match="checkpoint"):
+        load_relighter(tmp_path / "nothing.pt")
+
+
+def test_frames_of_the_wrong_size(tmp_path):
+    from vhr.io.images import write_png
+    from vhr.relight.infer import load_relighter, relight_video
+
+    rl = load_relighter(_tiny_model_dir(tmp_path))
+    with pytest.raises(InputError, match="size"):
+        rl.predict(np.zeros((1, 48, 48, 3), np.float32), np.ones((1, 48, 48)))
+    frames = tmp_path / "frames"
+    write_png(frames / "f0000.png", np.full((48, 48, 3), 0.3, np.float32))
+    with pytest.raises(InputError, match="size"):
+        relight_video(rl, frames, "courtyard", tmp_path / "out", show_progress=False)
+    with pytest.raises(InputError, match="frames"):
+        relight_video(rl, tmp_path / "no-such-dir", "courtyard", tmp_path / "out", show_progress=False)
+
+
+def test_video_cli_end_to_end(tmp_path):
+    from vhr.cli import main
+    from vhr.io.images import read_exr, write_png
+
+    d = _tiny_model_dir(tmp_path)
+    frames = tmp_path / "frames"
+    yy, xx = np.mgrid[:32, :32]
+    for t in range(3):
+        img = np.zeros((32, 32, 3), np.float32)
+        img[(yy - 16) ** 2 + (xx - 15 - t) ** 2 < 100] = 0.6
+        write_png(frames / f"f{t:04d}.png", img, linear=False)
+    out = tmp_path / "relit"
+    rc = main(["relight", "video", "--model", str(d / "final.pt"), "--frames", str(frames), "--hdri", "courtyard",
+               "--out", str(out), "--rotate-per-frame", "30", "--batch", "2", "-q"])
+    assert rc == 0
+    imgs = [read_exr(out / f"relit_{t:04d}.exr") for t in range(3)]
+    assert all(i.shape == (32, 32, 3) and np.isfinite(i).all() for i in imgs)
+    assert (out / "relit_0002.png").is_file()
+    # wrong-size frames through the CLI: one line, exit code 2
+    write_png(frames / "f0003.png", np.zeros((16, 16, 3), np.float32))
+    assert main(["relight", "video", "--model", str(d), "--frames", str(frames), "--out", str(out), "-q"]) == 2
+
+
+def test_fast_metrics_match_the_reference():
+    from vhr.relight.evaluate import psnr_np, ssim_fast
+    from vhr.relight.metrics import masked_psnr, masked_ssim
+
+    rng = np.random.default_rng(0)
+    g = rng.uniform(size=(2, 24, 20, 3)).astype(np.float32)
+    p = np.clip(g + rng.normal(0, 0.1, g.shape), 0, 1).astype(np.float32)
+    m = np.zeros((2, 24, 20))
+    m[:, 4:20, 3:17] = 1
+
+    def t(x):
+        return torch.as_tensor(np.transpose(x, (0, 3, 1, 2))).double()
+
+    assert np.allclose(ssim_fast(p, g, m), masked_ssim(t(p), t(g), torch.as_tensor(m)).numpy(), atol=1e-5)
+    assert np.allclose(psnr_np(p, g, m), masked_psnr(t(p), t(g), torch.as_tensor(m)).numpy(), atol=1e-4)
+
+
+def test_cli_leaves_registered():
+    from vhr.cli import build_parser
+
+    p = build_parser()
+    a = p.parse_args(["relight", "evaluate", "--fast"])
+    assert a.fast and callable(a.func)
+    a = p.parse_args(["relight", "train", "--data", "d", "--out", "o"])
+    assert a.variant == "full"
+    a = p.parse_args(["relight", "olat", "--olat", "x", "--out", "y"])   # the render group's leaf is kept
+    assert callable(a.func)
+
+
+def test_train_and_predict_tiny(tiny, tmp_path):
+    from dataclasses import replace
+
+    from vhr.relight.evaluate import fast_config, fit_calibration, predict_olat, train_variant
+    from vhr.relight.infer import load_relighter
+
+    ds = load_dataset(tiny)
+    cal = fit_calibration(ds)
+    cfg = replace(fast_config(), data=TINY, depth=3, base_width=4, max_width=8, epochs=2, supervised_epochs=1,
+                  video_epochs=1)
+    model, ckdir = train_variant(ds, cal, cfg, "full", show_progress=False, checkpoint_dir=tmp_path / "m")
+    assert (ckdir / "final.pt").is_file() and (ckdir / "calibration.json").is_file()
+    pred = predict_olat(model, ds.video_encoded, ds.video_grabcut, batch=2)
+    assert pred.shape == (2, 41, 32, 32, 3) and ((pred > 0) & (pred < 1)).all()
+    rl = load_relighter(ckdir)
+    assert rl.size == (32, 32) and abs(rl.calibration.g1 - cal.g1) < 1e-12

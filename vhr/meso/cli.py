@@ -1,0 +1,227 @@
+"""``vhr meso``: dataset, train, infer, evaluate (seed ch. 4).
+
+* ``vhr meso dataset --identities 19 --expressions 6 --res 512 --out DIR``: render and
+  extract the training/test textures with exact displacement (:mod:`vhr.meso.dataset`).
+* ``vhr meso train --data DIR --out CKPT``: Texture2Disp + SR on the training identities
+  (resumable: rerun the same command to continue).
+* ``vhr meso infer --texture T.png --model CKPT --out D.exr``: a texture of the model's
+  input size (the face window of the atlas, downsampled by the SR factor) -> the total
+  displacement in mm at the output size.
+* ``vhr meso evaluate [--fast]``: trains every method, evaluates on held-out identities,
+  writes ``results.json`` and ``report.html``; the last line is
+  ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vhr.errors import InputError, check
+
+FAST_DATA = dict(identities=4, expressions=3, res=256, spp=8)
+
+
+def _positive(name):
+    def conv(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return conv
+
+
+def register(subparsers, groups) -> None:
+    from vhr.cli import add_common
+
+    p = subparsers.add_parser("meso", help="mesoscopic detail: texture -> displacement (seed ch. 4)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="meso_command", metavar="<leaf>")
+    sub.required = True
+    groups["meso"] = sub
+
+    d = sub.add_parser("dataset", help="render digital humans and extract textures with ground truth")
+    d.add_argument("--identities", type=_positive("--identities"), default=19)
+    d.add_argument("--expressions", type=_positive("--expressions"), default=6)
+    d.add_argument("--res", type=_positive("--res"), default=512, help="texture / displacement side (texels)")
+    d.add_argument("--held-out", type=_positive("--held-out"), default=None,
+                   help="identities never trained on (default identities // 5, at least 1)")
+    d.add_argument("--width", type=_positive("--width"), default=None, help="camera image width (default res)")
+    d.add_argument("--spp", type=_positive("--spp"), default=8)
+    d.add_argument("--light", choices=("uniform", "dome"), default="uniform")
+    d.add_argument("--shading", choices=("normalmap", "emboss"), default="normalmap")
+    d.add_argument("--cameras", default=None, help="comma-separated indices of the rig's cameras (default all 12)")
+    d.add_argument("--out", required=True, help="output folder (samples are cached: a rerun resumes)")
+    add_common(d)
+    d.set_defaults(func=cmd_dataset)
+
+    t = sub.add_parser("train", help="train Texture2Disp + super-resolution (resumable)")
+    t.add_argument("--data", required=True, help="a folder from 'vhr meso dataset'")
+    t.add_argument("--out", required=True, help="model checkpoint to write")
+    t.add_argument("--fast", action="store_true", help="small networks, few epochs, SR x2")
+    t.add_argument("--epochs", type=_positive("--epochs"), default=None, help="Texture2Disp epochs")
+    add_common(t)
+    t.set_defaults(func=cmd_train)
+
+    i = sub.add_parser("infer", help="texture -> displacement map (mm, EXR)")
+    i.add_argument("--texture", required=True, help="input texture (PNG sRGB or EXR linear), the model's input size")
+    i.add_argument("--model", required=True, help="checkpoint from 'vhr meso train'")
+    i.add_argument("--out", required=True, help="output displacement .exr (mm)")
+    i.add_argument("--no-sr", action="store_true", help="bicubic instead of the SR network for D_H")
+    add_common(i)
+    i.set_defaults(func=cmd_infer)
+
+    e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
+    e.add_argument("--fast", action="store_true",
+                   help="4 identities x 3 expressions at 256, small networks (minutes on 2 cores)")
+    e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
+    e.add_argument("--work", default=None, help="folder for the dataset, models and report "
+                                                "(default meso-eval or meso-eval-fast)")
+    add_common(e)
+    e.set_defaults(func=cmd_evaluate)
+
+
+def _threads() -> None:
+    """One torch thread by default (VHR_TORCH_THREADS overrides): on a shared 2-core machine
+    two intra-op threads were 10x slower than one for these small networks."""
+    import os
+
+    import torch
+
+    torch.set_num_threads(max(1, int(os.environ.get("VHR_TORCH_THREADS", "1"))))
+
+
+def _show(args) -> bool:
+    from vhr.cli import progress_enabled
+
+    return progress_enabled(args)
+
+
+def cmd_dataset(args) -> int:
+    from vhr.meso.dataset import DatasetConfig, build
+
+    cams = None
+    if args.cameras:
+        try:
+            cams = tuple(int(c) for c in args.cameras.split(","))
+        except ValueError:
+            raise InputError(f"meso dataset: '--cameras' must be comma-separated integers, got {args.cameras!r}") from None
+    cfg = DatasetConfig(identities=args.identities, expressions=args.expressions, res=args.res,
+                        held_out=args.held_out, width=args.width, spp=args.spp, light=args.light,
+                        shading=args.shading, cameras=cams)
+    t = time.perf_counter()
+    ds = build(args.out, cfg, show_progress=_show(args))
+    print(f"dataset: {len(ds.manifest['samples'])} samples ({len(ds.names('train'))} train, "
+          f"{len(ds.names('test'))} test, held-out seeds {cfg.test_seeds}) in {args.out} "
+          f"({time.perf_counter() - t:.1f} s)")
+    return 0
+
+
+def _settings(fast: bool, epochs=None):
+    from dataclasses import replace
+
+    from vhr.meso.evaluate import Settings
+
+    st = Settings.fast() if fast else Settings()
+    return replace(st, t2d_epochs=epochs) if epochs else st
+
+
+def cmd_train(args) -> int:
+    _threads()
+    from vhr.meso.dataset import Dataset
+    from vhr.meso.evaluate import load_split, train_model
+
+    ds = Dataset.open(args.data)
+    st = _settings(args.fast, args.epochs)
+    data = load_split(ds, "train", st.scale)
+    side = data["total"].shape[1]
+    check((side // st.scale) % 16 == 0 and side % st.scale == 0, "meso train", "--data",
+          f"a dataset whose face window ({side}) / scale ({st.scale}) is a multiple of 16", ds.res)
+    t = time.perf_counter()
+    meta = train_model(data, args.out, st)
+    print(f"model: {args.out} (input {meta['input_size']}, output {meta['output_size']}, window "
+          f"{meta['window']}; {len(data['name'])} training samples; {time.perf_counter() - t:.1f} s)")
+    return 0
+
+
+def read_texture(path) -> np.ndarray:
+    """(H, W, 3) linear float texture; InputError for unreadable files or other channel counts."""
+    import cv2
+
+    from vhr.io.images import read_exr
+
+    p = Path(path)
+    check(p.is_file(), "meso infer", "--texture", "an existing image file", str(p))
+    if p.suffix.lower() in (".exr", ".hdr"):
+        a = read_exr(p)
+        ch = 1 if a.ndim == 2 else a.shape[2]
+        check(ch == 3, "meso infer", "--texture", "an RGB (3-channel) texture", f"{ch} channel(s)")
+        return a.astype(np.float32)
+    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise InputError(f"meso infer: '--texture' must be a readable image (PNG, JPEG, EXR), got {str(p)!r}")
+    ch = 1 if raw.ndim == 2 else raw.shape[2]
+    check(ch == 3, "meso infer", "--texture", "an RGB (3-channel) texture", f"{ch} channel(s)")
+    x = raw[..., ::-1].astype(np.float32) / (65535.0 if raw.dtype == np.uint16 else 255.0)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def cmd_infer(args) -> int:
+    _threads()
+    from vhr.io.images import write_exr
+    from vhr.meso.evaluate import load_model, normalize_texture
+
+    model = load_model(args.model)
+    tex = read_texture(args.texture)
+    n = model.input_size
+    check(tex.shape[:2] == (n, n), "meso infer", "--texture", f"a {n}x{n} texture (the model's input size)",
+          f"{tex.shape[1]}x{tex.shape[0]}")
+    if not str(args.out).lower().endswith(".exr"):
+        raise InputError(f"meso infer: '--out' must be an .exr path, got {args.out!r}")
+    t = time.perf_counter()
+    d = model.predict(normalize_texture(tex), use_sr=not args.no_sr)
+    write_exr(args.out, d)
+    print(f"displacement: {args.out} ({d.shape[1]}x{d.shape[0]}, mm, range [{d.min():.3f}, {d.max():.3f}]; "
+          f"{time.perf_counter() - t:.2f} s)")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    _threads()
+    from vhr.meso.dataset import Dataset, DatasetConfig, build
+    from vhr.meso.evaluate import METHODS, evaluate, final_line
+
+    t0 = time.perf_counter()
+    work = Path(args.work or ("meso-eval-fast" if args.fast else "meso-eval"))
+    if args.data:
+        ds = Dataset.open(args.data)
+    else:
+        cfg = DatasetConfig(**FAST_DATA) if args.fast else DatasetConfig()
+        ds = build(work / "data", cfg, show_progress=_show(args))
+    st = _settings(args.fast)
+    res = evaluate(ds, work, st, show_progress=_show(args))
+    s = res["summary"]
+    info = res["info"]
+    print(f"meso evaluate: {info['train_samples']} training samples (seeds {info['train_seeds']}), "
+          f"{info['test_samples']} test samples (held-out seeds {info['test_seeds']}); window {info['window']} "
+          f"of the {info['atlas_res']} atlas, input {info['input_size']} -> output {info['output_size']}, "
+          f"{info['mm_per_texel']:.2f} mm/texel")
+    print(f"{'method':18s} {'L1 mm':>8s} {'pigment':>8s} {'medium':>8s} {'high':>8s} {'ang deg':>8s} {'ang pig':>8s}")
+    for m in METHODS:
+        if m in s:
+            r = s[m]
+            print(f"{m:18s} {r['l1_mm']:8.4f} {r['l1_pigment_mm']:8.4f} {r['l1_medium_mm']:8.4f} "
+                  f"{r['l1_high_mm']:8.4f} {r['angular_deg']:8.3f} {r['angular_pigment_deg']:8.3f}")
+    print(f"report: {work / 'report.html'}  results: {work / 'results.json'}  "
+          f"({time.perf_counter() - t0:.1f} s)")
+    print(final_line(s))
+    return 0
+
+
+__all__ = ["register", "read_texture"]

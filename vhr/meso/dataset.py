@@ -1,0 +1,301 @@
+"""Training and test data for the mesoscopic pipeline (seed 4.4, 4.6): textures extracted
+from multi-view renders of digital humans, with exact ground-truth displacement.
+
+Per sample (one identity seed, one expression):
+
+* the subject :func:`vhr.subject.make` (``texture_res = res``) is rendered by the
+  ``mvs-12`` rig under flat light, its skin detail shading the images as in a real capture
+  (``shading="normalmap"``: the exact tangent-space normal map of the total displacement,
+  texel-accurate; ``"emboss"``: ``Subject.render_parts(emboss=True)``, the head subdivided
+  and displaced, which only carries detail as fine as the subdivided mesh);
+* the images are blended into the UV texture by :func:`vhr.render.texture.extract_texture`
+  (the diffuse texture of a capture: flat light, cos^k / visibility weights);
+* ground truth: ``disp_total`` / ``disp_medium`` / ``disp_high`` (mm, the subject's own
+  split, 29 taps at 4K scaled), and masks: ``skin`` (skin texels, mouth interior out),
+  ``face`` (MakeHuman's face region), ``seen`` / ``best_cos`` (the extraction's coverage),
+  ``pigment`` (pigment-only texels: see :func:`pigment_mask`).
+
+Flat light: ``light="uniform"`` (default) is a constant white environment, the limit of the
+flat-lit capture sphere with its LEDs packed edge to edge; it renders nearly noise-free at
+8 spp. ``light="dome"`` drives the ``capture-sphere`` LEDs with ``flat(dome, "white")``
+(346 small emitters: very noisy at low spp; 64+ spp needed).
+
+Identities are split by seed: the last ``held_out`` identities are never trained on.
+Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an
+existing sample with the same settings is reused, so an interrupted build resumes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vhr.errors import InputError, check
+from vhr.progress import progress
+
+EXPRESSIONS = ("neutral", "smile", "brow-raise", "squint", "frown", "surprise", "jaw-open", "pucker")
+FORMAT = 1
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Settings of a dataset build.
+
+    Attributes
+    ----------
+    identities: number of identity seeds (``first_seed`` .. ``first_seed + identities - 1``).
+    expressions: number of expressions per identity (from :data:`EXPRESSIONS`, neutral first).
+    res: texture and displacement side (texels).
+    held_out: identities kept out of training (the last ones); default ``max(1, identities // 5)``.
+    rig, width: camera rig and image width (pixels); default width ``res``.
+    spp: samples per pixel; light: "uniform" or "dome"; shading: "normalmap" or "emboss".
+    cos_power: the extraction's cos^k.
+    first_seed: the first identity seed.
+    cameras: indices of the rig's cameras to use (default all).
+    """
+
+    identities: int = 19
+    expressions: int = 6
+    res: int = 512
+    held_out: int | None = None
+    rig: str = "mvs-12"
+    width: int | None = None
+    spp: int = 8
+    light: str = "uniform"
+    shading: str = "normalmap"
+    cos_power: float = 4.0
+    first_seed: int = 0
+    cameras: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        w = "DatasetConfig()"
+        check(self.identities >= 2, w, "identities", ">= 2 (one to train on, one held out)", self.identities)
+        check(1 <= self.expressions <= len(EXPRESSIONS), w, "expressions", f"in [1, {len(EXPRESSIONS)}]",
+              self.expressions)
+        check(self.res >= 64 and (self.res & (self.res - 1)) == 0, w, "res", "a power of two >= 64", self.res)
+        ho = max(1, self.identities // 5) if self.held_out is None else int(self.held_out)
+        check(1 <= ho < self.identities, w, "held_out", f"in [1, {self.identities - 1}]", ho)
+        object.__setattr__(self, "held_out", ho)
+        object.__setattr__(self, "width", int(self.width or self.res))
+        check(self.width >= 16, w, "width", ">= 16", self.width)
+        check(self.spp >= 1, w, "spp", ">= 1", self.spp)
+        check(self.light in ("uniform", "dome"), w, "light", "'uniform' or 'dome'", self.light)
+        check(self.shading in ("normalmap", "emboss"), w, "shading", "'normalmap' or 'emboss'", self.shading)
+        if self.cameras is not None:
+            object.__setattr__(self, "cameras", tuple(int(i) for i in self.cameras))
+            check(len(self.cameras) >= 1 and min(self.cameras) >= 0, w, "cameras", "non-empty camera indices",
+                  self.cameras)
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.first_seed, self.first_seed + self.identities))
+
+    @property
+    def train_seeds(self) -> list[int]:
+        return self.seeds[: self.identities - self.held_out]
+
+    @property
+    def test_seeds(self) -> list[int]:
+        return self.seeds[self.identities - self.held_out:]
+
+    @property
+    def expression_names(self) -> list[str]:
+        return list(EXPRESSIONS[: self.expressions])
+
+    def sample_key(self) -> dict:
+        """The settings a cached sample must match (the split and counts aside)."""
+        d = asdict(self)
+        for k in ("identities", "expressions", "held_out", "first_seed"):
+            d.pop(k)
+        if d["cameras"] is not None:
+            d["cameras"] = list(d["cameras"])
+        return d
+
+
+def sample_name(seed: int, expression: str) -> str:
+    return f"id{int(seed):03d}_{expression}"
+
+
+def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
+    """(H, W) bool: skin texels whose darkness is pigment only (no displacement of its own).
+
+    The albedo of :mod:`vhr.subject.skin` carries no shading, so its local darkening is
+    pigment: texels whose albedo luminance is more than ``threshold`` below its Gaussian
+    surrounding (sigma 4 mm) are freckles, flat moles, brows and stubble. Removed: lips,
+    eyelids, ears, the mouth interior (regions where tone changes are anatomy, not spots),
+    and the raised moles of the ground truth (they are geometry too), with a 1.3x radius.
+    """
+    import cv2
+
+    from vhr.meso.darkdeep import luminance
+    from vhr.subject.skin import surface_maps
+
+    sk = subject.skin
+    res = sk.res
+    sm = surface_maps(res)
+    y = luminance(sk.albedo)
+    mm_per_texel = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[sm.mask], axis=-1)))
+    sig = max(4.0 / max(mm_per_texel, 1e-6), 1.0)
+    base = cv2.GaussianBlur(y.astype(np.float32), (0, 0), sig, borderType=cv2.BORDER_REFLECT)
+    dark = y < (1.0 - threshold) * base
+    reg = sm.regions
+    keep = sm.mask & (reg["lips"] < 0.1) & (reg["eyelids"] < 0.1) & (reg["ears"] < 0.1) & \
+        (reg["inside-mouth"] < 0.1)
+    m = dark & keep
+    raised = [s for s in sk.spots if s.raised]
+    if raised:
+        P = sm.position_mm
+        for s in raised:
+            c = int(np.clip(s.uv[0] * res - 0.5, 0, res - 1))
+            r = int(np.clip((1.0 - s.uv[1]) * res - 0.5, 0, res - 1))
+            m &= np.linalg.norm(P - P[r, c], axis=-1) > 1.3 * s.radius_mm
+    return m
+
+
+def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndarray]:
+    from vhr.render.olat import render_envmap, render_patterns
+
+    if cfg.light == "uniform":
+        hdri = np.ones((16, 32, 3), np.float32)
+        return [render_envmap(parts, cam, hdri, spp=cfg.spp, seed=seed) for cam in cameras]
+    from vhr.stage.patterns import flat
+    from vhr.stage.presets import load_stage
+
+    dome = load_stage("capture-sphere")
+    return [render_patterns(parts, dome, cam, [flat(dome, "white")], spp=cfg.spp, seed=seed,
+                            show_progress=False)[0] for cam in cameras]
+
+
+def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
+    """Render and extract one sample (see the module docstring); a dict of arrays."""
+    from vhr import subject as _subject
+    from vhr.render.texture import extract_texture, for_renderer
+    from vhr.stage.presets import load_rig
+    from vhr.subject.skin import surface_maps
+    from vhr.subject.template import PARTS
+
+    subj = _subject.make(int(seed), expression, texture_res=cfg.res)
+    parts = subj.render_parts(emboss=cfg.shading == "emboss")
+    parts = for_renderer(parts)
+    cams = load_rig(cfg.rig, width=cfg.width)
+    if cfg.cameras is not None:
+        check(max(cfg.cameras) < len(cams), "make_sample()", "cameras", f"indices below {len(cams)}", cfg.cameras)
+        cams = [cams[i] for i in cfg.cameras]
+    imgs = _render_views(parts, cams, cfg, int(seed))
+    head = next(p for p in parts if p.name == "head")
+    ex = extract_texture(imgs, cams, head, cfg.res, occluders=parts, cos_power=cfg.cos_power)
+    sk = subj.skin
+    sm = surface_maps(cfg.res)
+    skin = sk.mask & (sm.part != PARTS.index("mouth")) & (sm.regions["inside-mouth"] < 0.1)
+    return {
+        "texture": ex.texture.astype(np.float32),
+        "disp_total": sk.displacement_mm.astype(np.float32),
+        "disp_medium": sk.displacement_medium_mm.astype(np.float32),
+        "disp_high": sk.displacement_high_mm.astype(np.float32),
+        "albedo": sk.albedo.astype(np.float16),
+        "pigment": pigment_mask(subj),
+        "skin": skin,
+        "face": sm.regions["face"] > 0.5,
+        "seen": ex.seen,
+        "best_cos": ex.best_cos.astype(np.float16),
+        "mm_per_texel": np.float32(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[
+            (sm.regions["face"] > 0.5) & sk.mask], axis=-1))),
+    }
+
+
+def _write_npz(path: Path, arrays: dict, meta: dict) -> None:
+    from vhr.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def read_sample(path) -> dict:
+    """One cached sample: its arrays and ``meta`` (a dict)."""
+    p = Path(path)
+    check(p.is_file(), "read_sample()", "path", "an existing sample .npz", str(p))
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - a corrupt file is bad input
+        raise InputError(f"read_sample(): 'path' must be a vhr.meso sample, got {str(p)!r} ({exc})") from exc
+    out["meta"] = json.loads(str(out["meta"]))
+    return out
+
+
+def _cached_ok(path: Path, key: dict) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+    except Exception:  # noqa: BLE001 - unreadable: rebuild
+        return False
+    return meta.get("format") == FORMAT and meta.get("settings") == key
+
+
+@dataclass
+class Dataset:
+    """A built dataset on disk: ``root`` with ``manifest.json`` and ``samples/*.npz``."""
+
+    root: Path
+    manifest: dict = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, root) -> "Dataset":
+        root = Path(root)
+        mf = root / "manifest.json"
+        check(mf.is_file(), "Dataset.open()", "root", "a folder made by 'vhr meso dataset' (with manifest.json)",
+              str(root))
+        try:
+            manifest = json.loads(mf.read_text())
+        except json.JSONDecodeError as exc:
+            raise InputError(f"Dataset.open(): 'root' must hold a valid manifest.json, got {exc}") from exc
+        check(manifest.get("kind") == "vhr.meso.dataset", "Dataset.open()", "root", "a vhr.meso dataset",
+              manifest.get("kind"))
+        return cls(root, manifest)
+
+    @property
+    def res(self) -> int:
+        return int(self.manifest["settings"]["res"])
+
+    def names(self, split: str) -> list[str]:
+        check(split in ("train", "test"), "Dataset.names()", "split", "'train' or 'test'", split)
+        return [s["name"] for s in self.manifest["samples"] if s["split"] == split]
+
+    def entries(self, split: str) -> list[dict]:
+        return [s for s in self.manifest["samples"] if s["split"] == split]
+
+    def load(self, name: str) -> dict:
+        return read_sample(self.root / "samples" / f"{name}.npz")
+
+
+def build(out, cfg: DatasetConfig, show_progress: bool = True) -> Dataset:
+    """Build (or complete) a dataset in ``out``; returns it. Cached samples are reused."""
+    from vhr import __version__
+    from vhr.io.atomic import write_text
+
+    root = Path(out)
+    (root / "samples").mkdir(parents=True, exist_ok=True)
+    key = cfg.sample_key()
+    jobs = [(s, e) for s in cfg.seeds for e in cfg.expression_names]
+    entries = []
+    test = set(cfg.test_seeds)
+    for seed, expr in progress(jobs, desc="meso dataset", total=len(jobs), disable=not show_progress):
+        name = sample_name(seed, expr)
+        path = root / "samples" / f"{name}.npz"
+        if not _cached_ok(path, key):
+            arrays = make_sample(seed, expr, cfg)
+            _write_npz(path, arrays, {"format": FORMAT, "settings": key, "seed": int(seed), "expression": expr})
+        entries.append({"name": name, "seed": int(seed), "expression": expr,
+                        "split": "test" if seed in test else "train"})
+    manifest = {"kind": "vhr.meso.dataset", "format": FORMAT, "vhr": __version__, "settings": key,
+                "config": asdict(cfg), "train_seeds": cfg.train_seeds, "test_seeds": cfg.test_seeds,
+                "expressions": cfg.expression_names, "units": {"displacement": "mm"},
+                "samples": entries}
+    write_text(root / "manifest.json", json.dumps(manifest, indent=1))
+    return Dataset(root, manifest)
