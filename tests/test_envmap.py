@@ -276,3 +276,12 @@ def test_relit_olat_set_approaches_direct_envmap_render():
     # measured: 0.020 (two 256-spp references differ by 0.018), mirrored 0.37, unrotated 0.18
     assert err < 0.06, err
     assert err_bad > 0.15 and rel_l1(unrotated, ref) > 0.1, (err, err_bad, rel_l1(unrotated, ref))
+
+
+def test_validation_sampler_count_matches_mitsuba():
+    from vhr import backend
+    from vhr.render.validate import SAMPLER, sampler_count
+
+    mi = backend.init()
+    for n in (1, 2, 16, 32, 35, 64, 100, 1000, 29792, 32585):
+        assert sampler_count(n) == mi.load_dict({"type": SAMPLER, "sample_count": n}).sample_count()

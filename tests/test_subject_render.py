@@ -14,7 +14,7 @@ def test_normal_map_matches_embossed_detail():
     render = pytest.importorskip("vhr.render.olat")
     from vhr.stage import patterns
     from vhr.stage.presets import load_stage
-    from vhr.subject.landmarks import frontal_camera, renderer_parts
+    from vhr.subject.landmarks import frontal_camera
 
     s = vs.make(3, "brow-raise", 1024)
     flat = dataclasses.replace(s, skin=dataclasses.replace(s.skin, displacement_mm=np.zeros_like(s.displacement_mm)))
@@ -25,11 +25,11 @@ def test_normal_map_matches_embossed_detail():
     def lum(parts):
         return render.render_patterns(parts, dome, cam, pat, spp=64)[0].mean(-1)
 
-    nm = renderer_parts(s)
+    nm = s.render_parts()
     base = [RenderPart(p.name, p.vertices, p.faces, p.uvs, p.normals,
                        dataclasses.replace(p.material, normal_map=None)) for p in nm]
     detail_nm = lum(nm) - lum(base)
-    detail_geo = lum(renderer_parts(s, emboss=True)) - lum(renderer_parts(flat, emboss=True))
+    detail_geo = lum(s.render_parts(emboss=True)) - lum(flat.render_parts(emboss=True))
     crop = (slice(15, 85), slice(45, 150))                 # forehead with brow-raise wrinkles
     a, b = detail_nm[crop].ravel(), detail_geo[crop].ravel()
     assert np.corrcoef(a, b)[0, 1] > 0.6

@@ -71,8 +71,8 @@ def test_visibility_occluder_blocks():
     assert not tx.visible([floor, wall], pts, nrm, cam)[0]
 
 
-def test_renderer_row_convention_adapter():
-    """for_renderer() must make Mitsuba show row 0 of an OBJ-convention texture at v = 1."""
+def test_renderer_follows_the_obj_row_convention():
+    """vhr.render.scene shows row 0 of an OBJ-convention texture at v = 1 (the quad's top)."""
     from vhr.render.olat import render_envmap
     from vhr.stage.camera import Camera
 
@@ -82,7 +82,7 @@ def test_renderer_row_convention_adapter():
     part = RenderPart("q", V, np.array([[0, 1, 2], [0, 2, 3]]), np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float),
                       material=Material(kind="diffuse", albedo=alb))
     cam = Camera.look_at("c", [0, 0, 1.0], [0, 0, 0], width=24, height=24, fov_deg=14)
-    img = render_envmap(tx.for_renderer([part]), cam, np.ones((8, 16, 3), np.float32), spp=4)
+    img = render_envmap([part], cam, np.ones((8, 16, 3), np.float32), spp=4)
     assert img[:8].mean() > 10 * img[-8:].mean() + 1e-3
 
 
@@ -97,7 +97,7 @@ def test_checker_sphere_extraction(light):
     alb, chk = checker(res)
     part = RenderPart("ball", P, f, uv, None, Material(kind="diffuse", albedo=alb))
     cams = [c for i, c in enumerate(load_rig("mvs-12", width=96)) if i in (1, 2, 3, 4, 8, 9)]
-    rparts = tx.for_renderer([part])
+    rparts = [part]
     if light == "uniform":
         imgs = [render_envmap(rparts, c, np.ones((8, 16, 3), np.float32), spp=16) for c in cams]
         expected = 1.0                              # a white unit environment: radiance = albedo

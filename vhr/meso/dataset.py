@@ -172,14 +172,13 @@ def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndar
 def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     """Render and extract one sample (see the module docstring); a dict of arrays."""
     from vhr import subject as _subject
-    from vhr.render.texture import extract_texture, for_renderer
+    from vhr.render.texture import extract_texture
     from vhr.stage.presets import load_rig
     from vhr.subject.skin import surface_maps
     from vhr.subject.template import PARTS
 
     subj = _subject.make(int(seed), expression, texture_res=cfg.res)
     parts = subj.render_parts(emboss=cfg.shading == "emboss")
-    parts = for_renderer(parts)
     cams = load_rig(cfg.rig, width=cfg.width)
     if cfg.cameras is not None:
         check(max(cfg.cameras) < len(cams), "make_sample()", "cameras", f"indices below {len(cams)}", cfg.cameras)

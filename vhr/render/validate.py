@@ -90,11 +90,11 @@ SAMPLER = "multijitter"
 
 
 def sampler_count(spp: int) -> int:
-    """The sample count the validation's sampler actually uses for a requested ``spp``."""
-    from vhr import backend
-
-    mi = backend.init()
-    return int(mi.load_dict({"type": SAMPLER, "sample_count": int(spp)}).sample_count())
+    """The sample count Mitsuba's ``multijitter`` uses for a requested ``spp``: an
+    a x ceil(spp / a) grid with a = floor(sqrt(spp)) (32 -> 35, 64 -> 64; checked against
+    the plugin's ``sample_count()`` in tests/test_envmap.py)."""
+    a = max(1, int(np.floor(np.sqrt(int(spp)))))
+    return int(a * -(-int(spp) // a))
 
 
 def far_field(dome: Dome, factor: float = 100.0) -> Dome:

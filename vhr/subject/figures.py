@@ -38,7 +38,7 @@ def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "br
     from vhr.render import render_patterns
     from vhr.stage import patterns
     from vhr.stage.presets import load_stage
-    from vhr.subject.landmarks import frontal_camera, renderer_parts
+    from vhr.subject.landmarks import frontal_camera
     from vhr.subject.subject import make
 
     dome = load_stage("ndt-931")
@@ -50,7 +50,7 @@ def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "br
         for ex in expressions:
             s = make(seed, ex, 1024)
             cam = frontal_camera(s, res, distance=1.0)
-            img = render_patterns(renderer_parts(s), dome, cam, pats, spp=spp)
+            img = render_patterns(s.render_parts(), dome, cam, pats, spp=spp)
             rf.append(cv2.resize(img[0], (tile, tile), interpolation=cv2.INTER_AREA))
             ro.append(cv2.resize(img[1], (tile, tile), interpolation=cv2.INTER_AREA))
         rows_f.append(np.hstack(rf))

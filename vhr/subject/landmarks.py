@@ -269,40 +269,7 @@ def render_flat(subject, camera, spp: int = 32, pattern: str = "flat") -> np.nda
 
         dome = Dome.make("ndt-931", 931, 8.0, 41)
     pat = patterns.interview(dome) if pattern == "interview" else patterns.flat(dome)
-    return render_patterns(renderer_parts(subject), dome, camera, [pat], spp=spp)[0]
-
-
-@functools.lru_cache(maxsize=1)
-def renderer_flips_v() -> bool:
-    """True when vhr.render samples textures with the OBJ convention (v = 0 at the bottom row),
-    probed by rendering a half-white texture on a quad."""
-    import numpy as np
-
-    from vhr.mesh import Material, RenderPart
-    from vhr.render.olat import render_envmap
-    from vhr.stage.camera import Camera
-
-    tex = np.zeros((8, 8, 3), np.float32)
-    tex[:4] = 1.0                      # top rows white: v near 1 in the OBJ convention
-    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float64)
-    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
-    part = RenderPart("probe", v, np.array([[0, 1, 2], [0, 2, 3]]), uv, None,
-                      Material(kind="diffuse", albedo=tex))
-    cam = Camera.look_at("probe", [0, 0, 3], [0, 0, 0], width=16, height=16, fov_deg=30)
-    img = render_envmap([part], cam, np.ones((8, 16, 3), np.float32), spp=4)
-    return bool(img[:8].mean() > img[8:].mean())
-
-
-def renderer_parts(subject, emboss: bool = False):
-    """``subject.render_parts()``, with v flipped when the installed renderer does not
-    follow the OBJ UV convention (a probe; see :func:`renderer_flips_v`)."""
-    from vhr.mesh import RenderPart
-
-    parts = subject.render_parts(emboss=emboss)
-    if renderer_flips_v():
-        return parts
-    return [RenderPart(p.name, p.vertices, p.faces, None if p.uvs is None else p.uvs * [1, -1] + [0, 1],
-                       p.normals, p.material) for p in parts]
+    return render_patterns(subject.render_parts(), dome, camera, [pat], spp=spp)[0]
 
 
 def main(argv=None) -> int:  # pragma: no cover - a report script
