@@ -52,7 +52,7 @@ def _plot_validation(v, path: Path) -> None:
 
 
 def run_demo(out: Path, res: int = 96, spp: int = 16, subject: str = "default", hdris=("studio", "courtyard"),
-             validate_res: int = 48, validate_spp: int = 16, show_progress: bool = True) -> Path:
+             validate_res: int = 48, validate_spp: int = 32, show_progress: bool = True) -> Path:
     """Run the demo; return the path of its ``index.html``."""
     from vhr.io.atomic import write_text
     from vhr.io.images import write_png
@@ -162,4 +162,4 @@ def register(sub, leaf) -> None:
     p.add_argument("--subject", default="default", help="default | sphere | seed:<N>[:<expression>] | mesh path")
     p.add_argument("--hdri", default="studio,courtyard", help="comma-separated HDRIs")
     p.add_argument("--validate-res", type=int, default=48, help="image size of the validation renders")
-    p.add_argument("--validate-spp", type=int, default=16, help="samples per pixel of the validation")
+    p.add_argument("--validate-spp", type=int, default=32, help="samples per pixel of the validation")

@@ -21,7 +21,11 @@ positions): with independent samples, at 64 px and 32 spp the sum of 931 OLATs o
 digital human differs from a second seed's by 1.0 % relative L1 (pores and texture
 aliasing), which would hide the 0.1-0.3 % that linearity is about; multijitter brings
 that self-noise to 0.23 %. Multijitter rounds sample counts to a near-square grid
-(32 -> 35); the numbers are reported with the counts actually used.
+(32 -> 35); the numbers are reported with the counts actually used. Below 32 spp the
+independent sampler is used instead: a 4x4 multijitter grid measured 6 % (far field) and
+10 % (8 m) relighting errors at 931 conditions against 1.8 % and 2.8 % for independent
+samples at the same 16 spp (its strata correlate across the one-pass loop's light
+samples), while from 35 spp on it agrees with more samples (0.80 % at 35, 0.75 % at 64).
 """
 
 from __future__ import annotations
@@ -49,6 +53,9 @@ def rel_l1(a: np.ndarray, b: np.ndarray, pool: int = 2) -> float:
     return float(np.abs(a2 - b2).sum() / max(np.abs(b2).sum(), 1e-30))
 
 
+SAMPLER = "multijitter"  # from 32 spp up; see the module docstring
+
+
 @dataclass(frozen=True)
 class StageValidation:
     """Results of :func:`validate_stage` (relative L1 errors, seconds)."""
@@ -61,6 +68,7 @@ class StageValidation:
     res: int
     spp: int
     seconds: dict[str, float] = field(default_factory=dict)
+    sampler: str = SAMPLER
 
     def last_line(self) -> str:
         e = self.env_err
@@ -69,7 +77,7 @@ class StageValidation:
 
     def table(self) -> str:
         rows = [("check", "value", "seconds"),
-                (f"linearity rel. L1 (931 single-LED OLATs at {self.spp} spp vs direct)", f"{self.linearity_rel_err:.4%}", f"{self.seconds.get('linearity', 0):.1f}"),
+                (f"linearity rel. L1 (931 single-LED OLATs at {self.spp} spp {self.sampler} vs direct)", f"{self.linearity_rel_err:.4%}", f"{self.seconds.get('linearity', 0):.1f}"),
                 ("linearity total-flux error", f"{self.linearity_flux_err:.4%}", "")]
         for n, v in sorted(self.env_err.items()):
             rows.append((f"env rel. L1, {n} conditions, far field ({self.hdri})", f"{v:.4%}", f"{self.seconds.get(f'env_{n}', 0):.1f}"))
@@ -86,13 +94,12 @@ def validation_camera(res: int) -> Camera:
     return Camera.look_at("val", [0.0, 0.02, 0.9], [0.0, 0.0, 0.0], width=res, height=res, fov_deg=20.0)
 
 
-SAMPLER = "multijitter"
-
-
-def sampler_count(spp: int) -> int:
-    """The sample count Mitsuba's ``multijitter`` uses for a requested ``spp``: an
-    a x ceil(spp / a) grid with a = floor(sqrt(spp)) (32 -> 35, 64 -> 64; checked against
-    the plugin's ``sample_count()`` in tests/test_envmap.py)."""
+def sampler_count(spp: int, sampler: str = SAMPLER) -> int:
+    """The sample count the validation's sampler uses for a requested ``spp``; for
+    ``multijitter`` an a x ceil(spp / a) grid with a = floor(sqrt(spp)) (32 -> 35, 64 -> 64;
+    checked against the plugin's ``sample_count()`` in tests/test_envmap.py)."""
+    if sampler != "multijitter":
+        return int(spp)
     a = max(1, int(np.floor(np.sqrt(int(spp)))))
     return int(a * -(-int(spp) // a))
 
@@ -115,7 +122,8 @@ def validate_stage(parts, res: int = 64, spp: int = 32, hdri: str = "courtyard",
 
     cam = validation_camera(res)
     secs: dict[str, float] = {}
-    spp = sampler_count(spp)
+    sampler = SAMPLER if spp >= 32 else "independent"
+    spp = sampler_count(spp, sampler)
     if domes is None:
         base = load_stage("ndt-931")
         domes = {41: base, 146: load_stage("ndt-146"), 931: base.regroup(base.n_leds)}
@@ -125,34 +133,34 @@ def validate_stage(parts, res: int = 64, spp: int = 32, hdri: str = "courtyard",
     rng = np.random.default_rng(seed)
     w = np.zeros(single.n_leds)
     w[single.active_leds] = rng.uniform(0.0, 1.0, size=len(single.active_leds))
-    olat = render_olat(parts, single, cam, spp=spp, seed=seed, show_progress=show_progress, sampler=SAMPLER)
+    olat = render_olat(parts, single, cam, spp=spp, seed=seed, show_progress=show_progress, sampler=sampler)
     by_olat = relight(olat, np.array([w[b].mean() for b in single.banks]))
     pattern = from_weights(single, _bank_constant(single, w), "random")
-    direct = render_patterns(parts, single, cam, [pattern], spp=sampler_count(spp * single.n_conditions),
-                             seed=seed + 1, show_progress=False, sampler=SAMPLER)[0]
+    direct = render_patterns(parts, single, cam, [pattern], spp=sampler_count(spp * single.n_conditions, sampler),
+                             seed=seed + 1, show_progress=False, sampler=sampler)[0]
     lin = rel_l1(by_olat, direct)
     flux = float(abs(by_olat.sum() - direct.sum()) / max(direct.sum(), 1e-30))
     secs["linearity"] = time.perf_counter() - t
     # -- convergence ------------------------------------------------------------------
     img = load_hdri(hdri)
     t = time.perf_counter()
-    ref = render_envmap(parts, cam, img, spp=sampler_count(ref_spp or max(8192, 8 * spp)), seed=seed + 2,
-                        sampler=SAMPLER)
+    ref = render_envmap(parts, cam, img, spp=sampler_count(ref_spp or max(8192, 8 * spp), sampler), seed=seed + 2,
+                        sampler=sampler)
     secs["env_reference"] = time.perf_counter() - t
     errs, near = {}, {}
     for n, dome in sorted(domes.items()):
         t = time.perf_counter()
         fdome = far_field(dome)
-        st = render_olat(parts, fdome, cam, spp=spp, seed=seed + 3, show_progress=show_progress, sampler=SAMPLER)
+        st = render_olat(parts, fdome, cam, spp=spp, seed=seed + 3, show_progress=show_progress, sampler=sampler)
         errs[n] = rel_l1(relight(st, env_weights(fdome, img), fdome.condition_power), ref)
         secs[f"env_{n}"] = time.perf_counter() - t
         if near_field:
             t = time.perf_counter()
             st = olat if dome is single else render_olat(parts, dome, cam, spp=spp, seed=seed + 3,
-                                                         show_progress=show_progress, sampler=SAMPLER)
+                                                         show_progress=show_progress, sampler=sampler)
             near[n] = rel_l1(relight(st, env_weights(dome, img), dome.condition_power), ref)
             secs[f"near_{n}"] = time.perf_counter() - t
-    return StageValidation(lin, flux, errs, near, str(hdri), res, spp, secs)
+    return StageValidation(lin, flux, errs, near, str(hdri), res, spp, secs, sampler)
 
 
 def _bank_constant(dome: Dome, w: np.ndarray) -> np.ndarray:
