@@ -30,52 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import RenderPart
+from vhr.mesh import RenderPart, rasterize_uv
 from vhr.stage.camera import Camera
-
-
-def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rasterize triangles given by their UVs (F, 3, 2) (origin bottom-left) at texel centres.
-
-    Returns (face (res, res) int64, -1 where no triangle covers the texel; bary (res, res, 3)).
-    Texel (row r, col c) has its centre at u = (c + 0.5) / res, v = 1 - (r + 0.5) / res.
-    Triangles are processed in groups of similar bounding-box size (vectorized).
-    """
-    uv_tri = np.asarray(uv_tri, dtype=np.float64)
-    check(uv_tri.ndim == 3 and uv_tri.shape[1:] == (3, 2), "rasterize_uv()", "uv_tri", "(F, 3, 2)", uv_tri.shape)
-    check(int(res) >= 1, "rasterize_uv()", "res", ">= 1", res)
-    res = int(res)
-    p = np.empty_like(uv_tri)
-    p[..., 0] = uv_tri[..., 0] * res - 0.5
-    p[..., 1] = (1.0 - uv_tri[..., 1]) * res - 0.5
-    face = np.full((res, res), -1, np.int64)
-    bary = np.zeros((res, res, 3))
-    if len(p) == 0:
-        return face, bary
-    lo = np.floor(p.min(1)).astype(np.int64)
-    hi = np.ceil(p.max(1)).astype(np.int64)
-    size = np.maximum(hi - lo + 1, 1).max(1)
-    bucket = 2 ** np.ceil(np.log2(size)).astype(np.int64)
-    for b in np.unique(bucket):
-        ids = np.flatnonzero(bucket == b)
-        for chunk in np.array_split(ids, max(1, int(len(ids) * b * b // 4_000_000) + 1)):
-            oy, ox = np.meshgrid(np.arange(b), np.arange(b), indexing="ij")
-            X = lo[chunk, 0, None] + ox.ravel()[None]
-            Y = lo[chunk, 1, None] + oy.ravel()[None]
-            a, bb, c = p[chunk, 0], p[chunk, 1], p[chunk, 2]
-            v0, v1 = bb - a, c - a
-            den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-            den = np.where(np.abs(den) < 1e-14, 1e-14, den)
-            dx, dy = X - a[:, 0, None], Y - a[:, 1, None]
-            l1 = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
-            l2 = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
-            l0 = 1.0 - l1 - l2
-            eps = -1e-7
-            ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (X >= 0) & (Y >= 0) & (X < res) & (Y < res)
-            fi = np.broadcast_to(chunk[:, None], X.shape)[ok]
-            face[Y[ok], X[ok]] = fi
-            bary[Y[ok], X[ok]] = np.stack([l0[ok], l1[ok], l2[ok]], -1)
-    return face, bary
 
 
 def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
+from vhr.mesh import rasterize_uv
 from vhr.subject.template import PARTS, _mask_image, load_template
 
 SEED_KERNEL_4K = 29
@@ -52,39 +53,6 @@ class UVRaster:
         f = np.where(self.face >= 0, self.face, 0)
         out = np.einsum("hwk,hwkc->hwc", self.bary, attr_per_corner[f])
         return out[self.nearest]
-
-
-def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rasterize triangles given by UVs (F, 3, 2) into a res x res grid (texel centres)."""
-    from scipy.ndimage import distance_transform_edt  # noqa: F401  (import check)
-
-    p = np.empty_like(uv_tri)
-    p[..., 0] = uv_tri[..., 0] * res - 0.5
-    p[..., 1] = (1.0 - uv_tri[..., 1]) * res - 0.5
-    face = np.full((res, res), -1, np.int64)
-    bary = np.zeros((res, res, 3))
-    lo = np.floor(p.min(1)).astype(int)
-    hi = np.ceil(p.max(1)).astype(int)
-    size = np.maximum(hi - lo + 1, 1).max(1)
-    for b in np.unique(2 ** np.ceil(np.log2(size)).astype(int)):
-        ids = np.flatnonzero(2 ** np.ceil(np.log2(size)).astype(int) == b)
-        oy, ox = np.meshgrid(np.arange(b), np.arange(b), indexing="ij")
-        X = lo[ids, 0, None] + ox.ravel()[None]
-        Y = lo[ids, 1, None] + oy.ravel()[None]
-        a, bb, c = p[ids, 0], p[ids, 1], p[ids, 2]
-        v0, v1 = bb - a, c - a
-        den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-        den = np.where(np.abs(den) < 1e-12, 1e-12, den)
-        dx, dy = X - a[:, 0, None], Y - a[:, 1, None]
-        l1 = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
-        l2 = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
-        l0 = 1 - l1 - l2
-        eps = -1e-6
-        ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (X >= 0) & (Y >= 0) & (X < res) & (Y < res)
-        fi = np.broadcast_to(ids[:, None], X.shape)[ok]
-        face[Y[ok], X[ok]] = fi
-        bary[Y[ok], X[ok]] = np.stack([l0[ok], l1[ok], l2[ok]], -1)
-    return face, bary
 
 
 @functools.lru_cache(maxsize=4)
