@@ -17,7 +17,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import SphericalVoronoi
 
-from vhr.errors import InputError, check
+from vhr.errors import check
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -108,7 +108,6 @@ class Dome:
     led_radius: radius in metres of each LED's emitting disk (it faces the centre).
     led_radiance: radiance of a fully-on LED (linear, arbitrary but consistent units).
     banks: C arrays of LED indices; condition i switches ``banks[i]`` on.
-    color: name of the dome's flat-light colour channel use ("rgb" or "mono").
     """
 
     name: str
@@ -306,8 +305,3 @@ class Dome:
                 for i, b in enumerate(self.banks)
             ],
         }
-
-
-def validate_leds(dome: Dome, what: str = "pattern") -> None:  # pragma: no cover - thin helper
-    if dome.n_leds < 1:
-        raise InputError(f"{what}: the dome has no LEDs")
