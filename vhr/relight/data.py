@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.render.olat import render_alpha_normals  # noqa: F401  (re-exported: part of this module's API)
 
 log = logging.getLogger("vhr.relight.data")
 
@@ -242,29 +243,6 @@ def head_camera(cfg: DataConfig):
 
 
 # -- rendering helpers -------------------------------------------------------------------------
-def render_alpha_normals(parts, camera, spp: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) exact coverage in [0, 1] and (H, W, 3) unit world-space shading normals.
-
-    One Mitsuba render with the ``aov`` integrator (``nn:sh_normal``) around ``direct`` into
-    an RGBA film with a box filter: the alpha channel is the coverage; normals are the
-    pixel averages renormalized (zero where nothing is hit).
-    """
-    from vhr import backend
-    from vhr.render.scene import build_scene
-
-    mi = backend.init()
-    scene, _ = build_scene(parts, camera, spp=spp, seed=seed, rfilter="box", pixel_format="rgba",
-                           integrator={"type": "aov", "aovs": "nn:sh_normal",
-                                       "integrator": {"type": "direct", "hide_emitters": True}})
-    img = np.asarray(mi.render(scene, seed=seed, spp=spp))
-    del scene
-    alpha = np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
-    n = img[..., 4:7].astype(np.float64)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    n = np.where(norm > 1e-6, n / np.maximum(norm, 1e-12), 0.0)
-    return alpha, n.astype(np.float32)
-
-
 def grabcut_mask(image_encoded: np.ndarray, margin: int | None = None, iters: int = 5) -> np.ndarray:
     """(H, W) bool foreground by ``cv2.grabCut`` initialised from a box (the image less a margin).
 

@@ -18,6 +18,7 @@ _LAZY = {
     "render_patterns": "vhr.render.olat",
     "render_envmap": "vhr.render.olat",
     "render_alpha": "vhr.render.olat",
+    "render_alpha_normals": "vhr.render.olat",
     "OLATSet": "vhr.render.olat",
     "env_weights": "vhr.render.envmap",
     "load_hdri": "vhr.render.envmap",

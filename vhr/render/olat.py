@@ -122,17 +122,31 @@ def render_envmap(parts: Sequence[RenderPart], camera: Camera, hdri, spp: int = 
     return img.astype(np.float32)
 
 
-def render_alpha(parts: Sequence[RenderPart], camera: Camera, spp: int = 16, seed: int = 0) -> np.ndarray:
-    """(H, W) float32 exact pixel coverage of the subject (box filter), in [0, 1]."""
+def render_alpha_normals(parts: Sequence[RenderPart], camera: Camera, spp: int = 4,
+                         seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) exact coverage in [0, 1] and (H, W, 3) unit world-space shading normals.
+
+    One render with the ``aov`` integrator (``nn:sh_normal``) around ``direct`` into an
+    RGBA film with a box filter, in a scene without emitters: the alpha channel is the
+    fraction of a pixel's samples that hit the subject; normals are the pixel averages
+    renormalized (zero where nothing is hit).
+    """
     mi = backend.init()
-    # a ``direct`` integrator in a scene without emitters: RGB is black and the film's
-    # alpha channel is the fraction of a pixel's samples that hit the subject (an ``aov``
-    # integrator on its own returns only its AOV channels, no alpha)
     scene, _ = build_scene(parts, camera, spp=spp, seed=seed, rfilter="box", pixel_format="rgba",
-                           integrator={"type": "direct", "hide_emitters": True})
+                           integrator={"type": "aov", "aovs": "nn:sh_normal",
+                                       "integrator": {"type": "direct", "hide_emitters": True}})
     img = np.asarray(mi.render(scene, seed=seed, spp=spp))
     _free(scene)
-    return np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
+    alpha = np.clip(img[..., 3], 0.0, 1.0).astype(np.float32)
+    n = img[..., 4:7].astype(np.float64)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 1e-6, n / np.maximum(norm, 1e-12), 0.0)
+    return alpha, n.astype(np.float32)
+
+
+def render_alpha(parts: Sequence[RenderPart], camera: Camera, spp: int = 16, seed: int = 0) -> np.ndarray:
+    """(H, W) float32 exact pixel coverage of the subject (box filter), in [0, 1]."""
+    return render_alpha_normals(parts, camera, spp=spp, seed=seed)[0]
 
 
 @dataclass(frozen=True, eq=False)
