@@ -49,10 +49,12 @@ def test_dataset_layout_split_and_cache(data_dir):
                                                  cameras=(1, 2, 3, 4, 8, 9)),
               show_progress=False)
     assert stamp == {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
-    # the extracted texture is the albedo times the flat light's shading (~1), up to pores/specular
+    # the extracted texture is the albedo times the stage light's shading: 1 where the skin faces
+    # the horizon (the light is normalized so), brighter facing up, darker facing down
     ev = s["skin"] & s["face"] & (s["best_cos"] > 0.7)
-    rel = np.median(np.abs(s["texture"][ev] / s["albedo"][ev].astype(np.float32) - 1))
-    assert rel < 0.25
+    ratio = s["texture"][ev] / s["albedo"][ev].astype(np.float32)
+    assert 0.75 < np.median(ratio) < 1.3
+    assert np.median(np.abs(ratio - 1)) < 0.4
 
 
 def test_pigment_mask_is_dark_and_flat():

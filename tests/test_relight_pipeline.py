@@ -294,6 +294,29 @@ def test_train_and_predict_tiny(tiny, tmp_path):
     model, ckdir = train_variant(ds, cal, cfg, "full", show_progress=False, checkpoint_dir=tmp_path / "m")
     assert (ckdir / "final.pt").is_file() and (ckdir / "calibration.json").is_file()
     pred = predict_olat(model, ds.video_encoded, ds.video_grabcut, batch=2)
-    assert pred.shape == (2, 41, 32, 32, 3) and ((pred > 0) & (pred < 1)).all()
+    assert pred.shape == (2, 41, 32, 32, 3) and np.isfinite(pred).all() and (pred >= 0).all()
     rl = load_relighter(ckdir)
     assert rl.size == (32, 32) and abs(rl.calibration.g1 - cal.g1) < 1e-12
+
+
+def test_interview_image_noise_is_independent_of_the_olats():
+    """The interview-lit image comes from a second OLAT render (other seeds): its render
+    noise differs from the returned OLAT set's, its expectation is the same."""
+    from vhr.relight.data import _render_pose
+    from vhr.render.subjects import resolve_subject
+    from vhr.stage.patterns import interview
+    from vhr.stage.presets import load_rig, load_stage
+
+    dome = load_stage("ndt-931")
+    cam = load_rig("mvs-12", width=24)[0]
+    parts = resolve_subject("sphere")[0]
+    w = interview(dome).condition_weights(dome)
+    st, inter, _, _ = _render_pose(parts, dome, cam, w, 2, 5, independent=True)
+    st2, inter2, _, _ = _render_pose(parts, dome, cam, w, 2, 5, independent=False)
+    relit = np.einsum("ck,chwk->hwk", w, st)
+    assert np.allclose(st, st2) and np.allclose(inter2, relit, rtol=1e-5, atol=1e-7)
+    fg = relit.mean(-1) > 0.05 * relit.max()
+    assert fg.sum() > 20
+    diff = np.abs(inter - relit)[fg].mean() / relit[fg].mean()
+    assert 1e-3 < diff < 0.5                      # other noise, same picture
+    assert abs(inter[fg].mean() / relit[fg].mean() - 1) < 0.1

@@ -30,7 +30,8 @@ def test_shapes_and_blocks_depth5():
         assert blk[0].kernel_size == (3, 3)
     assert len(net.encoder) == 5 and len(net.decoder) + 1 == 5
     x = torch.rand(2, 3, 32, 48)
-    y = net(x)
+    with torch.no_grad():
+        y = net(x)
     assert y.shape == (2, 41, 3, 32, 48)
     assert float(y.detach().min()) > 0.0 and float(y.detach().max()) < 1.0    # sigmoid output
     # gradients reach the first layer through every skip
@@ -80,3 +81,39 @@ def test_checkpoint_roundtrip_and_architecture_mismatch(tmp_path):
         load_unet(tmp_path / "other.pt")
     with pytest.raises(InputError, match="'path'"):
         load_unet(tmp_path / "missing.pt")
+
+
+def test_ratio_head_multiplies_the_input():
+    cfg = UNetConfig(depth=3, base_width=4, max_width=8, out_conditions=5, output="ratio", ratio_max=3.0)
+    net = UNet(cfg).eval()
+    x = torch.rand(2, 3, 16, 16)
+    with torch.no_grad():
+        y = net(x)
+    assert y.shape == (2, 5, 3, 16, 16)
+    q = y / x[:, None]
+    assert float(q.min()) > 0 and float(q.max()) < 3.0
+    # OLAT = ratio_max * sigmoid * frame: a black input pixel is black in every condition
+    x0 = x.clone()
+    x0[..., 5, 5] = 0
+    assert torch.all(net(x0)[..., 5, 5] == 0)
+
+
+def test_ratio_head_config_errors():
+    with pytest.raises(InputError, match="output"):
+        UNetConfig(output="bogus")
+    with pytest.raises(InputError, match="ratio_max"):
+        UNetConfig(output="ratio", ratio_max=0.0)
+    with pytest.raises(InputError, match="in_conditions"):
+        UNetConfig(output="ratio", in_conditions=2)
+    with pytest.raises(InputError, match="head_kernel"):
+        UNetConfig(head_kernel=2)
+
+
+def test_head_kernel_one_is_cheaper_and_loads_back(tmp_path):
+    a, b = UNet(UNetConfig(depth=3, base_width=4, max_width=8)), UNet(UNetConfig(depth=3, base_width=4,
+                                                                                  max_width=8, head_kernel=1))
+    assert b.head.weight.shape[-1] == 1 and a.head.weight.shape[-1] == 3
+    save_unet(b, tmp_path / "b.pt")
+    assert load_unet(tmp_path / "b.pt").config.head_kernel == 1
+    with pytest.raises(InputError, match="head_kernel"):
+        load_unet(tmp_path / "b.pt", config=a.config)

@@ -142,3 +142,60 @@ def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
             face[Y[ok], X[ok]] = fi
             bary[Y[ok], X[ok]] = np.stack([l0[ok], l1[ok], l2[ok]], -1)
     return face, bary
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray, default=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (v (V, 3), f (F, 3));
+    vertices in no face (or whose normals cancel) get ``default``."""
+    v = np.asarray(v, np.float64)
+    f = np.asarray(f, np.int64)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], n)
+    nn = np.linalg.norm(vn, axis=1, keepdims=True)
+    return np.where(nn > 1e-20, vn / np.maximum(nn, 1e-20), np.asarray(default, np.float64))
+
+
+def point_triangle_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """(...,) exact distance from points P (..., 3) to triangles (A, B, C) (..., 3 each;
+    broadcast), by the closest point of Ericson, Real-Time Collision Detection 5.1.5."""
+    ab, ac, ap = B - A, C - A, P - A
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = P - B
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = P - C
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    den = np.where(np.abs(va + vb + vc) > 1e-30, va + vb + vc, 1e-30)
+    v = vb / den
+    w = vc / den
+    Q = A + ab * v[..., None] + ac * w[..., None]                          # interior
+    # edge and vertex regions, in reverse priority so the earlier ones win
+    t = np.clip((d4 - d3) / np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) + (d5 - d6), 1e-30), 0, 1)
+    Q = np.where(((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0))[..., None], B + (C - B) * t[..., None], Q)
+    t = np.clip(d2 / np.where(d2 - d6 != 0, d2 - d6, 1e-30), 0, 1)
+    Q = np.where(((vb <= 0) & (d2 >= 0) & (d6 <= 0))[..., None], A + ac * t[..., None], Q)
+    t = np.clip(d1 / np.where(d1 - d3 != 0, d1 - d3, 1e-30), 0, 1)
+    Q = np.where(((vc <= 0) & (d1 >= 0) & (d3 <= 0))[..., None], A + ab * t[..., None], Q)
+    Q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], C, Q)
+    Q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], B, Q)
+    Q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], A, Q)
+    return np.linalg.norm(P - Q, axis=-1)
+
+
+def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 16) -> np.ndarray:
+    """(N,) distance from points (N, 3) to a triangle surface (vertices, faces): exact
+    against the ``k`` triangles with the nearest centroids (exact on a regular mesh, an
+    upper bound otherwise). scipy's cKDTree finds the candidates."""
+    from scipy.spatial import cKDTree
+
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    k = int(min(k, len(F)))
+    _, nn = cKDTree(V[F].mean(1)).query(P, k=k)
+    nn = np.asarray(nn).reshape(len(P), k)
+    return point_triangle_distance(P[:, None, :], V[F[nn, 0]], V[F[nn, 1]], V[F[nn, 2]]).min(1)

@@ -22,7 +22,10 @@ import numpy as np
 
 from vhr.errors import InputError, check
 
-FAST_DATA = dict(identities=4, expressions=3, res=256, spp=8)
+# --fast: 6 identities (4 to train on, 2 held out) x 3 expressions (neutral, smile, brow-raise),
+# a 512 atlas (the face at about 1.3 mm per texel), the four frontal cameras at 256 pixels
+# (about 1.5 mm per pixel at the head), 16 spp stratified, the flat-lit stage light.
+FAST_DATA = dict(identities=6, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
 
 
 def _positive(name):
@@ -53,8 +56,12 @@ def register(subparsers, groups) -> None:
     d.add_argument("--held-out", type=_positive("--held-out"), default=None,
                    help="identities never trained on (default identities // 5, at least 1)")
     d.add_argument("--width", type=_positive("--width"), default=None, help="camera image width (default res)")
-    d.add_argument("--spp", type=_positive("--spp"), default=8)
-    d.add_argument("--light", choices=("uniform", "dome"), default="uniform")
+    d.add_argument("--spp", type=_positive("--spp"), default=36)
+    d.add_argument("--light", choices=("stage", "uniform", "dome"), default="stage",
+                   help="flat light: the stage seen from the face (no light from below; default), a uniform "
+                        "environment, or the capture-sphere LEDs")
+    d.add_argument("--sampler", choices=("multijitter", "independent", "stratified", "ldsampler"),
+                   default="multijitter")
     d.add_argument("--shading", choices=("normalmap", "emboss"), default="normalmap")
     d.add_argument("--cameras", default=None, help="comma-separated indices of the rig's cameras (default all 12)")
     d.add_argument("--out", required=True, help="output folder (samples are cached: a rerun resumes)")
@@ -79,7 +86,7 @@ def register(subparsers, groups) -> None:
 
     e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
     e.add_argument("--fast", action="store_true",
-                   help="4 identities x 3 expressions at 256, small networks (minutes on 2 cores)")
+                   help="6 identities (2 held out) x 3 expressions at 512, small networks (minutes on 2 cores)")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
     e.add_argument("--work", default=None, help="folder for the dataset, models and report "
                                                 "(default meso-eval or meso-eval-fast)")
@@ -114,7 +121,7 @@ def cmd_dataset(args) -> int:
             raise InputError(f"meso dataset: '--cameras' must be comma-separated integers, got {args.cameras!r}") from None
     cfg = DatasetConfig(identities=args.identities, expressions=args.expressions, res=args.res,
                         held_out=args.held_out, width=args.width, spp=args.spp, light=args.light,
-                        shading=args.shading, cameras=cams)
+                        shading=args.shading, cameras=cams, sampler=args.sampler)
     t = time.perf_counter()
     ds = build(args.out, cfg, show_progress=_show(args))
     print(f"dataset: {len(ds.manifest['samples'])} samples ({len(ds.names('train'))} train, "

@@ -15,10 +15,25 @@ Per sample (one identity seed, one expression):
   ``face`` (MakeHuman's face region), ``seen`` / ``best_cos`` (the extraction's coverage),
   ``pigment`` (pigment-only texels: see :func:`pigment_mask`).
 
-Flat light: ``light="uniform"`` (default) is a constant white environment, the limit of the
-flat-lit capture sphere with its LEDs packed edge to edge; it renders nearly noise-free at
-8 spp. ``light="dome"`` drives the ``capture-sphere`` LEDs with ``flat(dome, "white")``
-(346 small emitters: very noisy at low spp; 64+ spp needed).
+Flat light: ``light="stage"`` (default) is the flat-lit stage as the face sees it
+(:func:`stage_environment`): every LED on, packed edge to edge (a smooth environment, so it
+renders with little noise), at full radiance above 30 degrees of elevation, fading linearly
+in sin(elevation) to nothing at -30 degrees. The dome's floor ring is dim and far, and the
+subject's own shoulders, chest and chair (absent from the head-only render) block the
+light from below, so a real "uniformly lit" capture (seed 4.2) is brighter from above:
+that makes the irradiance depend on the normal (E ~ 1 + c n_y), and the texture shows the
+displacement's slopes. ``light="uniform"`` is a constant white environment over the full
+sphere, the ideal limit: a Lambertian surface's irradiance does not depend on its normal
+there, only occlusion darkens it, so a normal-mapped texture carries almost no detail.
+Measured on the --fast data (512 atlas, 128 x 128 network input, 2.6 mm per texel): the
+high-passed luminance correlates with the displacement's vertical slope at +0.14 under
+"stage" and 0.00 under "uniform" (the previous default); the shading the normal map adds
+(a render with minus one without it, 512 atlas, 512 px cameras) correlates at +0.87 with
+the slope under "stage", with 4x the amplitude it has under "uniform". Dark-is-deep's cue (luminance vs displacement,
+both high-passed) stays near 0 under both: the stage light shows slopes, not depths.
+``light="dome"`` drives the ``capture-sphere`` LEDs with ``flat(dome, "white")`` (346 small
+emitters: very noisy at low spp; 64+ spp needed). ``sampler``: Mitsuba's sampler
+(``multijitter``, stratified, halves the noise of ``independent`` at the same spp).
 
 Identities are split by seed: the last ``held_out`` identities are never trained on.
 Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an
@@ -37,7 +52,9 @@ from vhr.errors import InputError, check
 from vhr.progress import progress
 
 EXPRESSIONS = ("neutral", "smile", "brow-raise", "squint", "frown", "surprise", "jaw-open", "pucker")
-FORMAT = 1
+FORMAT = 2  # 2: the stage light (light/sampler settings)
+LIGHTS = ("stage", "uniform", "dome")
+SAMPLERS = ("multijitter", "independent", "stratified", "ldsampler")
 
 
 @dataclass(frozen=True)
@@ -51,7 +68,8 @@ class DatasetConfig:
     res: texture and displacement side (texels).
     held_out: identities kept out of training (the last ones); default ``max(1, identities // 5)``.
     rig, width: camera rig and image width (pixels); default width ``res``.
-    spp: samples per pixel; light: "uniform" or "dome"; shading: "normalmap" or "emboss".
+    spp: samples per pixel; light: "stage", "uniform" or "dome"; shading: "normalmap" or "emboss".
+    sampler: Mitsuba sampler ("multijitter", "independent", "stratified", "ldsampler").
     cos_power: the extraction's cos^k.
     first_seed: the first identity seed.
     cameras: indices of the rig's cameras to use (default all).
@@ -63,12 +81,13 @@ class DatasetConfig:
     held_out: int | None = None
     rig: str = "mvs-12"
     width: int | None = None
-    spp: int = 8
-    light: str = "uniform"
+    spp: int = 36
+    light: str = "stage"
     shading: str = "normalmap"
     cos_power: float = 4.0
     first_seed: int = 0
     cameras: tuple[int, ...] | None = None
+    sampler: str = "multijitter"
 
     def __post_init__(self) -> None:
         w = "DatasetConfig()"
@@ -82,7 +101,8 @@ class DatasetConfig:
         object.__setattr__(self, "width", int(self.width or self.res))
         check(self.width >= 16, w, "width", ">= 16", self.width)
         check(self.spp >= 1, w, "spp", ">= 1", self.spp)
-        check(self.light in ("uniform", "dome"), w, "light", "'uniform' or 'dome'", self.light)
+        check(self.light in LIGHTS, w, "light", f"one of {list(LIGHTS)}", self.light)
+        check(self.sampler in SAMPLERS, w, "sampler", f"one of {list(SAMPLERS)}", self.sampler)
         check(self.shading in ("normalmap", "emboss"), w, "shading", "'normalmap' or 'emboss'", self.shading)
         if self.cameras is not None:
             object.__setattr__(self, "cameras", tuple(int(i) for i in self.cameras))
@@ -155,18 +175,41 @@ def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     return m
 
 
+def stage_environment(height: int = 64, full_deg: float = 30.0, zero_deg: float = -30.0) -> np.ndarray:
+    """(height, 2 height, 3) lat-long map of the flat-lit stage seen from the face (``light="stage"``).
+
+    Radiance proportional to 1 at elevations >= ``full_deg``, 0 at <= ``zero_deg``, linear in
+    sin(elevation) between (row 0 is +Y, :func:`vhr.render.envmap.latlong_directions`), scaled
+    so that a surface facing the horizon receives the irradiance of the unit uniform
+    environment (pi): there the texture is the albedo, as under ``light="uniform"``; surfaces
+    facing up are brighter, facing down darker. See the module docstring for why the light
+    from below is missing."""
+    from vhr.render.envmap import latlong_directions
+
+    check(int(height) >= 4, "stage_environment()", "height", ">= 4", height)
+    check(-90.0 <= zero_deg < full_deg <= 90.0, "stage_environment()", "zero_deg/full_deg",
+          "-90 <= zero_deg < full_deg <= 90", (zero_deg, full_deg))
+    h = int(height)
+    dirs, sa = latlong_directions(h)
+    lo, hi = np.sin(np.radians(zero_deg)), np.sin(np.radians(full_deg))
+    m = np.clip((dirs[..., 1] - lo) / (hi - lo), 0.0, 1.0)
+    irr = float(np.sum(m * sa * np.maximum(dirs[..., 2], 0.0)))      # normal +Z (horizontal)
+    m = m * (np.pi / irr)
+    return np.repeat(m[..., None], 3, axis=2).astype(np.float32)
+
+
 def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndarray]:
     from vhr.render.olat import render_envmap, render_patterns
 
-    if cfg.light == "uniform":
-        hdri = np.ones((16, 32, 3), np.float32)
-        return [render_envmap(parts, cam, hdri, spp=cfg.spp, seed=seed) for cam in cameras]
+    if cfg.light in ("uniform", "stage"):
+        hdri = np.ones((16, 32, 3), np.float32) if cfg.light == "uniform" else stage_environment()
+        return [render_envmap(parts, cam, hdri, spp=cfg.spp, seed=seed, sampler=cfg.sampler) for cam in cameras]
     from vhr.stage.patterns import flat
     from vhr.stage.presets import load_stage
 
     dome = load_stage("capture-sphere")
     return [render_patterns(parts, dome, cam, [flat(dome, "white")], spp=cfg.spp, seed=seed,
-                            show_progress=False)[0] for cam in cameras]
+                            show_progress=False, sampler=cfg.sampler)[0] for cam in cameras]
 
 
 def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:

@@ -14,7 +14,8 @@ Protocol (choices the seed leaves open are stated here):
   by the patch SR network with quilting, :func:`vhr.meso.infer`); ablations ``no_sr``
   (D_H bicubic instead of the SR network) and ``single`` (one pix2pix branch trained on
   the unseparated displacement, bicubic up); baselines ``dark_is_deep`` (Beeler et al.:
-  scale and high-pass size least-squares fitted on the training set) and
+  scale and high-pass size fitted on the training set for the evaluation's own metric, the
+  L1 at the output resolution: :func:`fit_dark_is_deep`) and
   ``darker_is_deeper`` (seed 3.3.6: wrinkle map from the texture minus the identity's
   neutral texture, plus a high-pass; both scales fitted on the training set), all from the
   same downsampled input texture, upsampled bicubically; references ``zero`` (no detail)
@@ -51,6 +52,13 @@ class Settings:
     scale: super-resolution factor (input = window / scale).
     t2d_epochs: pix2pix epochs; t2d_width: ``ngf`` of the small U-Net; t2d_batch: pairs per step
         (1 in pix2pix; instance norm makes larger batches only average the gradients).
+    t2d_crop, t2d_flip: pix2pix's random jitter (random ``t2d_crop`` windows of the input
+        maps, left-right mirroring; :class:`vhr.meso.train.T2DTrainConfig`); None: whole maps.
+    t2d_low_scale_mm: the sigmoid scale of the D_L encoding (4.6): the medium band of the
+        rendered subjects spans about +-1 mm, with most texels within +-0.1 mm; 0.25 mm keeps
+        the network's resolution there (1 mm: D_L +-0.03 mm is +-0.0075 of the sigmoid).
+    t2d_lambda_l1: weight of pix2pix's L1 term against the adversarial one (100 in pix2pix).
+    t2d_lr: Adam's learning rate (2e-4 in pix2pix).
     sr_epochs, sr_steps, sr_batch: SR training; sr_patch, sr_overlap: low-res patch grid.
     seed: seeds the networks and the data order.
     """
@@ -59,6 +67,11 @@ class Settings:
     t2d_epochs: int = 200
     t2d_width: int = 16
     t2d_batch: int = 1
+    t2d_crop: int | None = None
+    t2d_flip: bool = False
+    t2d_low_scale_mm: float = 0.25
+    t2d_lambda_l1: float = 100.0
+    t2d_lr: float = 2e-4
     sr_epochs: int = 40
     sr_steps: int = 100
     sr_batch: int = 16
@@ -68,8 +81,12 @@ class Settings:
 
     @staticmethod
     def fast() -> "Settings":
-        return Settings(scale=2, t2d_epochs=80, t2d_width=8, t2d_batch=3, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16,
-                        sr_overlap=4)
+        """``vhr meso evaluate --fast``: a small U-Net trained for 30 epochs on random 64 x 64
+        crops (with mirroring) of the 128 x 128 inputs, the L1 term weighted 1000 (the
+        adversarial term at 100 made the few-epoch network hallucinate medium-band detail
+        that costs L1), SR x2."""
+        return Settings(scale=2, t2d_epochs=30, t2d_width=8, t2d_batch=3, t2d_crop=64, t2d_flip=True,
+                        t2d_lambda_l1=1000.0, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16, sr_overlap=4)
 
 
 def _torch():
@@ -160,7 +177,8 @@ def _sr_config(st: Settings, n_in: int):
 def _t2d_config(st: Settings):
     from vhr.meso.texture2disp import T2DConfig
 
-    return T2DConfig(depth=4, ngf=st.t2d_width, max_width=8 * st.t2d_width, ndf=8, n_disc_layers=2, dropout=0.0)
+    return T2DConfig(depth=4, ngf=st.t2d_width, max_width=8 * st.t2d_width, ndf=8, n_disc_layers=2, dropout=0.0,
+                     encoding_low_scale_mm=st.t2d_low_scale_mm, lambda_l1=st.t2d_lambda_l1)
 
 
 def _hr_split_size(scale: int) -> int:
@@ -187,7 +205,7 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     cfg = _t2d_config(st)
     net = texture2disp.build(cfg, seed=st.seed)
     tcfg = train.T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3,
-                                 batch_size=st.t2d_batch)
+                                 batch_size=st.t2d_batch, crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr)
     t0 = time.perf_counter()
     hist = train.train_texture2disp(net, data["tex_in"], disp_in, tcfg, checkpoint=f"{out}.t2d.train")
     payload = {"kind": MODEL_KIND, "format": 1, "single": bool(single), "settings": asdict(st),
@@ -266,18 +284,53 @@ def load_model(path) -> Model:
 
 
 # ----------------------------------------------------------------------------- baselines
-def fit_dark_is_deep(data: dict, sizes=(3, 5, 7, 9, 11)):
-    """Beeler's dark-is-deep on the input textures: scale and high-pass size fitted (LS)."""
-    from vhr.meso import darkdeep
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The weighted median: argmin_s sum_i w_i |s - v_i| (w >= 0, not all 0)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    check(v.shape == w.shape and v.size > 0 and bool((w >= 0).all()) and w.sum() > 0, "weighted_median()",
+          "values/weights", "equal-length, non-empty, weights >= 0 and not all 0", (v.shape, w.shape))
+    o = np.argsort(v)
+    c = np.cumsum(w[o])
+    return float(v[o][np.searchsorted(c, 0.5 * c[-1])])
 
-    sc = int(round(data["total"].shape[1] / data["tex_in"].shape[1]))
-    d_in = area_down(data["total"].transpose(1, 2, 0), sc).transpose(2, 0, 1)
-    m_in = area_down(data["eval"].astype(np.float32).transpose(1, 2, 0), sc).transpose(2, 0, 1) > 0.99
+
+def fit_dark_is_deep(data: dict, sizes=(3, 5, 7, 9, 11, 15), criterion: str = "l1"):
+    """Beeler's dark-is-deep on the input textures, fitted on the training set.
+
+    For each high-pass size the scale is fitted exactly for the evaluation's own metric
+    (``criterion="l1"``: the L1 over the training windows' ``eval`` texels at the output
+    resolution, after the same bicubic upsampling as at test time; the L1-optimal scale is
+    the weighted median of ``D / h`` with weights ``|h|``), and the size with the lowest
+    training L1 is kept. ``criterion="ls"``: least squares at the input resolution (the
+    previous fit). Returns a :class:`vhr.meso.darkdeep.DarkIsDeepFit` (``rms_mm``: its
+    training residual: RMS for "ls", mean absolute for "l1")."""
+    from vhr.meso import darkdeep, resize
+
+    check(criterion in ("l1", "ls"), "fit_dark_is_deep()", "criterion", "'l1' or 'ls'", criterion)
+    side = data["total"].shape[1]
+    sc = int(round(side / data["tex_in"].shape[1]))
     best = None
+    if criterion == "ls":
+        d_in = area_down(data["total"].transpose(1, 2, 0), sc).transpose(2, 0, 1)
+        m_in = area_down(data["eval"].astype(np.float32).transpose(1, 2, 0), sc).transpose(2, 0, 1) > 0.99
+        for s in sizes:
+            fit = darkdeep.fit_scale(list(data["tex_in"]), list(d_in), s, masks=list(m_in))
+            if best is None or fit.rms_mm < best.rms_mm:
+                best = fit
+        return best
     for s in sizes:
-        fit = darkdeep.fit_scale(list(data["tex_in"]), list(d_in), s, masks=list(m_in))
-        if best is None or fit.rms_mm < best.rms_mm:
-            best = fit
+        h = np.concatenate([resize(darkdeep.dark_is_deep(x, 1.0, s), side)[m]
+                            for x, m in zip(data["tex_in"], data["eval"])]).astype(np.float64)
+        d = np.concatenate([t[m] for t, m in zip(data["total"], data["eval"])]).astype(np.float64)
+        ok = np.abs(h) > 1e-12
+        if not ok.any():
+            continue
+        scale = weighted_median(d[ok] / h[ok], np.abs(h[ok]))
+        l1 = float(np.mean(np.abs(scale * h - d)))
+        if best is None or l1 < best.rms_mm:
+            best = darkdeep.DarkIsDeepFit(scale=scale, size=int(s), rms_mm=l1)
+    check(best is not None, "fit_dark_is_deep()", "data", "textures that are not constant", "constant")
     return best
 
 

@@ -41,6 +41,9 @@ class T2DTrainConfig:
     batch_size: pairs per step (1 in pix2pix).
     seed: seeds the data order and the global torch RNG (dropout).
     split_size: Gaussian width for the D_L/D_H split; None: 29 at 4K scaled (4.6).
+    crop: pix2pix's random jitter: each step trains on one random ``crop`` x ``crop`` window
+        of the pairs (a multiple of the U-Net's 2**depth; None or >= the maps' size: whole maps).
+    flip: also mirror each step's batch left-right with probability 1/2 (pix2pix).
     """
 
     epochs: int = 200
@@ -49,12 +52,18 @@ class T2DTrainConfig:
     batch_size: int = 1
     seed: int = 0
     split_size: int | None = None
+    crop: int | None = None
+    flip: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
         check(self.epochs >= 1, "T2DTrainConfig()", "epochs", ">= 1", self.epochs)
         check(self.lr > 0, "T2DTrainConfig()", "lr", "> 0", self.lr)
         check(self.batch_size >= 1, "T2DTrainConfig()", "batch_size", ">= 1", self.batch_size)
+        if self.crop is not None:
+            check(int(self.crop) >= 1, "T2DTrainConfig()", "crop", ">= 1 or None", self.crop)
+            object.__setattr__(self, "crop", int(self.crop))
+        object.__setattr__(self, "flip", bool(self.flip))
 
 
 @dataclass(frozen=True)
@@ -95,7 +104,8 @@ def _resume(path, kind: str, net, train_cfg, where: str):
         diff = {k: (ck["model_config"].get(k), v) for k, v in asdict(net.cfg).items()
                 if ck["model_config"].get(k) != v}
         raise InputError(f"{where}: 'net' must have the checkpoint's architecture; differs in (stored, given): {diff}")
-    diff = _same_except_epochs(ck["train_config"], asdict(train_cfg))
+    stored = {**asdict(type(train_cfg)()), **ck["train_config"]}   # settings added since: their defaults
+    diff = _same_except_epochs(stored, asdict(train_cfg))
     if diff:
         raise InputError(f"{where}: 'cfg' must match the checkpoint's training settings (epochs aside); "
                          f"differs in (stored, given): {diff}")
@@ -146,6 +156,11 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
     torch = _torch()
     x, y_low, y_high = prepare_texture2disp(textures, disps_mm, net.cfg.encoding, cfg.split_size)
     n = x.shape[0]
+    crop = None
+    if cfg.crop is not None and cfg.crop < min(x.shape[2], x.shape[3]):
+        check(cfg.crop % net.cfg.multiple == 0, "train_texture2disp()", "cfg.crop",
+              f"a multiple of the U-Net's {net.cfg.multiple}", cfg.crop)
+        crop = cfg.crop
     opt_g = torch.optim.Adam(net.generators(), lr=cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(net.discriminators(), lr=cfg.lr, betas=cfg.betas)
     order = torch.Generator().manual_seed(cfg.seed)
@@ -172,6 +187,12 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
             for b in range(0, n, cfg.batch_size):
                 idx = perm[b:b + cfg.batch_size]
                 xb, lb, hb = x[idx], y_low[idx], y_high[idx]
+                if crop is not None:
+                    r0 = int(torch.randint(0, x.shape[2] - crop + 1, (1,), generator=order))
+                    c0 = int(torch.randint(0, x.shape[3] - crop + 1, (1,), generator=order))
+                    xb, lb, hb = (t[:, :, r0:r0 + crop, c0:c0 + crop] for t in (xb, lb, hb))
+                if cfg.flip and float(torch.rand(1, generator=order)) < 0.5:
+                    xb, lb, hb = (t.flip(-1) for t in (xb, lb, hb))
                 f_low, f_high = net(xb)
                 # discriminators: real vs detached fake
                 for p in net.discriminators():

@@ -18,6 +18,18 @@ Huynh 2021, ch. 3):
 - :mod:`vhr.recon.landmarks` (3.3.1): dlib detection, similarity registration and the
   Laplacian fit of the template to 3D landmarks.
 
+The pipeline built on them (one file per step):
+
+- :mod:`vhr.recon.captures` (3.2, 3.6): capture folders (images + OpenCV/JSON/COLMAP
+  calibration), simulated captures, templates.
+- :mod:`vhr.recon.correspond` (3.4.1): z-buffer rasterisation, rasterised correspondences,
+  complete flow fields.
+- :mod:`vhr.recon.update` (3.4.2): stereo and reference cues, confidences, eq 3.2.
+- :mod:`vhr.recon.regularize` (3.4.4): eq 3.3 on the head with its tetrahedra.
+- :mod:`vhr.recon.eyefit` (3.4.5): the eyeball step.
+- :mod:`vhr.recon.pipeline` (3.3.1 + 3.4): landmarks -> registration -> Laplacian fit ->
+  5 warping iterations; :mod:`vhr.recon.evaluate` and :mod:`vhr.recon.cli` (``vhr recon``).
+
 Length units. Geometry is in metres (docs/CONTRACTS.md). The seed states three constants
 whose length unit it does not give: the epipolar strictness lambda = 500 (applied to a
 squared ray distance), the barrier exponent 10 in f(a, b) = (a - b)^2 exp(10 (b - a)),

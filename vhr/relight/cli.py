@@ -45,6 +45,8 @@ def _eval_config(args):
     cfg = replace(cfg, data=data)
     if getattr(args, "epochs", None):
         cfg = replace(cfg, epochs=int(args.epochs))
+    if getattr(args, "head", None):
+        cfg = replace(cfg, output=args.head)
     return cfg
 
 
@@ -137,16 +139,22 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--fast", action="store_true", help="the fast schedule and network (depth 5)")
     p.add_argument("--epochs", type=int, default=None, help="total epochs (default: the schedule's)")
     p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: 10, --fast: 5)")
+    p.add_argument("--head", choices=["ratio", "olat"], default=None,
+                   help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
+                        "or 'olat' (the seed's direct sigmoid output)")
 
     p = leaf("evaluate", "simulate the capture, train, and score against held-out ground truth", cmd_evaluate,
              "Render (or load cached) exemplars and a video in the simulated stage, fit the dual gamma, train the "
              "U-Net and two ablations, and score predicted OLATs and HDRI relighting of the video frames "
              "against ground truth, with two baselines. The last line is machine-readable.")
-    p.add_argument("--fast", action="store_true", help="128x128, 8 frames, depth 5, 12 epochs (minutes)")
+    p.add_argument("--fast", action="store_true", help="128x128, 6 exemplars, 8 frames, depth 5, 120 epochs (under 10 minutes on 2 cores)")
     p.add_argument("--data-root", default=None, help="cache directory of rendered data sets "
                    "(default $VHR_CACHE_DIR/relight or ~/.cache/vhr/relight)")
     p.add_argument("--size", type=int, default=None, help="override the crop size S")
     p.add_argument("--frames", dest="frames_n", type=int, default=None, help="override the number of video frames")
     p.add_argument("--spp", type=int, default=None, help="override the samples per pixel")
     p.add_argument("--epochs", type=int, default=None, help="override the total epochs")
+    p.add_argument("--head", choices=["ratio", "olat"], default=None,
+                   help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
+                        "or 'olat' (the seed's direct sigmoid output)")
     p.add_argument("--json", default=None, help="also write all results to this JSON file")

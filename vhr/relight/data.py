@@ -89,6 +89,9 @@ class DataConfig:
     sensor noise (electrons); exposure_percentile / exposure_level: the camera operator's
     exposure (that percentile of exemplar 0's foreground maps to that signal level).
     probe_res, probe_spp: the mirror-ball probe render. seed: renderer seeds.
+    independent_interview: the interview-lit images come from a second OLAT render with
+        other seeds (independent render noise, as a separate capture); False relights the
+        returned OLAT set itself (half the render time).
     """
 
     size: int = 512
@@ -114,6 +117,7 @@ class DataConfig:
     probe_res: int = 512
     probe_spp: int = 16
     seed: int = 0
+    independent_interview: bool = True
 
     def __post_init__(self):
         w = "DataConfig()"
@@ -292,18 +296,23 @@ def _pose_parts(cfg: DataConfig, pose):
     return s.render_parts()
 
 
-def _render_pose(parts, dome, cam, cond_weights, spp, seed):
+def _render_pose(parts, dome, cam, cond_weights, spp, seed, independent: bool = True):
     """OLAT set (C, H, W, 3), its interview-lit image, alpha and normals of one pose.
 
-    The interview-lit image is the OLAT set relit with the interview pattern's
+    The interview-lit image is an OLAT set relit with the interview pattern's
     per-condition weights (light is linear; the bank means of the pattern): a direct
     Mitsuba render of the 931-LED pattern with the ``direct`` integrator is far noisier
     (median relative error 50 / 29 / 15 % at 4 / 16 / 64 spp, measured at 64 x 64).
+    ``independent``: that OLAT set is a second render with another seed, so the
+    interview image's render noise is independent of the returned OLAT set's, as two
+    captures are (otherwise a method that passes the input frame through would share the
+    ground truth's noise).
     """
     from vhr.render.olat import render_olat
 
     stack = render_olat(parts, dome, cam, spp=spp, seed=seed, show_progress=False)
-    inter = np.einsum("ck,chwk->hwk", cond_weights, stack, optimize=True).astype(np.float32)
+    src = render_olat(parts, dome, cam, spp=spp, seed=seed + 50021, show_progress=False) if independent else stack
+    inter = np.einsum("ck,chwk->hwk", cond_weights, src, optimize=True).astype(np.float32)
     alpha, normals = render_alpha_normals(parts, cam, spp=max(4, min(spp, 16)), seed=seed + 2)
     return stack, inter, alpha, normals
 
@@ -345,7 +354,8 @@ def build_dataset(cfg: DataConfig, root, *, force: bool = False, show_progress: 
     poses = EXEMPLAR_POSES[: cfg.exemplars]
     for i, pose in enumerate(progress(poses, desc="exemplars", disable=not show_progress)):
         parts = _pose_parts(cfg, pose)
-        st, inter, a, n = _render_pose(parts, dome, cam, cond_w, cfg.spp, cfg.seed + 101 * i)
+        st, inter, a, n = _render_pose(parts, dome, cam, cond_w, cfg.spp, cfg.seed + 101 * i,
+                                       cfg.independent_interview)
         for k, v in zip(ex, (st, inter, a, n)):
             ex[k].append(v)
     ex = {k: np.stack(v) for k, v in ex.items()}
@@ -373,7 +383,8 @@ def build_dataset(cfg: DataConfig, root, *, force: bool = False, show_progress: 
     held = []
     for t, fr in enumerate(progress(seq, desc="video", disable=not show_progress)):
         parts = fr.subject(cfg.subject_seed, texture_res=cfg.texture_res).render_parts()
-        st, inter, a, n = _render_pose(parts, dome, cam, cond_w, cfg.video_spp, cfg.seed + 100003 + 31 * t)
+        st, inter, a, n = _render_pose(parts, dome, cam, cond_w, cfg.video_spp, cfg.seed + 100003 + 31 * t,
+                                       cfg.independent_interview)
         vid["inter"].append(inter)
         vid["alpha"].append(a)
         vid["normals"].append(n)

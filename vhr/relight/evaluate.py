@@ -123,6 +123,9 @@ class EvalConfig:
     depth, base_width, max_width: :class:`~vhr.relight.unet.UNetConfig`. epochs,
     supervised_epochs, video_epochs, batch_size, lr: :class:`~vhr.relight.train.TrainConfig`.
     features: the EfficientNet-Lite0 feature terms in the losses (False: L1 only).
+    head_kernel: the last convolution's kernel size.
+    output: the U-Net's head, ``"ratio"`` (quotient images, default) or ``"olat"`` (the
+        seed's direct sigmoid output); see :class:`~vhr.relight.unet.UNetConfig`.
     hdris: the three target environments. seed: training seed.
     """
 
@@ -136,16 +139,22 @@ class EvalConfig:
     batch_size: int = 2
     lr: float = 1e-3
     features: bool = True
+    output: str = "ratio"
+    head_kernel: int = 3
     hdris: tuple = HDRIS
     seed: int = 0
 
 
 def fast_config() -> EvalConfig:
-    """``--fast``: 128 x 128, 6 exemplars, 8 video frames, depth 5, 12 epochs (2 cycles of 5 + 1), L1 losses."""
-    return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=8, spp=4, video_spp=4, texture_res=256,
+    """``--fast``: 128 x 128, 6 exemplars (16 spp), 8 video frames (4 spp), depth 5, the
+    ratio head, 120 epochs (10 cycles of 11 + 1) at batch 1, Adam lr 3e-4, L1 losses.
+
+    lr 3e-4 rather than the seed's 1e-3: on this configuration (measured, relit PSNR of the
+    full method) 1e-3 gives 25.04 dB after 120 epochs, 3e-4 gives 26.02 dB."""
+    return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=8, spp=16, video_spp=4, texture_res=256,
                                       probe_res=256, probe_spp=32),
-                      depth=5, base_width=16, max_width=128, epochs=12, supervised_epochs=5, video_epochs=1,
-                      batch_size=2, features=False)
+                      depth=5, base_width=16, max_width=128, epochs=120, supervised_epochs=11, video_epochs=1,
+                      batch_size=1, lr=3e-4, features=False)
 
 
 def default_config() -> EvalConfig:
@@ -164,19 +173,38 @@ def to_train_data(ds: RelightDataset, calib: Calibration, video: bool = True):
     return TrainData(olat, relit, ds.exemplar_grabcut, vid, ds.video_grabcut if video else None)
 
 
-def _unet_config(cfg: EvalConfig, c: int):
+def exemplar_ratios(ds: RelightDataset, weights) -> tuple[np.ndarray, float]:
+    """Quotients OLAT_i / frame of the exemplars (frame = OLATs relit with ``weights`` (C, 3)):
+    their foreground mean (C, 3) and a ``ratio_max`` (1.5 x their 99.9th percentile)."""
+    fg = (ds.exemplar_grabcut > 0.5) & (ds.exemplar_alpha > 0.5)
+    relit = np.einsum("ck,echwk->ehwk", np.asarray(weights, np.float32), ds.exemplar_olat, optimize=True)
+    ok = fg[..., None] & (relit > 1e-3 * float(np.percentile(relit[fg], 99)))
+    ok = np.broadcast_to(ok.all(-1, keepdims=True), relit.shape)
+    r = ds.exemplar_olat / np.maximum(relit, 1e-12)[:, None]          # (E, C, H, W, 3)
+    mean = np.stack([[r[:, c, ..., k][ok[..., k]].mean() for k in range(3)] for c in range(ds.n_conditions)])
+    rmax = 1.5 * float(np.percentile(r[np.broadcast_to(ok[:, None], r.shape)], 99.9))
+    return mean.astype(np.float32), rmax
+
+
+def _unet_config(cfg: EvalConfig, c: int, ratio_max: float = 1.0):
     from vhr.relight.unet import UNetConfig
 
-    return UNetConfig(depth=cfg.depth, base_width=cfg.base_width, max_width=cfg.max_width, out_conditions=c)
+    return UNetConfig(depth=cfg.depth, base_width=cfg.base_width, max_width=cfg.max_width, out_conditions=c,
+                      output=cfg.output, head_kernel=cfg.head_kernel, ratio_max=float(ratio_max) if cfg.output == "ratio" else 1.0)
 
 
-def init_head_bias(model, ds: RelightDataset) -> None:
+def init_head_bias(model, ds: RelightDataset, weights=None) -> None:
     """Start the sigmoid output at each condition's mean foreground OLAT value (logit), so
-    short schedules do not spend their epochs pulling 0.5 down to the ~1e-2 of an OLAT."""
+    short schedules do not spend their epochs pulling 0.5 down to the ~1e-2 of an OLAT;
+    with the ``"ratio"`` head at the exemplars' mean quotient OLAT_i / frame under
+    ``weights`` (C, 3) (the calibrated interview lighting)."""
     import torch
 
     fg = ds.exemplar_grabcut > 0.5
-    mean = np.stack([ds.exemplar_olat[:, c][fg].mean(0) for c in range(ds.n_conditions)])  # (C, 3)
+    if model.config.output == "ratio":
+        mean = exemplar_ratios(ds, weights)[0] / model.config.ratio_max
+    else:
+        mean = np.stack([ds.exemplar_olat[:, c][fg].mean(0) for c in range(ds.n_conditions)])  # (C, 3)
     mean = np.clip(mean, 1e-3, 0.9)
     with torch.no_grad():
         model.head.bias.copy_(torch.as_tensor(np.log(mean / (1 - mean)).reshape(-1), dtype=torch.float32))
@@ -210,8 +238,9 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
                            checkpoint_every=10)
     data = to_train_data(ds, calib, video=not sup_only)
     torch.manual_seed(cfg.seed)
-    model = UNet(_unet_config(cfg, ds.n_conditions))
-    init_head_bias(model, ds)
+    rmax = exemplar_ratios(ds, calib.weights)[1] if cfg.output == "ratio" else 1.0
+    model = UNet(_unet_config(cfg, ds.n_conditions, rmax))
+    init_head_bias(model, ds, calib.weights)
     extractor = EfficientNetFeatures() if cfg.features else False
     loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
                        lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)

@@ -40,6 +40,7 @@ __all__ = ["UNetConfig", "UNet", "BlurPool2d", "save_unet", "load_unet", "CHECKP
 
 CHECKPOINT_KIND = "vhr.relight.unet"
 CHECKPOINT_FORMAT = 1
+OUTPUTS = ("olat", "ratio")
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,14 @@ class UNetConfig:
         (B, out_conditions, channels, H, W) in (0, 1).
     channels: colour channels per condition (3).
     negative_slope: slope of the encoder's leaky ReLU.
+    output: ``"olat"`` (the seed's 5.2.2: the sigmoid is the OLAT image) or ``"ratio"``
+        (the sigmoid times ``ratio_max`` is a per-pixel, per-channel quotient
+        OLAT_i / frame and the network returns it times the input frame, so the frame's
+        own detail passes through and the network predicts only how each light changes
+        it; see :meth:`UNet.forward`). Needs ``in_conditions == 1``.
+    ratio_max: the largest quotient the ``"ratio"`` head can output (its sigmoid's scale).
+    head_kernel: kernel size of the last convolution (seed: 3; 1 costs a ninth: at full
+        resolution with 123 outputs it is most of the network's arithmetic).
     """
 
     depth: int = 10
@@ -67,6 +76,9 @@ class UNetConfig:
     out_conditions: int = 41
     channels: int = 3
     negative_slope: float = 0.2
+    output: str = "olat"
+    ratio_max: float = 1.0
+    head_kernel: int = 3
 
     def __post_init__(self):
         where = "UNetConfig()"
@@ -80,6 +92,11 @@ class UNetConfig:
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, where, name, "an int >= 1", v)
         check(self.negative_slope >= 0, where, "negative_slope", ">= 0", self.negative_slope)
+        check(self.output in OUTPUTS, where, "output", f"one of {OUTPUTS}", self.output)
+        check(self.output != "ratio" or self.in_conditions == 1, where, "in_conditions",
+              "1 with output='ratio' (the quotient multiplies the one input frame)", self.in_conditions)
+        check(float(self.ratio_max) > 0, where, "ratio_max", "> 0", self.ratio_max)
+        check(self.head_kernel in (1, 3, 5), where, "head_kernel", "1, 3 or 5", self.head_kernel)
 
     @property
     def widths(self) -> tuple[int, ...]:
@@ -115,7 +132,12 @@ class BlurPool2d(nn.Module):
 class UNet(nn.Module):
     """Input frame (B, in_conditions*channels, H, W) -> OLAT set (B, C, channels, H, W).
 
-    See the module docstring for the blocks; ``config`` is a :class:`UNetConfig`.
+    See the module docstring for the blocks; ``config`` is a :class:`UNetConfig`. With
+    ``output="ratio"`` the sigmoid maps s (B, C, channels, H, W) become
+    ``OLAT = ratio_max * s * x``: the quotient-image form of the same network (an
+    option of vhr, not the seed's: with a few exemplars and a short CPU schedule the
+    direct form must relearn the albedo and texture of every frame through the
+    bottleneck, the quotient form carries them from the input).
     """
 
     def __init__(self, config: UNetConfig | None = None):
@@ -138,7 +160,8 @@ class UNet(nn.Module):
                 nn.ReLU()))
         self.decoder = nn.ModuleList(dec)
         c_last = 2 * w[0] if cfg.depth > 1 else w[0]
-        self.head = nn.Conv2d(c_last, cfg.out_conditions * cfg.channels, 3, padding=1)
+        self.head = nn.Conv2d(c_last, cfg.out_conditions * cfg.channels, cfg.head_kernel,
+                              padding=cfg.head_kernel // 2)
 
     def check_input(self, x) -> None:
         """Raise InputError unless ``x`` is (B, in_conditions*channels, H, W) with H, W % 2^(depth-1) == 0."""
@@ -166,7 +189,10 @@ class UNet(nn.Module):
             d = torch.cat([block(d), skip], dim=1)
         out = torch.sigmoid(self.head(d))
         b, _, hh, ww = out.shape
-        return out.reshape(b, cfg.out_conditions, cfg.channels, hh, ww)
+        out = out.reshape(b, cfg.out_conditions, cfg.channels, hh, ww)
+        if cfg.output == "ratio":   # OLAT_i = frame * r_i, r_i in (0, ratio_max)
+            out = out * (cfg.ratio_max * x[:, None])
+        return out
 
 
 def checkpoint_dict(model: UNet) -> dict:

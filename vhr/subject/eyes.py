@@ -87,32 +87,10 @@ def clear_eyelids(vertices: np.ndarray, skin_ids: np.ndarray, pivots: np.ndarray
 
 def point_triangle_distance(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     """Exact distance from one point p (3,) to each triangle (F, 3, 3) -> (F,)."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    # closest point on triangle (Ericson, Real-Time Collision Detection 5.1.5), vectorized
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    denom = va + vb + vc
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = vb / denom
-        w = vc / denom
-    q = a + ab * v[:, None] + ac * w[:, None]
-    # edge and vertex regions
-    def seg(x, y):
-        e = y - x
-        t = np.clip(((p - x) * e).sum(1) / np.maximum((e * e).sum(1), 1e-300), 0, 1)
-        return x + e * t[:, None]
-    cands = np.stack([seg(a, b), seg(b, c), seg(c, a)])
-    dist_e = np.linalg.norm(cands - p, axis=2).min(0)
-    inside = (va >= 0) & (vb >= 0) & (vc >= 0) & (denom > 0)
-    dist_f = np.linalg.norm(q - p, axis=1)
-    return np.where(inside, np.minimum(dist_f, dist_e), dist_e)
+    from vhr.mesh import point_triangle_distance as ptd
+
+    tri = np.asarray(tri, np.float64)
+    return ptd(np.asarray(p, np.float64), tri[:, 0], tri[:, 1], tri[:, 2])
 
 
 def eyelid_clearance(vertices: np.ndarray, skin_faces: np.ndarray, pivots: np.ndarray,

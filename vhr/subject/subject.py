@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import Material, RenderPart
+from vhr.mesh import Material, RenderPart, vertex_normals
 from vhr.subject import eyes as _eyes
 from vhr.subject.expression import expression_offsets, resolve
 from vhr.subject.identity import Identity, apply_identity, random_identity
@@ -25,16 +25,6 @@ IRIS_COLOURS = {"brown": (0.16, 0.07, 0.025), "hazel": (0.22, 0.14, 0.05), "gree
                 "blue": (0.08, 0.16, 0.30), "grey": (0.16, 0.18, 0.20)}
 TEETH_ALBEDO = (0.78, 0.74, 0.62)
 TONGUE_ALBEDO = (0.50, 0.17, 0.17)
-
-
-def vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (V, 3) of a triangle mesh."""
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], n)
-    nn = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.where(nn > 1e-20, vn / np.maximum(nn, 1e-20), [0.0, 0.0, 1.0])
 
 
 def split_at_seams(faces: np.ndarray, face_uvs: np.ndarray):

@@ -1,0 +1,98 @@
+"""The reconstruction pipeline (vhr.recon.pipeline) on a tiny configuration.
+
+Four views at 128 px of seed 5 smiling, reconstructed from a template of the same identity
+in neutral (the seed's "another pose of the same subject" reference, whose texture matches)
+with landmarks perturbed by seeded noise: the warping iterations must beat the
+landmarks-only fit, and the stages, timings and outputs must be consistent.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+VIEWS = (2, 3, 8, 9)
+WIDTH = 128
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    import vhr.subject as S
+    from vhr.recon.captures import read_captures, read_template, write_captures
+    from vhr.recon.evaluate import oracle_landmarks
+    from vhr.stage.presets import load_rig
+
+    d = tmp_path_factory.mktemp("recon")
+    cams = [load_rig("mvs-12", width=WIDTH)[i] for i in VIEWS]
+    tpl = S.make(5, "neutral", 512)
+    write_captures(d / "template", tpl, width=WIDTH, views=VIEWS, spp=32, light="uniform", template=True,
+                   show_progress=False)
+    tgt = S.make(5, "smile", 512)
+    lm = oracle_landmarks(tgt.vertices, cams, np.random.default_rng(1), noise_px_512=6.0)
+    write_captures(d / "target", tgt, width=WIDTH, views=VIEWS, spp=32, light="uniform", seed=3,
+                   landmarks2d=lm, show_progress=False)
+    return d, read_captures(d / "target"), read_template(d / "template")
+
+
+def test_pipeline_improves_over_landmarks(tiny):
+    from vhr.recon.evaluate import regions, score
+    from vhr.recon.pipeline import PipelineConfig, reconstruct
+
+    _, cap, tpl = tiny
+    res = reconstruct(cap, tpl, PipelineConfig(iterations=3, landmarks="file"), show_progress=False)
+    assert res.landmark_source == "file"
+    assert list(res.stages) == ["registered", "landmarks", "warp-1", "warp-2", "warp-3"]
+    assert res.vertices.shape == tpl.vertices.shape and np.isfinite(res.vertices).all()
+    face, back = regions(cap.ground_truth, cap.cameras)
+    lm = score(res.stages["landmarks"], cap.ground_truth, face, back)
+    fin = score(res.vertices, cap.ground_truth, face, back)
+    assert fin.face_corr < lm.face_corr
+    assert fin.face_median < lm.face_median
+    assert all(c[2] > 100 for c in res.cues)       # confident vertices every iteration
+    assert res.seconds > 0 and set(res.timings) >= {"landmarks", "flows", "update", "regularize"}
+
+
+def test_write_result_and_cli(tiny, tmp_path):
+    from vhr.cli import main
+
+    d, _, _ = tiny
+    out = tmp_path / "out"
+    rc = main(["recon", "frame", "--captures", str(d / "target"), "--template", str(d / "template"),
+               "--out", str(out), "--iterations", "1", "--landmarks", "file", "-q"])
+    assert rc == 0
+    assert (out / "mesh.obj").is_file() and (out / "report.json").is_file()
+    with np.load(out / "result.npz") as z:
+        assert z["vertices"].shape[1] == 3 and "stage_landmarks" in z
+
+
+def test_landmarks_file_missing_is_input_error(tiny, tmp_path):
+    import shutil
+
+    from vhr.errors import InputError
+    from vhr.recon.captures import read_captures
+    from vhr.recon.pipeline import PipelineConfig, reconstruct
+
+    d, _, tpl = tiny
+    c2 = tmp_path / "nolm"
+    shutil.copytree(d / "target", c2)
+    (c2 / "landmarks.json").unlink()
+    with pytest.raises(InputError, match="landmarks"):
+        reconstruct(read_captures(c2), tpl, PipelineConfig(iterations=0, landmarks="file"), show_progress=False)
+
+
+@pytest.mark.slow
+def test_evaluate_fast_last_line(tmp_path):
+    """``vhr recon evaluate --fast`` end to end (minutes): the last line's format and sanity."""
+    import re
+
+    from vhr.recon.evaluate import run
+
+    lines = []
+    res = run(tmp_path, fast=True, show_progress=False, printer=lines.append)
+    m = re.fullmatch(r"median_err_mm=([\d.]+) p90_err_mm=([\d.]+) corr_err_mm=([\d.]+) "
+                     r"landmark_only_mm=([\d.]+) seconds=([\d.]+)", lines[-1])
+    assert m, lines[-1]
+    s = res["summary"]
+    assert s["p90_err_mm"] >= s["median_err_mm"] > 0 and s["seconds"] > 0
+    frame = res["frames"][0]["scores"]
+    assert frame["warped"]["face_median"] < frame["landmarks"]["face_median"]

@@ -1,0 +1,139 @@
+"""``vhr recon``: capture, frame, evaluate (seed ch. 3, phases 1-2).
+
+* ``vhr recon capture --subject seed:3:smile --out DIR [--template]``: simulate a capture
+  folder (the ``mvs-12`` rig, flat blue light, monochrome EXR, OpenCV calibration; with
+  ``--template`` also template.npz, for the reference subject).
+* ``vhr recon frame --captures DIR --template DIR --out DIR``: landmarks, rigid
+  registration, Laplacian deformation and 5 warping iterations; writes mesh.obj (template
+  topology), result.npz (every stage) and report.json.
+* ``vhr recon evaluate [--fast]``: simulated captures of target identities x expressions,
+  reconstructed and scored against exact geometry; the last line is
+  ``median_err_mm=<x> p90_err_mm=<y> corr_err_mm=<z> landmark_only_mm=<w> seconds=<s>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from vhr.errors import InputError
+
+
+def _positive(name):
+    def conv(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return conv
+
+
+def _int_list(name):
+    def conv(s):
+        try:
+            return tuple(int(x) for x in s.split(",") if x.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be comma-separated integers, got {s!r}") from None
+    return conv
+
+
+def register(subparsers, groups) -> None:
+    from vhr.cli import add_common
+
+    p = subparsers.add_parser("recon", help="multi-view reconstruction in the template topology (seed ch. 3)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="recon_command", metavar="<leaf>")
+    sub.required = True
+    groups["recon"] = sub
+
+    c = sub.add_parser("capture", help="simulate a capture folder of a digital human")
+    c.add_argument("--subject", default="seed:3:smile", help="seed:<int>[:<expression>] or default")
+    c.add_argument("--out", required=True, help="capture folder to write")
+    c.add_argument("--width", type=_positive("--width"), default=512, help="image width (px)")
+    c.add_argument("--views", type=_int_list("--views"), default=None, help="camera indices of mvs-12 (default all)")
+    c.add_argument("--spp", type=_positive("--spp"), default=64)
+    c.add_argument("--light", choices=("pattern", "uniform"), default="pattern",
+                   help="the capture sphere's flat blue LEDs, or their uniform-environment limit (less noise)")
+    c.add_argument("--calibration", default="calibration.yaml",
+                   choices=("calibration.yaml", "calibration.json", "colmap"))
+    c.add_argument("--template", action="store_true", help="also write template.npz (a reference subject)")
+    add_common(c)
+    c.set_defaults(func=cmd_capture)
+
+    f = sub.add_parser("frame", help="reconstruct one captured frame")
+    f.add_argument("--captures", required=True, help="capture folder (images/ + calibration)")
+    f.add_argument("--template", required=True, help="template folder (captures + template.npz)")
+    f.add_argument("--out", required=True, help="output folder")
+    f.add_argument("--iterations", type=int, default=5, help="warping iterations (0: landmarks only)")
+    f.add_argument("--landmarks", choices=("auto", "dlib", "file"), default="auto",
+                   help="dlib, the capture's landmarks.json, or dlib with landmarks.json as fallback")
+    f.add_argument("--flow", choices=("dis", "deepflow"), default=None, help="optical flow method")
+    add_common(f)
+    f.set_defaults(func=cmd_frame)
+
+    e = sub.add_parser("evaluate", help="simulate, reconstruct and score against exact geometry")
+    e.add_argument("--fast", action="store_true", help="one subject, 6 views, 256 px (minutes)")
+    e.add_argument("--out", default="recon-eval", help="work folder (captures are cached there)")
+    e.add_argument("--seeds", type=_int_list("--seeds"), default=None, help="target identity seeds (>= 1)")
+    e.add_argument("--expressions", default=None, help="comma-separated expression presets")
+    e.add_argument("--width", type=_positive("--width"), default=None)
+    e.add_argument("--views", type=_int_list("--views"), default=None)
+    e.add_argument("--spp", type=_positive("--spp"), default=None)
+    e.add_argument("--landmarks", choices=("auto", "dlib", "oracle"), default="auto",
+                   help="dlib (auto: noisy ground-truth points where dlib finds < 2 faces) or always those")
+    e.add_argument("--no-baseline", action="store_true", help="skip the LargeSteps-alone baseline")
+    e.add_argument("--iterations", type=int, default=5, help="warping iterations")
+    e.add_argument("--refine-budget", type=float, default=60.0,
+                   help="seconds of inverse-rendering refinement per frame when vhr.recon.inverse exists")
+    add_common(e)
+    e.set_defaults(func=cmd_evaluate)
+
+
+def _show(args) -> bool:
+    from vhr.cli import progress_enabled
+
+    return progress_enabled(args)
+
+
+def cmd_capture(args) -> int:
+    from vhr.recon.captures import write_captures
+    from vhr.subject import from_spec
+
+    subj = from_spec(args.subject)
+    caps = write_captures(args.out, subj, width=args.width, views=args.views, spp=args.spp, light=args.light,
+                          calibration=args.calibration, template=args.template, show_progress=_show(args))
+    print(f"wrote {caps.n_views} views of {args.subject} to {args.out}")
+    return 0
+
+
+def cmd_frame(args) -> int:
+    from dataclasses import replace
+
+    from vhr.recon.captures import read_captures, read_template
+    from vhr.recon.pipeline import PipelineConfig, reconstruct, write_result
+
+    if args.iterations < 0:
+        raise InputError(f"vhr recon frame: '--iterations' must be >= 0, got {args.iterations}")
+    caps = read_captures(args.captures)
+    tpl = read_template(args.template)
+    cfg = PipelineConfig(iterations=args.iterations, landmarks=args.landmarks)
+    if args.flow:
+        cfg = replace(cfg, update=replace(cfg.update, flow_method=args.flow))
+    res = reconstruct(caps, tpl, cfg, show_progress=_show(args))
+    write_result(args.out, res)
+    print(f"wrote {args.out}/mesh.obj ({len(res.vertices)} vertices, landmarks from {res.landmark_source}, "
+          f"{res.seconds:.1f} s)")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from vhr.recon.evaluate import run
+
+    exprs = None if args.expressions is None else tuple(x for x in args.expressions.split(",") if x)
+    run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
+        spp=args.spp, refine_budget_s=args.refine_budget, landmarks=args.landmarks, iterations=args.iterations,
+        baseline=not args.no_baseline,
+        show_progress=_show(args))
+    return 0

@@ -1,0 +1,225 @@
+"""``vhr recon evaluate``: simulated captures, reconstruction, scores against exact geometry.
+
+The template is the base identity (seed 0, neutral) with its own multi-view images; the
+targets are other identities (seeds 1, 2, 3 ...) with the expressions neutral, smile and
+jaw-open (:data:`vhr.subject.PRESETS`), rendered by :func:`vhr.recon.captures.write_captures`
+(the ``mvs-12`` rig, flat blue light in its uniform-environment limit for low Monte Carlo
+noise, see :func:`vhr.recon.captures.render_views`; monochrome). Scores, in millimetres, per stage (after
+the landmarks only, after coarse warping, after the inverse-rendering refinement when
+:mod:`vhr.recon.inverse` is importable):
+
+- geometric error: distance from each reconstructed skin vertex to the ground-truth skin
+  surface (exact point-triangle distance), median and 90th percentile;
+- correspondence error: ``|x_i - x_i^gt|`` for the same vertex i (one topology);
+- a baseline: Mitsuba inverse rendering with LargeSteps alone from the landmark fit for the
+  same wall time (``vhr.recon.inverse.largesteps_baseline``, stage "baseline-ls");
+- both on the visible face (skin vertices seen by >= 2 cameras in the ground truth and in
+  front of the ears, ``z > 0``) and on the back of the head (skin vertices seen by no
+  camera).
+
+The last printed line is ``median_err_mm=<x> p90_err_mm=<y> corr_err_mm=<z>
+landmark_only_mm=<w> seconds=<s>``: the visible-face numbers of the final stage (median
+over all vertices of all frames; corr is the median correspondence error), the median
+visible-face geometric error after the landmarks only, and the mean reconstruction time
+per frame. Landmarks come from dlib when it is installed; frames where dlib finds no face
+in two views use the ground-truth landmark vertices projected with 1 px (at 512 px) of
+seeded Gaussian noise, written to the capture's landmarks.json (reported per frame).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from vhr.errors import check
+from vhr.mesh import point_triangle_distance, surface_distance  # noqa: F401  (re-exported)
+
+FULL = dict(seeds=(1, 2, 3), expressions=("neutral", "smile", "jaw-open"), width=512, views=None, spp=64)
+FAST = dict(seeds=(3,), expressions=("smile",), width=256, views=(1, 2, 3, 4, 8, 9), spp=64)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameScore:
+    """Scores of one stage of one frame, millimetres: face_median, face_p90, face_corr (median),
+    back_median, back_corr; plus the per-vertex arrays face_err, face_corr_all (N,)."""
+
+    face_median: float
+    face_p90: float
+    face_corr: float
+    back_median: float
+    back_corr: float
+    face_err: np.ndarray = field(repr=False)
+    face_corr_all: np.ndarray = field(repr=False)
+
+
+def regions(gt: np.ndarray, cameras) -> tuple[np.ndarray, np.ndarray]:
+    """(face ids, back ids) of skin vertices: seen by >= 2 cameras with z > 0 / seen by none."""
+    from vhr.recon.update import view_states
+    from vhr.subject.template import PARTS, load_template
+
+    tpl = load_template()
+    skin = tpl.vertex_part == PARTS.index("skin")
+    sf = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
+    st = view_states(cameras, gt, tpl.faces, sf)
+    seen = np.sum([s.facing > 0 for s in st], axis=0)
+    face = np.flatnonzero(skin & (seen >= 2) & (gt[:, 2] > 0))
+    back = np.flatnonzero(skin & (seen == 0))
+    return face, back
+
+
+def score(X: np.ndarray, gt: np.ndarray, face: np.ndarray, back: np.ndarray) -> FrameScore:
+    from vhr.subject.template import PARTS, load_template
+
+    tpl = load_template()
+    sf = tpl.faces[tpl.face_part == PARTS.index("skin")]
+    ef = surface_distance(X[face], gt, sf) * 1e3
+    cf = np.linalg.norm(X[face] - gt[face], axis=1) * 1e3
+    eb = surface_distance(X[back], gt, sf) * 1e3 if len(back) else np.array([np.nan])
+    cb = np.linalg.norm(X[back] - gt[back], axis=1) * 1e3 if len(back) else np.array([np.nan])
+    return FrameScore(float(np.median(ef)), float(np.percentile(ef, 90)), float(np.median(cf)),
+                      float(np.median(eb)), float(np.median(cb)), ef, cf)
+
+
+def oracle_landmarks(gt: np.ndarray, cameras, rng: np.random.Generator, noise_px_512: float = 1.0) -> np.ndarray:
+    """(C, 68, 2) ground-truth landmark vertices projected into each view plus Gaussian noise."""
+    from vhr.subject.landmarks import landmark_ids
+
+    L = gt[landmark_ids()]
+    out = []
+    for c in cameras:
+        p = c.project(L)
+        out.append(p + rng.normal(0.0, noise_px_512 * c.width / 512.0, p.shape))
+    return np.stack(out)
+
+
+def _inverse():
+    try:
+        from vhr.recon.inverse import RefineConfig, refine
+    except ImportError:
+        return None
+    try:
+        from vhr.recon.inverse import largesteps_baseline
+    except ImportError:
+        largesteps_baseline = None
+    return refine, RefineConfig, largesteps_baseline
+
+
+def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None = None,
+        expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
+        spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
+        iterations: int = 5, baseline: bool = True, show_progress: bool = True, printer=print) -> dict:
+    """Render, reconstruct and score; returns the results dict (also written as results.json).
+
+    landmarks: "auto" (dlib, falling back to the noisy ground-truth points where dlib finds
+    a face in fewer than 2 views), "dlib", or "oracle" (always the noisy ground truth).
+    """
+    import vhr.subject as S
+    from vhr.io.atomic import atomic_path
+    from vhr.recon.captures import read_captures, read_template, write_captures
+    from vhr.recon.pipeline import reconstruct
+    from vhr.stage.presets import load_rig
+
+    base = dict(FAST if fast else FULL)
+    for k, v in (("seeds", seeds), ("expressions", expressions), ("width", width), ("views", views), ("spp", spp)):
+        if v is not None:
+            base[k] = v
+    check(landmarks in ("auto", "dlib", "oracle"), "recon evaluate", "landmarks", "'auto', 'dlib' or 'oracle'",
+          landmarks)
+    from vhr.recon.pipeline import PipelineConfig
+
+    pcfg = PipelineConfig(iterations=int(iterations), landmarks="file" if landmarks == "oracle" else landmarks)
+    for e in base["expressions"]:
+        check(e in S.PRESETS, "recon evaluate", "expressions", f"names in {sorted(S.PRESETS)}", e)
+    check(all(int(s) >= 1 for s in base["seeds"]), "recon evaluate", "seeds",
+          "target seeds >= 1 (seed 0 is the template)", list(base["seeds"]))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    W = int(base["width"])
+    tdir = out / f"template-{W}"
+    if not (tdir / "template.npz").is_file():
+        write_captures(tdir, S.make(0, "neutral", 1024), width=W, views=base["views"], spp=base["spp"],
+                       template=True, seed=100, light="uniform", show_progress=show_progress)
+    template = read_template(tdir)
+    inv = _inverse()
+    rows = []
+    for s in base["seeds"]:
+        for e in base["expressions"]:
+            subj = S.make(int(s), e, 1024)
+            cdir = out / f"seed{s}-{e}-{W}"
+            cams = [c for c in load_rig("mvs-12", width=W)]
+            if base["views"] is not None:
+                cams = [cams[i] for i in base["views"]]
+            rng = np.random.default_rng([int(s), sum(map(ord, e)), W])
+            if not (cdir / "ground_truth.npz").is_file():
+                write_captures(cdir, subj, width=W, views=base["views"], spp=base["spp"], seed=1000 + int(s),
+                               landmarks2d=oracle_landmarks(subj.vertices, cams, rng), light="uniform",
+                               show_progress=show_progress)
+            cap = read_captures(cdir)
+            t = time.perf_counter()
+            res = reconstruct(cap, template, pcfg, show_progress=show_progress)
+            secs = time.perf_counter() - t
+            stages = {"landmarks": res.stages["landmarks"], "warped": res.vertices}
+            if inv is not None and (refine_budget_s is None or refine_budget_s > 0):
+                refine, RefineConfig, lsb = inv
+                from vhr.stage import patterns as P
+                from vhr.stage.presets import load_stage
+                from vhr.subject.template import load_template
+
+                dome = load_stage("capture-sphere")
+                tr = time.perf_counter()
+                try:
+                    rr = refine(res.vertices, load_template().faces, cap.cameras, cap.images, dome,
+                                P.flat(dome, "blue"), RefineConfig(time_budget_s=refine_budget_s),
+                                progress=show_progress)
+                    stages["refined"] = np.asarray(rr.vertices, np.float64)
+                except Exception as exc:  # noqa: BLE001 - another module's failure must not hide ours
+                    printer(f"# refine failed: {type(exc).__name__}: {exc}")
+                secs += time.perf_counter() - tr
+                if baseline and lsb is not None:
+                    try:   # LargeSteps alone from the landmark fit, for the pipeline's whole time
+                        rb = lsb(res.stages["landmarks"], load_template().faces, cap.cameras, cap.images, dome,
+                                 P.flat(dome, "blue"), max(secs, 1.0), RefineConfig(), progress=show_progress)
+                        stages["baseline-ls"] = np.asarray(rb.vertices, np.float64)
+                    except Exception as exc:  # noqa: BLE001
+                        printer(f"# largesteps baseline failed: {type(exc).__name__}: {exc}")
+            gt = cap.ground_truth
+            face, back = regions(gt, cap.cameras)
+            sc = {k: score(v, gt, face, back) for k, v in stages.items()}
+            rows.append(dict(seed=int(s), expression=e, seconds=secs, landmark_source=res.landmark_source,
+                             timings=res.timings, scores=sc))
+            printer(f"# seed {s} {e}: " + " ".join(f"{k}={v.face_median:.3f}/{v.face_corr:.3f}" for k, v in sc.items())
+                    + f" ({secs:.0f} s, landmarks {res.landmark_source})")
+    final = "refined" if all("refined" in r["scores"] for r in rows) else "warped"
+    # seconds: the reconstruction (pipeline + refinement) per frame, not the baseline
+    hdr = f"{'frame':<22}{'stage':<11}{'face med':>9}{'face p90':>9}{'face corr':>10}{'back med':>9}{'back corr':>10}"
+    printer(hdr)
+    for r in rows:
+        for k, v in r["scores"].items():
+            printer(f"{'seed%d %s' % (r['seed'], r['expression']):<22}{k:<11}{v.face_median:>9.3f}{v.face_p90:>9.3f}"
+                    f"{v.face_corr:>10.3f}{v.back_median:>9.3f}{v.back_corr:>10.3f}")
+
+    def pooled(stage):
+        e = np.concatenate([r["scores"][stage].face_err for r in rows])
+        c = np.concatenate([r["scores"][stage].face_corr_all for r in rows])
+        return float(np.median(e)), float(np.percentile(e, 90)), float(np.median(c))
+
+    med, p90, corr = pooled(final)
+    lm = pooled("landmarks")[0]
+    secs = float(np.mean([r["seconds"] for r in rows]))
+    summary = dict(median_err_mm=med, p90_err_mm=p90, corr_err_mm=corr, landmark_only_mm=lm, seconds=secs,
+                   final_stage=final, landmarks=landmarks, config={k: (list(v) if isinstance(v, tuple) else v) for k, v in base.items()})
+    results = dict(summary=summary, frames=[dict(seed=r["seed"], expression=r["expression"], seconds=r["seconds"],
+                                                 landmark_source=r["landmark_source"], timings=r["timings"],
+                                                 scores={k: {a: getattr(v, a) for a in ("face_median", "face_p90",
+                                                             "face_corr", "back_median", "back_corr")}
+                                                         for k, v in r["scores"].items()}) for r in rows])
+    with atomic_path(out / "results.json") as tmp:
+        tmp.write_text(json.dumps(results, indent=1))
+    printer(f"median_err_mm={med:.3f} p90_err_mm={p90:.3f} corr_err_mm={corr:.3f} landmark_only_mm={lm:.3f} "
+            f"seconds={secs:.1f}")
+    return results

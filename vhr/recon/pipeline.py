@@ -1,0 +1,285 @@
+"""The per-frame reconstruction pipeline (seed ch. 3, phases 1-2: 3.3.1 and 3.4).
+
+:func:`reconstruct` warps the template (the reference Y with its photographs) onto one
+captured frame:
+
+1. landmarks (3.3.1): 68 dlib points per view (:func:`vhr.subject.landmarks.detect`), or
+   the capture's ``landmarks.json`` when dlib is missing or ``landmarks="file"`` (the
+   documented fallback: any 2D detector's points in dlib order); triangulated robustly
+   over views (:func:`vhr.recon.triangulation.triangulate_robust`); the jaw contour (points
+   0-16, silhouette points that slide on the skin) is left out by default;
+2. rigid (similarity) registration of the template's landmark vertices to them
+   (:func:`vhr.recon.landmarks.similarity_register`);
+3. Laplacian deformation of the registered template onto the 3D landmarks
+   (:class:`vhr.recon.regularize.Regularizer`, eq 3.3 with the landmarks as constraints);
+4. ``iterations`` (5) warping iterations (3.4): rasterised correspondences and complete flows
+   (:mod:`vhr.recon.correspond`), computed from the landmark fit and recomputed after
+   iteration 2; the flow update of eq 3.2 with gamma from 0 to 1 (:mod:`vhr.recon.update`);
+   Laplacian regularisation (:mod:`vhr.recon.regularize`); the eyeballs
+   (:mod:`vhr.recon.eyefit`).
+
+vhr's additions, both weak quadratic pulls inside eq 3.3: ``anchor`` (each warping
+iteration, towards the previous estimate) and ``landmark_anchor`` (the landmark fit, towards
+the similarity-registered template). Their values were chosen on a development frame that
+is not in the evaluation (seed 8, jaw-open, 512 px, 12 views, dlib landmarks): visible-face
+median error after 5 iterations 3.25 -> 3.10 mm with anchor 0.05, 3.25 -> 1.85 with 0.005,
+2.82 -> 1.20 with 0.001 (landmark_anchor 0.005, which alone took the landmark fit from 3.25 to
+2.82 mm and the back of the head's correspondence error from 16.2 to 8.4 mm).
+
+The dense 512 x 512 UV mesh of 3.4.3 (:mod:`vhr.recon.dense_mesh`) is not used: the update
+is evaluated at the template vertices only (see the issue notes for the measured cost).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vhr.errors import InputError, check
+from vhr.recon.captures import Captures, Template
+from vhr.recon.eyefit import EyeConfig, eye_model, update_eyes
+from vhr.recon.landmarks import similarity_register
+from vhr.recon.regularize import RegularizeConfig, Regularizer
+from vhr.recon.triangulation import gamma_schedule, triangulate_robust
+from vhr.recon.update import (
+    UpdateConfig,
+    compute_flows,
+    flow_update,
+    median_eye_region,
+    prepare_images,
+    view_states,
+)
+
+log = logging.getLogger(__name__)
+LANDMARK_SOURCES = ("auto", "dlib", "file")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of :func:`reconstruct`.
+
+    iterations: warping iterations (5); recompute_after: iterations after which the flows are
+    recomputed ((2,)); landmarks: "auto" (dlib, else landmarks.json), "dlib" or "file";
+    use_jaw: include the 17 jaw-contour landmarks; landmark_threshold_px: the robust
+    triangulation's inlier threshold at 512 px (scaled with the width); eyes: run the eye
+    step; anchor: weight (before sigma) pulling every skin vertex towards the previous
+    estimate in eq 3.3, so that vertices with weak or no cues neither drift nor snap back to
+    the template (vhr's addition: with weak cues eq 3.3 alone is nearly singular in the
+    rigid motions); landmark_anchor: the same pull towards the similarity-registered
+    template in the landmark fit (both Laplacians nearly annihilate affine fields, so 51
+    face constraints alone stretch the unseen back of the head: measured 5 -> 17 mm of
+    correspondence error there without it); update / regularize / eye: the steps' settings.
+    """
+
+    iterations: int = 5
+    recompute_after: tuple = (2,)
+    landmarks: str = "auto"
+    use_jaw: bool = False
+    landmark_threshold_px: float = 6.0
+    eyes: bool = True
+    anchor: float = 0.001
+    landmark_anchor: float = 0.005
+    update: UpdateConfig = field(default_factory=UpdateConfig)
+    regularize: RegularizeConfig = field(default_factory=RegularizeConfig)
+    eye: EyeConfig = field(default_factory=EyeConfig)
+
+    def __post_init__(self) -> None:
+        check(int(self.iterations) >= 0, "PipelineConfig()", "iterations", ">= 0", self.iterations)
+        check(self.anchor >= 0 and self.landmark_anchor >= 0, "PipelineConfig()", "anchor/landmark_anchor", ">= 0",
+              (self.anchor, self.landmark_anchor))
+        check(self.landmarks in LANDMARK_SOURCES, "PipelineConfig()", "landmarks", f"one of {LANDMARK_SOURCES}",
+              self.landmarks)
+
+
+@dataclass(frozen=True, eq=False)
+class ReconResult:
+    """Result of :func:`reconstruct`.
+
+    vertices: (V, 3) final mesh (template topology, metres); stages: {name: (V, 3)} the
+    estimate after "registered", "landmarks", "warp-1" ... "warp-N"; landmarks3d: (68, 3)
+    triangulated landmarks (NaN: rejected); landmark_source: "dlib" or "file";
+    eye_pivots: (2, 3); timings: {step: seconds}; seconds: total wall time; cues: per
+    iteration (stereo pairs, reference cue pairs, constrained vertices).
+    """
+
+    vertices: np.ndarray
+    stages: dict
+    landmarks3d: np.ndarray
+    landmark_source: str
+    eye_pivots: np.ndarray
+    timings: dict
+    seconds: float
+    cues: list
+
+
+def detect_landmarks_2d(captures: Captures, source: str = "auto") -> tuple[np.ndarray, str]:
+    """(C, 68, 2) landmarks per view (NaN where none) and the source used ("dlib" or "file")."""
+    where = "reconstruct()"
+    if source in ("auto", "dlib"):
+        try:
+            import dlib  # noqa: F401
+
+            from vhr.subject.landmarks import detect
+        except ImportError:
+            if source == "dlib":
+                raise InputError(f"{where}: 'landmarks' is 'dlib' but dlib is not installed "
+                                 "(pip install 'vhr[landmarks]')") from None
+        else:
+            out = np.full((captures.n_views, 68, 2), np.nan)
+            for i, img in enumerate(captures.images):
+                a = np.asarray(img, np.float32)
+                p = detect(np.repeat(a[..., None], 3, axis=2) if a.ndim == 2 else a)
+                if p is not None:
+                    out[i] = p
+            if np.isfinite(out).all(2).any(1).sum() >= 2 or source == "dlib" or captures.landmarks2d is None:
+                return out, "dlib"
+            log.warning("dlib found a face in fewer than 2 views; using landmarks.json")
+    if captures.landmarks2d is None:
+        raise InputError(f"{where}: 'landmarks' needs dlib or a landmarks.json in the capture folder "
+                         f"({captures.path}), found neither")
+    return np.asarray(captures.landmarks2d, np.float64), "file"
+
+
+def _check_inputs(captures: Captures, template: Template) -> None:
+    where = "reconstruct()"
+    check(captures.n_views >= 2, where, "captures", ">= 2 views", captures.n_views)
+    check(template.captures.n_views >= 1, where, "template", ">= 1 template view", template.captures.n_views)
+    s = captures.images[0].shape
+    for img in template.captures.images:
+        check(img.shape == s, where, "template", f"images of the capture's size {s[1]}x{s[0]}",
+              f"{img.shape[1]}x{img.shape[0]}")
+
+
+def reconstruct(captures: Captures, template: Template, config: PipelineConfig | None = None, *,
+                show_progress: bool = True) -> ReconResult:
+    """Reconstruct one frame in the template's topology (module docstring)."""
+    from vhr.progress import progress
+    from vhr.subject.landmarks import INNER, landmark_ids
+    from vhr.subject.template import PARTS, load_template
+
+    cfg = PipelineConfig() if config is None else config
+    _check_inputs(captures, template)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    tpl = load_template()
+    faces = tpl.faces
+    skin_faces = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
+    eye_faces = np.flatnonzero((tpl.face_part == PARTS.index("eye-l")) | (tpl.face_part == PARTS.index("eye-r")))
+    skin_ids = np.flatnonzero(tpl.vertex_part == PARTS.index("skin"))
+    cams = captures.cameras
+    Y = np.asarray(template.vertices, np.float64)
+
+    # 1. landmarks
+    t = time.perf_counter()
+    lm2d, source = detect_landmarks_2d(captures, cfg.landmarks)
+    thr = cfg.landmark_threshold_px * cams[0].width / 512.0
+    tri = triangulate_robust(cams, lm2d, threshold_px=max(thr, 1.0), min_inliers=2)
+    L3 = tri.points.copy()
+    use = np.zeros(68, bool)
+    use[INNER] = True
+    if cfg.use_jaw:
+        use[:] = True
+    L3[~use] = np.nan
+    ids = landmark_ids()
+    ok = np.isfinite(L3).all(1)
+    if int(ok.sum()) < 6:
+        raise InputError(f"reconstruct(): 'captures' must show the face in >= 2 views with >= 6 consistent "
+                         f"landmarks, got {int(ok.sum())}")
+    timings["landmarks"] = time.perf_counter() - t
+
+    # 2. rigid (similarity) registration
+    t = time.perf_counter()
+    T = similarity_register(Y[ids], L3)
+    Yr = T.apply(Y)
+    piv_r = T.apply(template.eye_pivots)
+    stages = {"registered": Yr.copy()}
+
+    # 3. Laplacian deformation onto the landmarks
+    reg = Regularizer(Yr, faces, tpl.vertex_part, skin_faces, cfg.regularize)
+    a = float(cfg.landmark_anchor)
+    targets = Yr.copy()
+    conf = np.full(len(Yr), a)
+    targets[ids[ok]] = (L3[ok] + a * Yr[ids[ok]]) / (1.0 + a)
+    conf[ids[ok]] = 1.0 + a
+    if a == 0:
+        targets[conf == 0] = np.nan
+    X = reg.solve(targets, conf, Yr)
+    eyes = eye_model(Yr, tpl.vertex_part, piv_r, cfg.eye)
+    pivots = piv_r
+    if cfg.eyes:
+        X, pivots = update_eyes(eyes, Yr, X, np.full_like(X, np.nan), np.zeros(len(X)), cfg.eye)
+    stages["landmarks"] = X.copy()
+    timings["landmark_fit"] = time.perf_counter() - t
+
+    # 4. warping iterations
+    ucfg = cfg.update
+    images = prepare_images(captures.images, ucfg.image_gamma)
+    t_images = prepare_images(template.captures.images, ucfg.image_gamma)
+    t_cams = template.captures.cameras
+    t_states = view_states(t_cams, Y, faces, skin_faces, vis_tol_m=ucfg.vis_tol_m)
+    t_images = median_eye_region(t_images, t_states, eye_faces)
+    gammas = gamma_schedule(cfg.iterations) if cfg.iterations > 0 else []
+    fs = None
+    cues = []
+    timings.update(flows=0.0, update=0.0, regularize=0.0, eyes=0.0)
+    for it in progress(range(int(cfg.iterations)), desc="warp iterations", disable=not show_progress):
+        t = time.perf_counter()
+        states = view_states(cams, X, faces, skin_faces, vis_tol_m=ucfg.vis_tol_m)
+        if fs is None or it in cfg.recompute_after:
+            imgs = median_eye_region(images, states, eye_faces)
+            fs = compute_flows(imgs, cams, X, t_images, t_cams, Y, faces, skin_ids, states, t_states, ucfg,
+                               show_progress=show_progress)
+        timings["flows"] += time.perf_counter() - t
+        t = time.perf_counter()
+        up = flow_update(fs, cams, X, states, t_cams, Y, t_states, float(gammas[it]), ucfg)
+        timings["update"] += time.perf_counter() - t
+        n_con = int((up.confidence > 0).sum())
+        cues.append((up.n_stereo, up.n_reference, n_con))
+        if n_con == 0:
+            log.warning("iteration %d: no confident cue; keeping the estimate", it + 1)
+            stages[f"warp-{it + 1}"] = X.copy()
+            continue
+        t = time.perf_counter()
+        wf = np.where(np.isfinite(up.targets).all(1), up.confidence, 0.0)
+        tf = np.where(wf[:, None] > 0, up.targets, 0.0)
+        wt = wf + cfg.anchor
+        tgt = np.where(wt[:, None] > 0, (wf[:, None] * tf + cfg.anchor * X) / np.maximum(wt, 1e-300)[:, None],
+                       np.nan)
+        Xn = reg.solve(tgt, wt, X)
+        timings["regularize"] += time.perf_counter() - t
+        t = time.perf_counter()
+        if cfg.eyes:
+            Xn, pivots = update_eyes(eyes, Yr, Xn, up.targets, up.confidence, cfg.eye)
+        timings["eyes"] += time.perf_counter() - t
+        X = Xn
+        stages[f"warp-{it + 1}"] = X.copy()
+    return ReconResult(X, stages, tri.points, source, pivots, timings, time.perf_counter() - t0, cues)
+
+
+def write_result(out_dir, result: ReconResult) -> None:
+    """Write ``mesh.obj`` (template topology), ``result.npz`` (every stage) and ``report.json``, atomically."""
+    import json
+    from pathlib import Path
+
+    from vhr.io.atomic import atomic_path
+    from vhr.subject.template import load_template
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    tpl = load_template()
+    lines = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in result.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in tpl.faces]
+    with atomic_path(d / "mesh.obj") as tmp:
+        tmp.write_text("# vhr recon frame: template topology, metres\n" + "\n".join(lines) + "\n")
+    with atomic_path(d / "result.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, vertices=result.vertices, faces=tpl.faces, landmarks3d=result.landmarks3d,
+                     eye_pivots=result.eye_pivots, **{f"stage_{k}": v for k, v in result.stages.items()})
+    rep = {"landmark_source": result.landmark_source, "seconds": result.seconds, "timings": result.timings,
+           "cues": [list(c) for c in result.cues], "stages": list(result.stages), "units": "m",
+           "landmarks_triangulated": int(np.isfinite(result.landmarks3d).all(1).sum())}
+    with atomic_path(d / "report.json") as tmp:
+        tmp.write_text(json.dumps(rep, indent=1))

@@ -1,0 +1,309 @@
+"""The optical-flow based vertex update (seed 3.4.2, eq 3.1/3.2).
+
+Stereo cues: vertex i projects to ``p_k = P_k(x-hat_i)`` in view k of X; the complete flow
+``F_k^l`` (:mod:`vhr.recon.correspond`) carries it to ``p_l``. Reference cues: the template
+vertex y_i projects to ``q_j = Q_j(y_i)`` in view j of the template Y; ``G_j^k`` carries it
+to ``p_k``, then ``F_k^l`` to ``p_l``. All cues of a vertex enter one closed-form
+triangulation (eq 3.2, :func:`vhr.recon.triangulation.triangulate_cues`), stereo weighted
+``gamma s^2`` and reference ``(1 - gamma) r s``, gamma scheduled 0 -> 1 over the iterations.
+
+Confidences (:mod:`vhr.recon.confidence`): the flow's matching term (local ZNCC), the round
+trip ``exp(-kappa d^2)`` with kappa = 20 (d in pixels of the capture), the epipolar factor
+``exp(-lambda dl^2)`` with lambda = 500 per cm^2 (stereo only), z-buffer visibility and the
+``(n . d)^2`` factor in every view involved. Pairs of views whose relative head rotation
+exceeds 20 degrees are not flowed; because vhr's ``mvs-12`` rig spaces its cameras 30
+degrees apart (the seed does not give its layout), :class:`UpdateConfig` also keeps each
+view's ``min_partners`` nearest views (documented deviation; 0 restores the seed's rule).
+A Tukey biweight with a 1 cm cut (the seed's outlier constant) damps cues that move a vertex
+implausibly far in one step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from vhr.errors import check
+from vhr.recon import SEED_LENGTH_UNIT_M
+from vhr.recon.confidence import (
+    KAPPA,
+    LAMBDA,
+    MAX_PAIR_ROTATION_DEG,
+    epipolar_confidence,
+    epipolar_distance,
+    facing_factor,
+    relative_head_rotation_deg,
+    round_trip_confidence,
+    sample_field,
+)
+from vhr.recon.correspond import (
+    CorrespondenceField,
+    Raster,
+    coordinate_image,
+    correspondence_field,
+    rasterize,
+)
+from vhr.recon.triangulation import CuePair, triangulate_cues
+from vhr.stage.camera import Camera
+
+
+@dataclass(frozen=True)
+class UpdateConfig:
+    """Settings of the flow-based update (seed 3.4.2).
+
+    kappa: round-trip strictness (20, per pixel^2 of the capture); lam: epipolar strictness
+    (500 per cm^2); max_pair_rotation_deg: the 20 degree skip; min_partners: nearest views
+    kept per view whatever their angle (see module docstring); reference_views: template views
+    flowed to each target view (the nearest by head rotation); blur_sigma_px: Gaussian blur of
+    the warp field at 512 px (scaled with the image width); flow_method: "dis" or "deepflow";
+    tukey_m: the Tukey cut of the per-step displacement (1 cm); vis_tol_m: z-buffer tolerance;
+    image_gamma: exponent applied to the linear images before flow (1 / 2.2).
+    """
+
+    kappa: float = KAPPA
+    lam: float = LAMBDA
+    max_pair_rotation_deg: float = MAX_PAIR_ROTATION_DEG
+    min_partners: int = 2
+    reference_views: int = 1
+    blur_sigma_px: float = 2.0
+    flow_method: str = "dis"
+    tukey_m: float = 0.01
+    vis_tol_m: float = 2e-3
+    image_gamma: float = 1.0 / 2.2
+    unit_m: float = SEED_LENGTH_UNIT_M
+
+    def __post_init__(self) -> None:
+        w = "UpdateConfig()"
+        check(self.kappa >= 0 and self.lam >= 0, w, "kappa/lam", ">= 0", (self.kappa, self.lam))
+        check(self.min_partners >= 0, w, "min_partners", ">= 0", self.min_partners)
+        check(self.reference_views >= 1, w, "reference_views", ">= 1", self.reference_views)
+        check(self.flow_method in ("dis", "deepflow"), w, "flow_method", "'dis' or 'deepflow'", self.flow_method)
+        check(self.tukey_m > 0, w, "tukey_m", "> 0", self.tukey_m)
+
+
+@dataclass(frozen=True, eq=False)
+class ViewState:
+    """One view of a mesh estimate: raster (z-buffer), visible (V,) bool, facing (V,) (n.d)^2."""
+
+    raster: Raster
+    visible: np.ndarray
+    facing: np.ndarray
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    from vhr.mesh import vertex_normals as vn
+
+    return vn(vertices, faces)
+
+
+def view_states(cameras: Sequence[Camera], vertices: np.ndarray, faces: np.ndarray, normal_faces: np.ndarray,
+                *, vis_tol_m: float = 2e-3) -> list[ViewState]:
+    """Rasterise a mesh (all ``faces``) into every camera; visibility and (n.d)^2 per vertex.
+
+    normal_faces: the faces whose area-weighted normals define n_i (the skin; eyes get
+    their own faces' normals through the same call since they are part of ``faces``).
+    """
+    from vhr.recon.confidence import visibility_from_depth
+
+    X = np.asarray(vertices, np.float64)
+    n = vertex_normals(X, normal_faces)
+    out = []
+    for cam in cameras:
+        r = rasterize(cam, X, faces)
+        vis = visibility_from_depth(cam, X, r.depth, tol_m=vis_tol_m)
+        out.append(ViewState(r, vis, facing_factor(cam, X, n, vis)))
+    return out
+
+
+def head_rotation_matrix(cams_a: Sequence[Camera], X_a: np.ndarray, cams_b: Sequence[Camera],
+                         X_b: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(A, B) relative head rotation (degrees) between mesh X_a in each camera of a and X_b in each of b."""
+    A = np.zeros((len(cams_a), len(cams_b)))
+    for i, ca in enumerate(cams_a):
+        pa = ca.world_to_camera(X_a[ids])
+        for j, cb in enumerate(cams_b):
+            A[i, j] = relative_head_rotation_deg(pa, cb.world_to_camera(X_b[ids]))
+    return A
+
+
+def select_stereo_pairs(angles: np.ndarray, max_deg: float, min_partners: int) -> list[tuple[int, int]]:
+    """Ordered pairs (k, l), both directions, from a symmetric (C, C) rotation matrix (degrees)."""
+    C = len(angles)
+    keep = set()
+    for k in range(C):
+        order = [int(x) for x in np.argsort(angles[k]) if int(x) != k]
+        for rank, l in enumerate(order):  # noqa: E741
+            if angles[k, l] <= max_deg or rank < min_partners:
+                keep.add((min(k, l), max(k, l)))
+    pairs = []
+    for a, b in sorted(keep):
+        pairs += [(a, b), (b, a)]
+    return pairs
+
+
+@dataclass(frozen=True, eq=False)
+class FlowSet:
+    """All complete flow fields of one flow computation.
+
+    stereo: {(k, l): field k -> l}; reference: {(j, k): template view j -> target view k};
+    reference_back: {(j, k): target view k -> template view j}; round_trip: {key: (H, W)
+    round-trip confidence map of the forward field}, keys ("s", k, l), ("r", j, k);
+    angles: (C, C) stereo head rotations (deg).
+    """
+
+    stereo: dict
+    reference: dict
+    reference_back: dict
+    round_trip: dict
+    angles: np.ndarray = field(repr=False)
+
+    def partners(self, k: int) -> list[int]:
+        return sorted(l for (a, l) in self.stereo if a == k)  # noqa: E741
+
+
+def prepare_images(images: Sequence[np.ndarray], gamma: float) -> list[np.ndarray]:
+    """Gamma-encode linear images for flow (contrast in the dark skin), normalised by the 99.5th percentile."""
+    out = []
+    for img in images:
+        a = np.maximum(np.asarray(img, np.float32), 0.0)
+        hi = max(float(np.percentile(a, 99.5)), 1e-8)
+        out.append(np.clip(a / hi, 0, 1) ** np.float32(gamma))
+    return out
+
+
+def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np.ndarray,
+                  t_images: Sequence[np.ndarray], t_cameras: Sequence[Camera], Y: np.ndarray, faces: np.ndarray,
+                  skin_ids: np.ndarray, states: Sequence[ViewState], t_states: Sequence[ViewState],
+                  config: UpdateConfig, *, show_progress: bool = True) -> FlowSet:
+    """Stereo fields between selected target views and reference fields template -> target (3.4.1).
+
+    images / t_images: pre-processed (H, W) target and template images (:func:`prepare_images`);
+    X: current estimate, Y: the template mesh (same topology); states / t_states: their
+    :func:`view_states`.
+    """
+    from vhr.progress import progress
+
+    F = np.asarray(faces)
+    width = cameras[0].width
+    blur = config.blur_sigma_px * width / 512.0
+    ang = head_rotation_matrix(cameras, X, cameras, X, skin_ids)
+    pairs = select_stereo_pairs(ang, config.max_pair_rotation_deg, config.min_partners)
+    rang = head_rotation_matrix(t_cameras, Y, cameras, X, skin_ids)
+    refs = []
+    for k in range(len(cameras)):
+        js = [int(j) for j in np.argsort(rang[:, k])]
+        keep = [j for j in js if rang[j, k] <= config.max_pair_rotation_deg][:config.reference_views]
+        refs += [(j, k) for j in (keep or js[:1])]
+    stereo, ref, back, rt = {}, {}, {}, {}
+    jobs = [("s", a, b) for a, b in pairs] + [("r", j, k) for j, k in refs] + [("b", j, k) for j, k in refs]
+    for kind, a, b in progress(jobs, desc="flows", disable=not show_progress):
+        if kind == "s":
+            c, v = coordinate_image(cameras[a], states[a].raster, X, cameras[b], states[b].raster, X, F,
+                                    tol_m=config.vis_tol_m)
+            stereo[(a, b)] = correspondence_field(images[a], images[b], c, v, blur_sigma_px=blur,
+                                                  flow_method=config.flow_method)
+        elif kind == "r":   # template view a -> target view b
+            c, v = coordinate_image(t_cameras[a], t_states[a].raster, Y, cameras[b], states[b].raster, X, F,
+                                    tol_m=config.vis_tol_m)
+            ref[(a, b)] = correspondence_field(t_images[a], images[b], c, v, blur_sigma_px=blur,
+                                               flow_method=config.flow_method)
+        else:               # target view b -> template view a
+            c, v = coordinate_image(cameras[b], states[b].raster, X, t_cameras[a], t_states[a].raster, Y, F,
+                                    tol_m=config.vis_tol_m)
+            back[(a, b)] = correspondence_field(images[b], t_images[a], c, v, blur_sigma_px=blur,
+                                                flow_method=config.flow_method)
+    for (k, l), f in stereo.items():  # noqa: E741
+        rt[("s", k, l)] = round_trip_confidence(f.flow, stereo[(l, k)].flow, config.kappa)
+    for (j, k), f in ref.items():
+        rt[("r", j, k)] = round_trip_confidence(f.flow, back[(j, k)].flow, config.kappa)
+    return FlowSet(stereo, ref, back, rt, ang)
+
+
+def _stereo_s(fs: FlowSet, cams: Sequence[Camera], k: int, l: int, p_k: np.ndarray,  # noqa: E741
+              fac_k: np.ndarray, fac_l: np.ndarray, cfg: UpdateConfig) -> tuple[np.ndarray, np.ndarray]:
+    f = fs.stereo[(k, l)]
+    p_l = sample_field(f.field, p_k).astype(np.float64)
+    s = sample_field(fs.round_trip[("s", k, l)], p_k).astype(np.float64)
+    s *= sample_field(f.matching, p_k)
+    s *= epipolar_confidence(epipolar_distance(cams[k], cams[l], p_k, p_l), cfg.lam, unit_m=cfg.unit_m)
+    s *= fac_k * fac_l
+    H, W = f.field.shape[:2]
+    inside = (p_k[:, 0] >= 0) & (p_k[:, 0] <= W - 1) & (p_k[:, 1] >= 0) & (p_k[:, 1] <= H - 1)
+    return p_l, np.where(inside & np.isfinite(s), s, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class UpdateResult:
+    """Result of :func:`flow_update`.
+
+    targets: (V, 3) triangulated x-hat_i (NaN where no cue); confidence: (V,) the eq 3.3
+    bracket (summed cue weight) times the Tukey weight; n_stereo, n_reference: cue pairs used.
+    """
+
+    targets: np.ndarray
+    confidence: np.ndarray
+    n_stereo: int
+    n_reference: int
+
+
+def flow_update(fs: FlowSet, cameras: Sequence[Camera], X: np.ndarray, states: Sequence[ViewState],
+                t_cameras: Sequence[Camera], Y: np.ndarray, t_states: Sequence[ViewState], gamma: float,
+                config: UpdateConfig, active: np.ndarray | None = None) -> UpdateResult:
+    """Eq 3.2 for every vertex of the estimate X (V, 3) with the flows ``fs`` and weight ``gamma``.
+
+    active: (V,) bool of the vertices to update (default all).
+    """
+    X = np.asarray(X, np.float64)
+    V = len(X)
+    act = np.ones(V, bool) if active is None else np.asarray(active, bool)
+    proj = [c.project(X) for c in cameras]
+    stereo, reference = [], []
+    if gamma > 0:
+        for (k, l) in fs.stereo:  # noqa: E741
+            p_l, s = _stereo_s(fs, cameras, k, l, proj[k], states[k].facing, states[l].facing, config)
+            s = np.where(act, s, 0.0)
+            if s.any():
+                stereo.append(CuePair(k, l, proj[k], p_l, s))
+    if gamma < 1:
+        for (j, k), g in fs.reference.items():
+            q = t_cameras[j].project(Y)
+            p_k = sample_field(g.field, q).astype(np.float64)
+            r = sample_field(fs.round_trip[("r", j, k)], q).astype(np.float64) * sample_field(g.matching, q)
+            r *= t_states[j].facing * states[k].facing
+            Ht, Wt = g.field.shape[:2]
+            r = np.where((q[:, 0] >= 0) & (q[:, 0] <= Wt - 1) & (q[:, 1] >= 0) & (q[:, 1] <= Ht - 1) & act, r, 0.0)
+            # s_k^l at p_k: the visibility factors are the vertex's in views k and l of X
+            for l in fs.partners(k):  # noqa: E741
+                p_l, s = _stereo_s(fs, cameras, k, l, p_k, states[k].facing, states[l].facing, config)
+                w = r * s
+                if w.any():
+                    reference.append(CuePair(k, l, p_k, p_l, w))
+    if not stereo and not reference:
+        return UpdateResult(np.full((V, 3), np.nan), np.zeros(V), 0, 0)
+    res = triangulate_cues(cameras, stereo, reference, float(gamma))
+    T = np.where(res.valid[:, None], res.points, np.nan)
+    d = np.linalg.norm(T - X, axis=1)
+    tuk = np.where(np.isfinite(d) & (d < config.tukey_m), (1.0 - (d / config.tukey_m) ** 2) ** 2, 0.0)
+    conf = np.where(res.valid, res.weight, 0.0) * tuk
+    return UpdateResult(T, conf, len(stereo), len(reference))
+
+
+def median_eye_region(images: Sequence[np.ndarray], states: Sequence[ViewState], eye_faces: np.ndarray) -> list:
+    """Seed 3.4.5: 3 x 3 median filter inside the rasterised eye region of each view."""
+    from vhr.recon.eyes import median3x3_in_mask
+
+    out = []
+    ef = np.zeros(int(max(s.raster.front.shape[0] for s in states)), bool)
+    ef[np.asarray(eye_faces, np.int64)] = True
+    for img, st in zip(images, states):
+        m = st.raster.mask & ef[np.maximum(st.raster.face, 0)]
+        m = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        out.append(median3x3_in_mask(img, m) if m.any() else img)
+    return out
+
+
+__all__ = ["CorrespondenceField", "FlowSet", "UpdateConfig", "UpdateResult", "ViewState", "compute_flows",
+           "flow_update", "median_eye_region", "prepare_images", "select_stereo_pairs", "view_states"]
