@@ -446,7 +446,11 @@ def build_refine_scene(vertices: np.ndarray, faces: np.ndarray, cameras: Sequenc
     d: dict = {"type": "scene", "mesh": mesh, "integrator": _integrator_dict(config)}
     d.update(_light_dict(dome, pattern, config, mono_w))
     for k, c in enumerate(cameras):
-        d[f"sensor_{k:02d}"] = c.to_mitsuba(spp=config.spp, rfilter="box", seed=config.seed)
+        sensor = c.to_mitsuba(spp=config.spp, rfilter="box", seed=config.seed)
+        # projective sampling of silhouettes: let the film sample its border too, so
+        # geometry moving across the image edge gets its gradient (Mitsuba's advice)
+        sensor["film"]["sample_border"] = True
+        d[f"sensor_{k:02d}"] = sensor
     scene = mi.load_dict(d)
     return scene, mi.traverse(scene)
 
