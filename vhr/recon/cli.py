@@ -85,6 +85,8 @@ def register(subparsers, groups) -> None:
                    help="dlib (auto: noisy ground-truth points where dlib finds < 2 faces) or always those")
     e.add_argument("--no-baseline", action="store_true", help="skip the LargeSteps-alone baseline")
     e.add_argument("--iterations", type=int, default=5, help="warping iterations")
+    e.add_argument("--final", choices=("warped", "refined"), default="warped",
+                   help="the stage the last line reports (the refinement is scored as a row either way)")
     e.add_argument("--refine-budget", type=float, default=60.0,
                    help="seconds of inverse-rendering refinement per frame when vhr.recon.inverse exists")
     add_common(e)
@@ -133,7 +135,7 @@ def cmd_evaluate(args) -> int:
 
     exprs = None if args.expressions is None else tuple(x for x in args.expressions.split(",") if x)
     run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
-        spp=args.spp, refine_budget_s=args.refine_budget, landmarks=args.landmarks, iterations=args.iterations,
+        spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks, iterations=args.iterations,
         baseline=not args.no_baseline,
         show_progress=_show(args))
     return 0

@@ -112,8 +112,14 @@ def _inverse():
 def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None = None,
         expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
-        iterations: int = 5, baseline: bool = True, show_progress: bool = True, printer=print) -> dict:
+        iterations: int = 5, baseline: bool = True, final_stage: str = "warped", show_progress: bool = True,
+        printer=print) -> dict:
     """Render, reconstruct and score; returns the results dict (also written as results.json).
+
+    final_stage: the stage the last line reports, "warped" (default) or "refined". The
+    refinement is scored as its own row either way; it is not the default output because
+    on the pipeline's frames it made the visible face worse (seed 3 smile at 256 px: warped
+    1.223 mm median, refined 1.823 / 3.103 mm with a 60 s budget with free / fixed eyes).
 
     landmarks: "auto" (dlib, falling back to the noisy ground-truth points where dlib finds
     a face in fewer than 2 views), "dlib", or "oracle" (always the noisy ground truth).
@@ -124,6 +130,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     from vhr.recon.pipeline import reconstruct
     from vhr.stage.presets import load_rig
 
+    check(final_stage in ("warped", "refined"), "recon.evaluate.run()", "final_stage", "'warped' or 'refined'",
+          final_stage)
     base = dict(FAST if fast else FULL)
     for k, v in (("seeds", seeds), ("expressions", expressions), ("width", width), ("views", views), ("spp", spp)):
         if v is not None:
@@ -163,6 +171,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
             t = time.perf_counter()
             res = reconstruct(cap, template, pcfg, show_progress=show_progress)
             secs = time.perf_counter() - t
+            secs_pipe = secs
             stages = {"landmarks": res.stages["landmarks"], "warped": res.vertices}
             if inv is not None and (refine_budget_s is None or refine_budget_s > 0):
                 refine, RefineConfig, lsb = inv
@@ -171,11 +180,16 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                 from vhr.subject.template import load_template
 
                 dome = load_stage("capture-sphere")
+                tmpl = load_template()
+                # only the skin moves: eyes, teeth and tongue keep the warped pose (seed 3.4.5
+                # treats the eyes separately; the photometric loss has no hold on the mouth's inside)
+                still = np.ones(tmpl.n_vertices, bool)
+                still[np.asarray(tmpl.skin_vertices)] = False
                 tr = time.perf_counter()
                 try:
                     rr = refine(res.vertices, load_template().faces, cap.cameras, cap.images, dome,
                                 P.flat(dome, "blue"), RefineConfig(time_budget_s=refine_budget_s),
-                                progress=show_progress)
+                                fixed=still, progress=show_progress)
                     stages["refined"] = np.asarray(rr.vertices, np.float64)
                 except Exception as exc:  # noqa: BLE001 - another module's failure must not hide ours
                     printer(f"# refine failed: {type(exc).__name__}: {exc}")
@@ -183,19 +197,23 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                 if baseline and lsb is not None:
                     try:   # LargeSteps alone from the landmark fit, for the pipeline's whole time
                         rb = lsb(res.stages["landmarks"], load_template().faces, cap.cameras, cap.images, dome,
-                                 P.flat(dome, "blue"), max(secs, 1.0), RefineConfig(), progress=show_progress)
+                                 P.flat(dome, "blue"), max(secs, 1.0), RefineConfig(), fixed=still,
+                                 progress=show_progress)
                         stages["baseline-ls"] = np.asarray(rb.vertices, np.float64)
                     except Exception as exc:  # noqa: BLE001
                         printer(f"# largesteps baseline failed: {type(exc).__name__}: {exc}")
             gt = cap.ground_truth
             face, back = regions(gt, cap.cameras)
             sc = {k: score(v, gt, face, back) for k, v in stages.items()}
-            rows.append(dict(seed=int(s), expression=e, seconds=secs, landmark_source=res.landmark_source,
+            rows.append(dict(seed=int(s), expression=e, seconds=secs, seconds_pipeline=secs_pipe,
+                             seconds_refine=secs - secs_pipe, landmark_source=res.landmark_source,
                              timings=res.timings, scores=sc))
             printer(f"# seed {s} {e}: " + " ".join(f"{k}={v.face_median:.3f}/{v.face_corr:.3f}" for k, v in sc.items())
                     + f" ({secs:.0f} s, landmarks {res.landmark_source})")
-    final = "refined" if all("refined" in r["scores"] for r in rows) else "warped"
-    # seconds: the reconstruction (pipeline + refinement) per frame, not the baseline
+    final = final_stage if all(final_stage in r["scores"] for r in rows) else "warped"
+    # seconds: the reconstruction per frame up to the final stage (not the baseline)
+    for r in rows:
+        r["seconds"] = r["seconds_pipeline"] + (r["seconds_refine"] if final == "refined" else 0.0)
     hdr = f"{'frame':<22}{'stage':<11}{'face med':>9}{'face p90':>9}{'face corr':>10}{'back med':>9}{'back corr':>10}"
     printer(hdr)
     for r in rows:
