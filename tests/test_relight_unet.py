@@ -30,8 +30,7 @@ def test_shapes_and_blocks_depth5():
         assert blk[0].kernel_size == (3, 3)
     assert len(net.encoder) == 5 and len(net.decoder) + 1 == 5
     x = torch.rand(2, 3, 32, 48)
-    with torch.no_grad():
-        y = net(x)
+    y = net(x)
     assert y.shape == (2, 41, 3, 32, 48)
     assert float(y.detach().min()) > 0.0 and float(y.detach().max()) < 1.0    # sigmoid output
     # gradients reach the first layer through every skip
