@@ -100,12 +100,54 @@ class RenderPart:
         return RenderPart(self.name, (self.vertices @ r.T + t).astype(np.float32), self.faces, self.uvs, n, self.material)
 
 
+def covered_pixels(p: np.ndarray, ids: np.ndarray, lo: np.ndarray, hi: np.ndarray, width: int, height: int, *,
+                   eps: float, budget: int, skip_degenerate: bool):
+    """Pixel centres (integer coordinates) covered by 2D triangles, vectorized.
+
+    p: (F, 3, 2) triangle corners in pixel units; ids (n,) the triangles to sweep with
+    their integer bounding boxes lo, hi (n, 2) (x, y). Triangles are processed in groups
+    of similar bounding-box size, ``budget`` candidate pixels per group. Yields
+    ``(fid (m,), X, Y, l0, l1, l2, ok)``, each (m, b*b) but fid: the triangles of a group,
+    the candidate pixels, their barycentric coordinates and whether the pixel lies in
+    the triangle (all >= eps) and in the image. Degenerate triangles (|2 area| < 1e-12)
+    are left out with ``skip_degenerate``; otherwise their area is clamped to 1e-14.
+    Shared by :func:`rasterize_uv` and the z-buffer of :mod:`vhr.recon.correspond`.
+    """
+    size = np.maximum(hi - lo + 1, 1).max(1)
+    bucket = 2 ** np.ceil(np.log2(size)).astype(np.int64)
+    for b in np.unique(bucket):
+        sel = np.flatnonzero(bucket == b)
+        for chunk in np.array_split(sel, max(1, int(len(sel) * b * b // budget) + 1)):
+            if len(chunk) == 0:
+                continue
+            fid = ids[chunk]
+            oy, ox = np.meshgrid(np.arange(b), np.arange(b), indexing="ij")
+            X = lo[chunk, 0, None] + ox.ravel()[None]
+            Y = lo[chunk, 1, None] + oy.ravel()[None]
+            a, bb, c = p[fid, 0], p[fid, 1], p[fid, 2]
+            v0, v1 = bb - a, c - a
+            den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+            if skip_degenerate:
+                good = np.abs(den) > 1e-12
+                den = np.where(good, den, 1.0)
+            else:
+                den = np.where(np.abs(den) < 1e-14, 1e-14, den)
+            dx, dy = X - a[:, 0, None], Y - a[:, 1, None]
+            l1 = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
+            l2 = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
+            l0 = 1.0 - l1 - l2
+            ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (X >= 0) & (Y >= 0) & (X < width) & (Y < height)
+            if skip_degenerate:
+                ok &= good[:, None]
+            yield fid, X, Y, l0, l1, l2, ok
+
+
 def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
     """Rasterize triangles given by their UVs (F, 3, 2) (origin bottom-left) at texel centres.
 
     Returns (face (res, res) int64, -1 where no triangle covers the texel; bary (res, res, 3)).
     Texel (row r, col c) has its centre at u = (c + 0.5) / res, v = 1 - (r + 0.5) / res.
-    Triangles are processed in groups of similar bounding-box size (vectorized).
+    Triangles are processed in groups of similar bounding-box size (:func:`covered_pixels`).
     """
     uv_tri = np.asarray(uv_tri, dtype=np.float64)
     check(uv_tri.ndim == 3 and uv_tri.shape[1:] == (3, 2), "rasterize_uv()", "uv_tri", "(F, 3, 2)", uv_tri.shape)
@@ -120,27 +162,11 @@ def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
         return face, bary
     lo = np.floor(p.min(1)).astype(np.int64)
     hi = np.ceil(p.max(1)).astype(np.int64)
-    size = np.maximum(hi - lo + 1, 1).max(1)
-    bucket = 2 ** np.ceil(np.log2(size)).astype(np.int64)
-    for b in np.unique(bucket):
-        ids = np.flatnonzero(bucket == b)
-        for chunk in np.array_split(ids, max(1, int(len(ids) * b * b // 4_000_000) + 1)):
-            oy, ox = np.meshgrid(np.arange(b), np.arange(b), indexing="ij")
-            X = lo[chunk, 0, None] + ox.ravel()[None]
-            Y = lo[chunk, 1, None] + oy.ravel()[None]
-            a, bb, c = p[chunk, 0], p[chunk, 1], p[chunk, 2]
-            v0, v1 = bb - a, c - a
-            den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-            den = np.where(np.abs(den) < 1e-14, 1e-14, den)
-            dx, dy = X - a[:, 0, None], Y - a[:, 1, None]
-            l1 = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
-            l2 = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
-            l0 = 1.0 - l1 - l2
-            eps = -1e-7
-            ok = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (X >= 0) & (Y >= 0) & (X < res) & (Y < res)
-            fi = np.broadcast_to(chunk[:, None], X.shape)[ok]
-            face[Y[ok], X[ok]] = fi
-            bary[Y[ok], X[ok]] = np.stack([l0[ok], l1[ok], l2[ok]], -1)
+    for fid, X, Y, l0, l1, l2, ok in covered_pixels(p, np.arange(len(p)), lo, hi, res, res, eps=-1e-7,
+                                                    budget=4_000_000, skip_degenerate=False):
+        fi = np.broadcast_to(fid[:, None], X.shape)[ok]
+        face[Y[ok], X[ok]] = fi
+        bary[Y[ok], X[ok]] = np.stack([l0[ok], l1[ok], l2[ok]], -1)
     return face, bary
 
 

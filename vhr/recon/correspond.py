@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
+from vhr.mesh import covered_pixels
 from vhr.recon import warp as W
 from vhr.recon.confidence import matching_confidence
 from vhr.stage.camera import Camera
@@ -102,39 +103,19 @@ def rasterize(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *, near: 
     ids_all, lo, hi = ids_all[inside], lo[inside], hi[inside]
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [Wd - 1, H - 1])
-    size = np.maximum(hi - lo + 1, 1).max(1)
-    bucket = 2 ** np.ceil(np.log2(size)).astype(np.int64)
     cand_pix, cand_z, cand_f, cand_b = [], [], [], []
-    for b in np.unique(bucket):
-        sel = np.flatnonzero(bucket == b)
-        for chunk in np.array_split(sel, max(1, int(len(sel) * b * b // 2_000_000) + 1)):
-            if len(chunk) == 0:
-                continue
-            fid = ids_all[chunk]
-            oy, ox = np.meshgrid(np.arange(b), np.arange(b), indexing="ij")
-            X = lo[chunk, 0, None] + ox.ravel()[None]
-            Y = lo[chunk, 1, None] + oy.ravel()[None]
-            a, bb, c = p[fid, 0], p[fid, 1], p[fid, 2]
-            v0, v1 = bb - a, c - a
-            den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
-            good = np.abs(den) > 1e-12
-            den = np.where(good, den, 1.0)
-            dx, dy = X - a[:, 0, None], Y - a[:, 1, None]
-            l1 = (dx * v1[:, 1, None] - v1[:, 0, None] * dy) / den[:, None]
-            l2 = (v0[:, 0, None] * dy - dx * v0[:, 1, None]) / den[:, None]
-            l0 = 1.0 - l1 - l2
-            eps = -1e-9
-            m = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (X < Wd) & (Y < H) & good[:, None]
-            if not m.any():
-                continue
-            r, cidx = np.nonzero(m)
-            zf = z[F[fid]]                                  # (n, 3)
-            w = np.stack([l0[r, cidx], l1[r, cidx], l2[r, cidx]], 1) / zf[r]
-            s = w.sum(1)
-            cand_b.append(w / s[:, None])
-            cand_z.append(1.0 / s)
-            cand_pix.append(Y[r, cidx] * Wd + X[r, cidx])
-            cand_f.append(fid[r])
+    for fid, X, Y, l0, l1, l2, m in covered_pixels(p, ids_all, lo, hi, Wd, H, eps=-1e-9, budget=2_000_000,
+                                                   skip_degenerate=True):
+        if not m.any():
+            continue
+        r, cidx = np.nonzero(m)
+        zf = z[F[fid]]                                  # (n, 3)
+        w = np.stack([l0[r, cidx], l1[r, cidx], l2[r, cidx]], 1) / zf[r]
+        s = w.sum(1)
+        cand_b.append(w / s[:, None])
+        cand_z.append(1.0 / s)
+        cand_pix.append(Y[r, cidx] * Wd + X[r, cidx])
+        cand_f.append(fid[r])
     if cand_pix:
         pix = np.concatenate(cand_pix)
         zz = np.concatenate(cand_z)
