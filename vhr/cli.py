@@ -42,6 +42,40 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+def positive_int(name: str):
+    """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
+    def conv(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return conv
+
+
+def int_list(name: str):
+    """An argparse ``type=`` for comma-separated integers -> tuple; errors name ``name``."""
+    def conv(s):
+        try:
+            return tuple(int(x) for x in s.split(",") if x.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be comma-separated integers, got {s!r}") from None
+    return conv
+
+
+def add_group(subparsers, groups: dict, name: str, help: str, description: str):
+    """A command group ``vhr <name>``: its parser (description shown verbatim) and the
+    required sub-command action, registered in ``groups`` so later modules can add leaves."""
+    p = subparsers.add_parser(name, help=help, description=description,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest=f"{name}_command", metavar="<leaf>")
+    sub.required = True
+    groups[name] = sub
+    return sub
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="vhr", description=(
         "vhr: a simulated light stage, a digital human with exact ground truth, and the "

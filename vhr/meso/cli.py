@@ -14,12 +14,12 @@
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
+from vhr.cli import add_common, add_group, positive_int, progress_enabled
 from vhr.errors import InputError, check
 
 # --fast: 6 identities (4 to train on, 2 held out) x 3 expressions (neutral, smile, brow-raise),
@@ -28,35 +28,17 @@ from vhr.errors import InputError, check
 FAST_DATA = dict(identities=6, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
 
 
-def _positive(name):
-    def conv(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-    return conv
-
-
 def register(subparsers, groups) -> None:
-    from vhr.cli import add_common
-
-    p = subparsers.add_parser("meso", help="mesoscopic detail: texture -> displacement (seed ch. 4)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="meso_command", metavar="<leaf>")
-    sub.required = True
-    groups["meso"] = sub
+    sub = add_group(subparsers, groups, "meso", "mesoscopic detail: texture -> displacement (seed ch. 4)", __doc__)
 
     d = sub.add_parser("dataset", help="render digital humans and extract textures with ground truth")
-    d.add_argument("--identities", type=_positive("--identities"), default=19)
-    d.add_argument("--expressions", type=_positive("--expressions"), default=6)
-    d.add_argument("--res", type=_positive("--res"), default=512, help="texture / displacement side (texels)")
-    d.add_argument("--held-out", type=_positive("--held-out"), default=None,
+    d.add_argument("--identities", type=positive_int("--identities"), default=19)
+    d.add_argument("--expressions", type=positive_int("--expressions"), default=6)
+    d.add_argument("--res", type=positive_int("--res"), default=512, help="texture / displacement side (texels)")
+    d.add_argument("--held-out", type=positive_int("--held-out"), default=None,
                    help="identities never trained on (default identities // 5, at least 1)")
-    d.add_argument("--width", type=_positive("--width"), default=None, help="camera image width (default res)")
-    d.add_argument("--spp", type=_positive("--spp"), default=36)
+    d.add_argument("--width", type=positive_int("--width"), default=None, help="camera image width (default res)")
+    d.add_argument("--spp", type=positive_int("--spp"), default=36)
     d.add_argument("--light", choices=("stage", "uniform", "dome"), default="stage",
                    help="flat light: the stage seen from the face (no light from below; default), a uniform "
                         "environment, or the capture-sphere LEDs")
@@ -72,7 +54,7 @@ def register(subparsers, groups) -> None:
     t.add_argument("--data", required=True, help="a folder from 'vhr meso dataset'")
     t.add_argument("--out", required=True, help="model checkpoint to write")
     t.add_argument("--fast", action="store_true", help="small networks, few epochs, SR x2")
-    t.add_argument("--epochs", type=_positive("--epochs"), default=None, help="Texture2Disp epochs")
+    t.add_argument("--epochs", type=positive_int("--epochs"), default=None, help="Texture2Disp epochs")
     add_common(t)
     t.set_defaults(func=cmd_train)
 
@@ -104,12 +86,6 @@ def _threads() -> None:
     torch.set_num_threads(max(1, int(os.environ.get("VHR_TORCH_THREADS", "1"))))
 
 
-def _show(args) -> bool:
-    from vhr.cli import progress_enabled
-
-    return progress_enabled(args)
-
-
 def cmd_dataset(args) -> int:
     from vhr.meso.dataset import DatasetConfig, build
 
@@ -123,7 +99,7 @@ def cmd_dataset(args) -> int:
                         held_out=args.held_out, width=args.width, spp=args.spp, light=args.light,
                         shading=args.shading, cameras=cams, sampler=args.sampler)
     t = time.perf_counter()
-    ds = build(args.out, cfg, show_progress=_show(args))
+    ds = build(args.out, cfg, show_progress=progress_enabled(args))
     print(f"dataset: {len(ds.manifest['samples'])} samples ({len(ds.names('train'))} train, "
           f"{len(ds.names('test'))} test, held-out seeds {cfg.test_seeds}) in {args.out} "
           f"({time.perf_counter() - t:.1f} s)")
@@ -210,9 +186,9 @@ def cmd_evaluate(args) -> int:
         ds = Dataset.open(args.data)
     else:
         cfg = DatasetConfig(**FAST_DATA) if args.fast else DatasetConfig()
-        ds = build(work / "data", cfg, show_progress=_show(args))
+        ds = build(work / "data", cfg, show_progress=progress_enabled(args))
     st = _settings(args.fast)
-    res = evaluate(ds, work, st, show_progress=_show(args))
+    res = evaluate(ds, work, st, show_progress=progress_enabled(args))
     s = res["summary"]
     info = res["info"]
     print(f"meso evaluate: {info['train_samples']} training samples (seeds {info['train_seeds']}), "

@@ -13,47 +13,19 @@
 
 from __future__ import annotations
 
-import argparse
-
+from vhr.cli import add_common, add_group, int_list, positive_int, progress_enabled
 from vhr.errors import InputError
 
 
-def _positive(name):
-    def conv(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-    return conv
-
-
-def _int_list(name):
-    def conv(s):
-        try:
-            return tuple(int(x) for x in s.split(",") if x.strip())
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be comma-separated integers, got {s!r}") from None
-    return conv
-
-
 def register(subparsers, groups) -> None:
-    from vhr.cli import add_common
-
-    p = subparsers.add_parser("recon", help="multi-view reconstruction in the template topology (seed ch. 3)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="recon_command", metavar="<leaf>")
-    sub.required = True
-    groups["recon"] = sub
+    sub = add_group(subparsers, groups, "recon", "multi-view reconstruction in the template topology (seed ch. 3)", __doc__)
 
     c = sub.add_parser("capture", help="simulate a capture folder of a digital human")
     c.add_argument("--subject", default="seed:3:smile", help="seed:<int>[:<expression>] or default")
     c.add_argument("--out", required=True, help="capture folder to write")
-    c.add_argument("--width", type=_positive("--width"), default=512, help="image width (px)")
-    c.add_argument("--views", type=_int_list("--views"), default=None, help="camera indices of mvs-12 (default all)")
-    c.add_argument("--spp", type=_positive("--spp"), default=64)
+    c.add_argument("--width", type=positive_int("--width"), default=512, help="image width (px)")
+    c.add_argument("--views", type=int_list("--views"), default=None, help="camera indices of mvs-12 (default all)")
+    c.add_argument("--spp", type=positive_int("--spp"), default=64)
     c.add_argument("--light", choices=("pattern", "uniform"), default="pattern",
                    help="the capture sphere's flat blue LEDs, or their uniform-environment limit (less noise)")
     c.add_argument("--calibration", default="calibration.yaml",
@@ -76,11 +48,11 @@ def register(subparsers, groups) -> None:
     e = sub.add_parser("evaluate", help="simulate, reconstruct and score against exact geometry")
     e.add_argument("--fast", action="store_true", help="one subject, 6 views, 256 px (minutes)")
     e.add_argument("--out", default="recon-eval", help="work folder (captures are cached there)")
-    e.add_argument("--seeds", type=_int_list("--seeds"), default=None, help="target identity seeds (>= 1)")
+    e.add_argument("--seeds", type=int_list("--seeds"), default=None, help="target identity seeds (>= 1)")
     e.add_argument("--expressions", default=None, help="comma-separated expression presets")
-    e.add_argument("--width", type=_positive("--width"), default=None)
-    e.add_argument("--views", type=_int_list("--views"), default=None)
-    e.add_argument("--spp", type=_positive("--spp"), default=None)
+    e.add_argument("--width", type=positive_int("--width"), default=None)
+    e.add_argument("--views", type=int_list("--views"), default=None)
+    e.add_argument("--spp", type=positive_int("--spp"), default=None)
     e.add_argument("--landmarks", choices=("auto", "dlib", "oracle"), default="auto",
                    help="dlib (auto: noisy ground-truth points where dlib finds < 2 faces) or always those")
     e.add_argument("--no-baseline", action="store_true", help="skip the LargeSteps-alone baseline")
@@ -93,19 +65,13 @@ def register(subparsers, groups) -> None:
     e.set_defaults(func=cmd_evaluate)
 
 
-def _show(args) -> bool:
-    from vhr.cli import progress_enabled
-
-    return progress_enabled(args)
-
-
 def cmd_capture(args) -> int:
     from vhr.recon.captures import write_captures
     from vhr.subject import from_spec
 
     subj = from_spec(args.subject)
     caps = write_captures(args.out, subj, width=args.width, views=args.views, spp=args.spp, light=args.light,
-                          calibration=args.calibration, template=args.template, show_progress=_show(args))
+                          calibration=args.calibration, template=args.template, show_progress=progress_enabled(args))
     print(f"wrote {caps.n_views} views of {args.subject} to {args.out}")
     return 0
 
@@ -123,7 +89,7 @@ def cmd_frame(args) -> int:
     cfg = PipelineConfig(iterations=args.iterations, landmarks=args.landmarks)
     if args.flow:
         cfg = replace(cfg, update=replace(cfg.update, flow_method=args.flow))
-    res = reconstruct(caps, tpl, cfg, show_progress=_show(args))
+    res = reconstruct(caps, tpl, cfg, show_progress=progress_enabled(args))
     write_result(args.out, res)
     print(f"wrote {args.out}/mesh.obj ({len(res.vertices)} vertices, landmarks from {res.landmark_source}, "
           f"{res.seconds:.1f} s)")
@@ -137,5 +103,5 @@ def cmd_evaluate(args) -> int:
     run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
         spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks, iterations=args.iterations,
         baseline=not args.no_baseline,
-        show_progress=_show(args))
+        show_progress=progress_enabled(args))
     return 0
