@@ -54,3 +54,15 @@ def atomic_dir(path: str | os.PathLike):
 def write_text(path: str | os.PathLike, text: str) -> None:
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)
+
+
+def read_json(path: str | os.PathLike, where: str):
+    """The JSON document in ``path``; InputError ``"<where>: <path> is not valid JSON (...)"``."""
+    import json
+
+    from vhr.errors import InputError
+
+    try:
+        return json.loads(Path(path).read_text())
+    except ValueError as exc:
+        raise InputError(f"{where}: {path} is not valid JSON ({exc})") from exc

@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.io.atomic import read_json
 from vhr.render.olat import render_alpha_normals  # noqa: F401  (re-exported: part of this module's API)
 
 log = logging.getLogger("vhr.relight.data")
@@ -445,10 +446,7 @@ def _read_manifest(path: Path, where: str) -> dict:
     if not mpath.is_file():
         raise InputError(f"{where}: 'path' must be a data set directory written by build_dataset() "
                          f"(with manifest.json), got {str(path)!r}")
-    try:
-        man = json.loads(mpath.read_text())
-    except ValueError as exc:
-        raise InputError(f"{where}: {mpath} is not valid JSON ({exc})") from exc
+    man = read_json(mpath, where)
     if not (isinstance(man, dict) and man.get("kind") == "vhr.relight.dataset"):
         raise InputError(f"{where}: {mpath} must be a vhr.relight.dataset manifest, got kind "
                          f"{man.get('kind') if isinstance(man, dict) else type(man).__name__!r}")

@@ -12,7 +12,6 @@ is masked with GrabCut, its OLAT set predicted batch by batch, and relit with an
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.io.atomic import read_json
 
 __all__ = ["Relighter", "load_relighter", "read_frames", "list_frames", "relight_video", "FRAME_EXTS"]
 
@@ -79,10 +79,7 @@ def load_relighter(model_path, expect=None) -> Relighter:
     if not cj.is_file():
         raise InputError(f"load_relighter(): 'model' needs calibration.json beside {p.name} "
                          f"(written by 'vhr relight train'), missing in {str(p.parent)!r}")
-    try:
-        d = json.loads(cj.read_text())
-    except ValueError as exc:
-        raise InputError(f"load_relighter(): {cj} is not valid JSON ({exc})") from exc
+    d = read_json(cj, "load_relighter()")
     cal = Calibration.from_dict(d)
     check(len(cal.interview_weights) == model.config.out_conditions, "load_relighter()", "calibration.json",
           f"interview weights for {model.config.out_conditions} conditions", len(cal.interview_weights))
