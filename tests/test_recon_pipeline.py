@@ -96,3 +96,24 @@ def test_evaluate_fast_last_line(tmp_path):
     assert s["p90_err_mm"] >= s["median_err_mm"] > 0 and s["seconds"] > 0
     frame = res["frames"][0]["scores"]
     assert frame["warped"]["face_median"] < frame["landmarks"]["face_median"]
+
+
+def test_write_stages_round_trip(tmp_path):
+    """recon evaluate keeps every stage's mesh and per-vertex errors (recon.npz)."""
+    from vhr.recon.evaluate import score, write_stages
+    from vhr.subject.template import load_template
+
+    tpl = load_template()
+    rng = np.random.default_rng(0)
+    gt = tpl.vertices.astype(np.float64)
+    face = np.flatnonzero(tpl.vertex_part == 0)[:200]
+    back = np.flatnonzero(tpl.vertex_part == 0)[200:260]
+    stages = {"landmarks": gt + rng.normal(0, 1e-3, gt.shape), "warped": gt + rng.normal(0, 5e-4, gt.shape)}
+    sc = {k: score(v, gt, face, back) for k, v in stages.items()}
+    write_stages(tmp_path / "recon.npz", stages, gt, face, back, sc)
+    d = np.load(tmp_path / "recon.npz")
+    np.testing.assert_array_equal(d["stage_warped"], stages["warped"])
+    np.testing.assert_array_equal(d["face_ids"], face)
+    np.testing.assert_allclose(np.median(d["corr_landmarks"]), sc["landmarks"].face_corr)
+    assert d["err_warped"].shape == (len(face),) and d["faces"].shape == tpl.faces.shape
+    assert not list(tmp_path.glob("*.tmp*"))

@@ -85,6 +85,24 @@ def score(X: np.ndarray, gt: np.ndarray, face: np.ndarray, back: np.ndarray) -> 
                       float(np.median(eb)), float(np.median(cb)), ef, cf)
 
 
+def write_stages(path: Path, stages: dict, gt: np.ndarray, face: np.ndarray, back: np.ndarray,
+                 scores: dict) -> None:
+    """Keep a frame's meshes (nothing lost): ``recon.npz`` with every stage's (V, 3) vertices
+    in metres (``stage_<name>``), the ground truth, the template's faces, the face / back
+    vertex ids and each stage's per-vertex face errors (mm: ``err_<name>``, ``corr_<name>``,
+    in the order of ``face``); written atomically."""
+    from vhr.io.atomic import atomic_path
+    from vhr.subject.template import load_template
+
+    arrays = {f"stage_{k}": np.asarray(v, np.float64) for k, v in stages.items()}
+    arrays.update({f"err_{k}": v.face_err for k, v in scores.items()})
+    arrays.update({f"corr_{k}": v.face_corr_all for k, v in scores.items()})
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, ground_truth=np.asarray(gt, np.float64), faces=load_template().faces,
+                                face_ids=face, back_ids=back, **arrays)
+
+
 def oracle_landmarks(gt: np.ndarray, cameras, rng: np.random.Generator, noise_px_512: float = 1.0) -> np.ndarray:
     """(C, 68, 2) ground-truth landmark vertices projected into each view plus Gaussian noise."""
     from vhr.subject.landmarks import landmark_ids
@@ -114,7 +132,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
         iterations: int = 5, baseline: bool = True, final_stage: str = "warped", show_progress: bool = True,
         printer=print) -> dict:
-    """Render, reconstruct and score; returns the results dict (also written as results.json).
+    """Render, reconstruct and score; returns the results dict (also written as results.json;
+    each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`).
 
     final_stage: the stage the last line reports, "warped" (default) or "refined". The
     refinement is scored as its own row either way; it is not the default output because
@@ -205,6 +224,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
             gt = cap.ground_truth
             face, back = regions(gt, cap.cameras)
             sc = {k: score(v, gt, face, back) for k, v in stages.items()}
+            write_stages(cdir / "recon.npz", stages, gt, face, back, sc)
             rows.append(dict(seed=int(s), expression=e, seconds=secs, seconds_pipeline=secs_pipe,
                              seconds_refine=secs - secs_pipe, landmark_source=res.landmark_source,
                              timings=res.timings, scores=sc))
