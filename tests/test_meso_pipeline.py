@@ -84,6 +84,9 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
     for m in ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean"):
         assert m in s and np.isfinite(s[m]["l1_mm"]) and s[m]["texels"] > 0
     assert s["full"]["pigment_texels"] > 0
+    # the ground-truth ceilings: knowing more of the detail can only lower the L1 on average
+    assert set(mev.ORACLES) <= set(s)
+    assert s["oracle_no_bumps"]["l1_mm"] < s["oracle_wrinkles"]["l1_mm"] <= s["zero"]["l1_mm"] + 1e-6
     line = mev.final_line(s)
     assert line.startswith("l1_mm=") and len(line.split()) == 4
     assert [kv.split("=")[0] for kv in line.split()] == ["l1_mm", "l1_darkdeep_mm", "l1_pigment_mm",

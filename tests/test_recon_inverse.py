@@ -202,3 +202,45 @@ def test_bad_input_raises_input_error(sphere_case):
     except InputError as e:
         msg = str(e)
     assert "\n" not in msg and msg.startswith("refine():")
+
+
+def test_region_masks_cover_region_away_from_silhouettes(sphere_case):
+    c = sphere_case
+    region = c["v_gt"][:, 2] > 0.03
+    ms = inv.region_masks(c["v_gt"], c["f"], c["cams"], region, erode_px_512=16.0)  # 2 px at 64 px
+    from vhr.recon.correspond import rasterize
+
+    for cam, m in zip(c["cams"], ms):
+        assert m.shape == (cam.height, cam.width) and m.dtype == np.float32 and set(np.unique(m)) <= {0.0, 1.0}
+        r = rasterize(cam, c["v_gt"], c["f"])
+        on = m > 0
+        assert on.sum() > 50
+        # every masked pixel shows a region triangle, and no masked pixel touches the background
+        assert region[c["f"][r.face[on]]].all()
+        bg = ~r.mask
+        near_bg = np.zeros_like(bg)
+        for dy in (-2, -1, 0, 1, 2):
+            for dx in (-2, -1, 0, 1, 2):
+                if dx * dx + dy * dy <= 4:   # the erosion's disk of radius 2
+                    near_bg |= np.roll(np.roll(bg, dy, 0), dx, 1)
+        assert not (on & near_bg).any()
+
+
+def test_refine_masks_all_ones_is_unmasked_and_bad_masks_fail(sphere_case):
+    c = sphere_case
+    cfg = inv.RefineConfig(iterations=3, spp=2, albedo_warmup=1)
+    args = (c["start"], c["f"], c["cams"], c["imgs"], c["dome"], c["pat"], cfg)
+    r0 = inv.refine(*args, progress=False)
+    r1 = inv.refine(*args, progress=False, masks=[np.ones_like(im) for im in c["imgs"]])
+    np.testing.assert_allclose(r1.losses, r0.losses, rtol=1e-5)
+    half = [np.ones_like(im) for im in c["imgs"]]
+    for h in half:
+        h[:, :32] = 0
+    r2 = inv.refine(*args, progress=False, masks=half)
+    assert not np.allclose(r2.losses, r0.losses)
+    with pytest.raises(InputError, match="'masks'"):
+        inv.refine(*args, progress=False, masks=half[:2])
+    with pytest.raises(InputError, match=r"'masks\[0\]'"):
+        inv.refine(*args, progress=False, masks=[np.ones((8, 8), np.float32)] + half[1:])
+    with pytest.raises(InputError, match="'masks'"):
+        inv.refine(*args, progress=False, masks=[np.zeros_like(h) for h in half])

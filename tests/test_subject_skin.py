@@ -100,3 +100,15 @@ def test_render_parts():
     assert emb[0].material.normal_map is None and len(emb[0].faces) == 4 * len(head.faces)
     moved = s.transformed(np.eye(3), [0, 0, 1.0]).render_parts()
     assert np.allclose(moved[0].vertices, head.vertices + [0, 0, 1.0], atol=1e-6)
+
+
+def test_displacement_parts_sum_to_total():
+    """make_skin(parts=True): the per-component ground truth adds up to the displacement, and
+    each part is where it belongs (pores dent, wrinkles only with their expression)."""
+    s = vs.make(1, "smile", RES)
+    sk, parts = make_skin(1, s.identity, s.expression, RES, parts=True)
+    np.testing.assert_array_equal(sk.displacement_mm, s.displacement_mm)
+    assert set(parts) == {"pores", "creases", "bumps", "raised_moles", "forehead", "crows_feet", "nasolabial"}
+    np.testing.assert_allclose(sum(parts.values()), sk.displacement_mm, atol=1e-5)
+    assert parts["pores"].max() <= 0 and parts["pores"].min() < -0.02
+    assert parts["nasolabial"].min() < -0.3

@@ -178,7 +178,7 @@ def cmd_infer(args) -> int:
 def cmd_evaluate(args) -> int:
     _threads()
     from vhr.meso.dataset import Dataset, DatasetConfig, build
-    from vhr.meso.evaluate import METHODS, evaluate, final_line
+    from vhr.meso.evaluate import METHODS, ORACLES, evaluate, final_line
 
     t0 = time.perf_counter()
     work = Path(args.work or ("meso-eval-fast" if args.fast else "meso-eval"))
@@ -196,7 +196,7 @@ def cmd_evaluate(args) -> int:
           f"of the {info['atlas_res']} atlas, input {info['input_size']} -> output {info['output_size']}, "
           f"{info['mm_per_texel']:.2f} mm/texel")
     print(f"{'method':18s} {'L1 mm':>8s} {'pigment':>8s} {'medium':>8s} {'high':>8s} {'ang deg':>8s} {'ang pig':>8s}")
-    for m in METHODS:
+    for m in METHODS + ORACLES:
         if m in s:
             r = s[m]
             print(f"{m:18s} {r['l1_mm']:8.4f} {r['l1_pigment_mm']:8.4f} {r['l1_medium_mm']:8.4f} "

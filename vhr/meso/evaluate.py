@@ -20,7 +20,11 @@ Protocol (choices the seed leaves open are stated here):
   neutral texture, plus a high-pass; both scales fitted on the training set), all from the
   same downsampled input texture, upsampled bicubically; references ``zero`` (no detail)
   and ``train_mean`` (the per-texel mean training displacement: the atlas is shared, so
-  it knows where folds usually are).
+  it knows where folds usually are); oracles (ground truth, not methods: what a perfect
+  prediction of some of the subject's detail components would score, :func:`oracle_predictions`):
+  ``oracle_no_bumps`` knows every component but the low bumps (30 um at 5 mm, whose shading
+  is far below the albedo's variation), ``oracle_wrinkles`` knows only the wrinkles and
+  raised moles.
 * **Metrics**: L1 (mm) overall and on pigment-only texels; per band (each prediction
   split by the subject's own Gaussian, 29 taps at 4K scaled to the atlas resolution);
   normal-map angular error (degrees, :func:`vhr.meso.emboss.normal_map` with the face's
@@ -41,6 +45,7 @@ from vhr.errors import InputError, check
 MODEL_KIND = "vhr.meso.model"
 SIGMA_4K = 0.3 * ((29 - 1) * 0.5 - 1) + 0.8  # OpenCV's sigma of the seed's 29-tap kernel (skin.split_bands)
 METHODS = ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean")
+ORACLES = ("oracle_no_bumps", "oracle_wrinkles")
 
 
 @dataclass(frozen=True)
@@ -449,6 +454,29 @@ def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, i
     return out / "report.html"
 
 
+def oracle_predictions(split_d: dict) -> dict[str, list[np.ndarray]] | None:
+    """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each.
+
+    The components come from :func:`vhr.subject.skin.make_skin` (``parts=True``) of each
+    sample's seed and expression; None when they do not reproduce the dataset's displacement
+    (a dataset written by another version of the subject generator)."""
+    import vhr.subject as vs
+    from vhr.subject.skin import make_skin
+
+    r0, c0, side = split_d["window"]
+    win = (slice(r0, r0 + side), slice(c0, c0 + side))
+    out = {k: [] for k in ORACLES}
+    for i, (seed, expr) in enumerate(zip(split_d["seed"], split_d["expression"])):
+        subj = vs.make(int(seed), expr, 64)
+        sk, parts = make_skin(int(seed), subj.identity, subj.expression, int(split_d["atlas_res"]), parts=True)
+        if not np.allclose(sk.displacement_mm[win], split_d["total"][i], atol=1e-5):
+            return None
+        out["oracle_no_bumps"].append((sk.displacement_mm - parts["bumps"])[win].astype(np.float32))
+        wr = parts["forehead"] + parts["crows_feet"] + parts["nasolabial"] + parts["raised_moles"]
+        out["oracle_wrinkles"].append(wr[win].astype(np.float32))
+    return out
+
+
 # ----------------------------------------------------------------------------- evaluate
 def evaluate(ds, out, st: Settings, show_progress: bool = True) -> dict:
     """Train everything on the training identities, evaluate on the held-out ones; writes
@@ -502,6 +530,9 @@ def evaluate(ds, out, st: Settings, show_progress: bool = True) -> dict:
         preds["zero"].append(np.zeros((side, side), np.float32))
         preds["train_mean"].append(mean_map.astype(np.float32))
     timing["predict_s"] = time.perf_counter() - t
+    oracles = oracle_predictions(test_d)
+    if oracles is not None:
+        preds.update(oracles)
     per = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in preds.items()}
     summary = {m: _pool(rows) for m, rows in per.items()}
     # per-band reference: how big is each band at all (the L1 of predicting zero for it)

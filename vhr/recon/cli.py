@@ -61,6 +61,9 @@ def register(subparsers, groups) -> None:
                    help="the stage the last line reports (the refinement is scored as a row either way)")
     e.add_argument("--refine-budget", type=float, default=60.0,
                    help="seconds of inverse-rendering refinement per frame when vhr.recon.inverse exists")
+    e.add_argument("--refine-unmasked", action="store_true",
+                   help="refinement and baseline score every pixel, silhouettes included (default: only the "
+                        "estimate's well-seen face, away from silhouettes)")
     add_common(e)
     e.set_defaults(func=cmd_evaluate)
 
@@ -102,6 +105,6 @@ def cmd_evaluate(args) -> int:
     exprs = None if args.expressions is None else tuple(x for x in args.expressions.split(",") if x)
     run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
         spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks, iterations=args.iterations,
-        baseline=not args.no_baseline,
+        baseline=not args.no_baseline, refine_mask=not args.refine_unmasked,
         show_progress=progress_enabled(args))
     return 0

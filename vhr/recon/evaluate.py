@@ -85,6 +85,18 @@ def score(X: np.ndarray, gt: np.ndarray, face: np.ndarray, back: np.ndarray) -> 
                       float(np.median(eb)), float(np.median(cb)), ef, cf)
 
 
+def _face_masks(vertices: np.ndarray, cameras) -> list[np.ndarray]:
+    """:func:`vhr.recon.inverse.region_masks` of the estimate's own face (:func:`regions` of
+    ``vertices``: skin seen by >= 2 views, in front of the ears)."""
+    from vhr.recon.inverse import region_masks
+    from vhr.subject.template import load_template
+
+    face, _ = regions(vertices, cameras)
+    reg = np.zeros(len(vertices), bool)
+    reg[face] = True
+    return region_masks(vertices, load_template().faces, cameras, reg)
+
+
 def write_stages(path: Path, stages: dict, gt: np.ndarray, face: np.ndarray, back: np.ndarray,
                  scores: dict) -> None:
     """Keep a frame's meshes (nothing lost): ``recon.npz`` with every stage's (V, 3) vertices
@@ -130,8 +142,8 @@ def _inverse():
 def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None = None,
         expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
-        iterations: int = 5, baseline: bool = True, final_stage: str = "warped", show_progress: bool = True,
-        printer=print) -> dict:
+        iterations: int = 5, baseline: bool = True, final_stage: str = "warped", refine_mask: bool = True,
+        show_progress: bool = True, printer=print) -> dict:
     """Render, reconstruct and score; returns the results dict (also written as results.json;
     each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`).
 
@@ -142,6 +154,13 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
 
     landmarks: "auto" (dlib, falling back to the noisy ground-truth points where dlib finds
     a face in fewer than 2 views), "dlib", or "oracle" (always the noisy ground truth).
+
+    refine_mask: the refinement and the baseline score only the pixels of the estimate's
+    own well-seen face, away from silhouettes (:func:`vhr.recon.inverse.region_masks`;
+    no ground truth involved). Without it the loss is the silhouettes' (measured on the
+    fast frame: 0.75 of the warped mesh's loss of 0.89 comes from its non-face vertices)
+    and the face follows them: 1.209 -> 2.39 mm median in 30 iterations at 128 px,
+    1.209 -> 1.254 mm with the mask.
     """
     import vhr.subject as S
     from vhr.io.atomic import atomic_path
@@ -206,18 +225,20 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                 still[np.asarray(tmpl.skin_vertices)] = False
                 tr = time.perf_counter()
                 try:
+                    masks = _face_masks(res.vertices, cap.cameras) if refine_mask else None
                     rr = refine(res.vertices, load_template().faces, cap.cameras, cap.images, dome,
                                 P.flat(dome, "blue"), RefineConfig(time_budget_s=refine_budget_s),
-                                fixed=still, progress=show_progress)
+                                fixed=still, progress=show_progress, masks=masks)
                     stages["refined"] = np.asarray(rr.vertices, np.float64)
                 except Exception as exc:  # noqa: BLE001 - another module's failure must not hide ours
                     printer(f"# refine failed: {type(exc).__name__}: {exc}")
                 secs += time.perf_counter() - tr
                 if baseline and lsb is not None:
                     try:   # LargeSteps alone from the landmark fit, for the pipeline's whole time
+                        lm_masks = _face_masks(res.stages["landmarks"], cap.cameras) if refine_mask else None
                         rb = lsb(res.stages["landmarks"], load_template().faces, cap.cameras, cap.images, dome,
                                  P.flat(dome, "blue"), max(secs, 1.0), RefineConfig(), fixed=still,
-                                 progress=show_progress)
+                                 progress=show_progress, masks=lm_masks)
                         stages["baseline-ls"] = np.asarray(rb.vertices, np.float64)
                     except Exception as exc:  # noqa: BLE001
                         printer(f"# largesteps baseline failed: {type(exc).__name__}: {exc}")

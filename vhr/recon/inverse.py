@@ -79,6 +79,28 @@ aligned template's surface closer, but the correspondence error of a mesh whose
 vertices slid along the surface stays (that is the flow's job, seed 3.4.2); left free
 to move tangentially, vertices drift under image noise.
 
+Why it does not help after the flow-based warping (the fast frame of ``vhr recon
+evaluate --fast``: seed 3 smile, 6 views, 256 px, warped face median 1.209 mm; losses at
+128 px, 16 spp, every view, closed-form albedo, along ``X(s) = GT + s (warped - GT)``):
+
+- unmasked, the loss is the silhouettes': 0.092 at s = 0 rising to 0.885 at s = 1; with
+  the face's vertices at the ground truth and only the others off it is 0.749 at s = 1,
+  with only the face off 0.180. The face then follows the back of the head's and the
+  neck's gradients (1.209 -> 2.39 mm in 30 iterations at lr 1.5e-4), hence ``masks``
+  (:func:`region_masks` of the estimate's own well-seen face).
+- masked to the face, the loss is flat: 0.202, 0.197, 0.197, 0.200, 0.207 for s = 0,
+  0.25, 0.5, 0.75, 1 (0.257 at s = 1.5); at 256 px 0.215 ... 0.219; with
+  ``albedo_subdiv=2`` 0.197 ... 0.203. Masked refinement keeps the face where it is
+  (1.209 -> 1.254 mm) instead of improving it.
+- the floor: at the ground truth, the diffuse per-vertex-albedo render differs from the
+  capture by 6.5-9.5 % RMS of the face's mean intensity (3-6 % after a 3 px Gaussian
+  blur; twice as much in the +-45 degree views as in the near-frontal ones), a
+  view-dependent difference (the capture's specular skin) that the model cannot fit and
+  that hides a 1 mm misregistration at 1.5 mm per pixel.
+- per-coordinate Adam steps about ``lr`` whatever the gradient's size: started at the
+  ground truth at 64 px, 20 iterations moved the face 0.99 mm (median) while the loss
+  stayed at 0.193 -> 0.195.
+
 The baseline of issue 6's evaluation ("Mitsuba inverse rendering with LargeSteps alone
 from the landmark initialization at equal wall time") is :func:`largesteps_baseline`.
 """
@@ -614,9 +636,42 @@ class MeshParametrization:
 
 
 # ---------------------------------------------------------------------------- refinement
+def region_masks(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], region: np.ndarray,
+                 erode_px_512: float = 4.0) -> list[np.ndarray]:
+    """Per-view (H, W) float32 loss masks of a mesh region, away from every silhouette.
+
+    A pixel is 1 where the z-buffer's front surface (:func:`vhr.recon.correspond.rasterize`
+    of ``vertices``) is a triangle whose three vertices are all in ``region`` ((V,) bool),
+    eroded by ``erode_px_512`` pixels (at 512 px, scaled with the width) from both the
+    region's border and the mesh's silhouette; else 0. Used as :func:`refine`'s ``masks``:
+    measured on the fast frame (seed 3 smile, 6 views, 256 px, loss at 128 px), the
+    unmasked loss is dominated by the silhouettes of the back of the head and the neck
+    (0.75 of the warped mesh's 0.89 comes from its non-face vertices, 0.09 from the face's),
+    so the face follows their gradients rather than its own."""
+    import cv2
+
+    from vhr.recon.correspond import rasterize
+
+    reg = np.asarray(region, bool)
+    f = np.asarray(faces)
+    tri_in = reg[f].all(1)
+    out = []
+    for cam in cameras:
+        r = rasterize(cam, vertices, f)
+        cover = r.mask
+        m = cover & tri_in[np.maximum(r.face, 0)]
+        k = max(int(round(erode_px_512 * cam.width / 512.0)), 0)
+        if k > 0:
+            ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+            m = cv2.erode(m.astype(np.uint8), ker).astype(bool)
+            m &= cv2.erode(cover.astype(np.uint8), ker).astype(bool)
+        out.append(m.astype(np.float32))
+    return out
+
+
 def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], images: Sequence[np.ndarray],
            dome: Dome, pattern: Pattern, config: RefineConfig = RefineConfig(), fixed: np.ndarray | None = None,
-           progress: bool = True) -> RefineResult:
+           progress: bool = True, masks: Sequence[np.ndarray] | None = None) -> RefineResult:
     """Refine ``vertices`` so that Mitsuba renders of the mesh match ``images``.
 
     vertices: (V, 3) float64 metres, the initial mesh (e.g. the warped template, seed
@@ -625,7 +680,9 @@ def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], i
         (H_k, W_k) (monochrome: one scalar albedo per vertex) or all (H_k, W_k, 3), each
         of its camera's size; dome + pattern: the known light (e.g.
         ``load_stage("ndt-931")`` and ``patterns.flat(dome, "blue")``, seed 3.6); fixed:
-        optional (V,) bool, vertices held where they are (e.g. eyes, the neck cut).
+        optional (V,) bool, vertices held where they are (e.g. eyes, the neck cut); masks:
+        optional per-view (H_k, W_k) weights in [0, 1] of the loss's pixels (e.g.
+        :func:`region_masks` of the well-seen face), None: every pixel.
 
     Each iteration renders the (chosen) views of the current mesh with the current
     albedo, takes the photometric loss, backpropagates through Mitsuba and LargeSteps and
@@ -642,9 +699,19 @@ def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], i
     where = "refine()"
     check(isinstance(config, RefineConfig), where, "config", "a RefineConfig", type(config).__name__)
     v0, f, cameras, imgs, fixed = _check_inputs(vertices, faces, cameras, images, dome, pattern, fixed, where)
+    if masks is not None:
+        masks = [np.asarray(m, np.float32) for m in masks]
+        check(len(masks) == len(cameras), where, "masks", f"one mask per camera ({len(cameras)})", len(masks))
+        for k, (m, c) in enumerate(zip(masks, cameras)):
+            check(m.shape == (c.height, c.width) and np.isfinite(m).all() and m.min() >= 0, where,
+                  f"masks[{k}]", f"a finite, non-negative ({c.height}, {c.width}) array", m.shape)
+        check(sum(float(m.sum()) for m in masks) > 0, where, "masks", "some non-zero pixels", 0.0)
     mi = backend.init()
     if config.max_width is not None:
+        full = cameras
         cameras, imgs = _downscale(cameras, imgs, int(config.max_width))
+        if masks is not None:
+            masks = _downscale(full, masks, int(config.max_width))[1]
     mono = imgs[0].ndim == 2
     C = 1 if mono else 3
     targets = [im[..., None] if mono else im for im in imgs]
@@ -659,6 +726,10 @@ def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], i
     alb0 = estimate_albedo(scene, params, cameras, targets, v0_s, f_s, spp=max(4, config.spp), seed=config.seed + 17)
     alb_scale = float(max(np.median(alb0[alb0 > 0]) if (alb0 > 0).any() else 1.0, 1e-6))
     tgt = [mi.TensorXf(np.ascontiguousarray(t / scale)) for t in targets]
+    wts = None
+    if masks is not None:   # per view: mean over the masked pixels (weights sum to H W)
+        wts = [mi.TensorXf(np.ascontiguousarray((m * (m.size / max(float(m.sum()), 1e-12)))[..., None]
+                                                .astype(np.float32))) for m in masks]
 
     # LargeSteps on the positions; Adam(uniform) on the latent u
     weight = None
@@ -723,7 +794,10 @@ def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], i
             img = mi.render(scene, params, sensor=int(k), spp=config.spp,
                             seed=config.seed + 7919 * it + 104729 * int(k))
             diff = img[..., :C] / scale - tgt[k]
-            loss += dr.mean(dr.abs(diff) if config.loss == "l1" else dr.square(diff), axis=None) / len(views)
+            err = dr.abs(diff) if config.loss == "l1" else dr.square(diff)
+            if wts is not None:
+                err = err * wts[k]
+            loss += dr.mean(err, axis=None) / len(views)
         dr.backward(loss)
         losses.append(float(np.asarray(loss).ravel()[0]))
         elapsed.append(time.perf_counter() - t0)
@@ -752,7 +826,7 @@ def refine(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], i
 def largesteps_baseline(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera],
                         images: Sequence[np.ndarray], dome: Dome, pattern: Pattern, seconds: float,
                         config: RefineConfig = RefineConfig(), fixed: np.ndarray | None = None,
-                        progress: bool = True) -> RefineResult:
+                        progress: bool = True, masks: Sequence[np.ndarray] | None = None) -> RefineResult:
     """Issue 6's baseline: Mitsuba inverse rendering with LargeSteps alone, from the
     landmark initialization, for ``seconds`` of wall time (the pipeline's time per frame).
 
@@ -765,4 +839,4 @@ def largesteps_baseline(vertices: np.ndarray, faces: np.ndarray, cameras: Sequen
     from dataclasses import replace
 
     cfg = replace(config, time_budget_s=float(seconds), iterations=100000)
-    return refine(vertices, faces, cameras, images, dome, pattern, cfg, fixed=fixed, progress=progress)
+    return refine(vertices, faces, cameras, images, dome, pattern, cfg, fixed=fixed, progress=progress, masks=masks)

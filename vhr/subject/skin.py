@@ -220,9 +220,15 @@ def wrinkle_weights(expr: dict, age: float) -> dict:
 SKIN_TONES = {"african": (0.16, 0.085, 0.05), "asian": (0.50, 0.33, 0.22), "caucasian": (0.62, 0.40, 0.31)}
 
 
-def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: bool = True) -> SkinTextures:
+def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: bool = True,
+              parts: bool = False) -> SkinTextures | tuple[SkinTextures, dict]:
     """All skin maps of a subject at ``res`` x ``res`` (``spots=False``: no freckles or moles;
-    every other map is unchanged: the spots draw from their own random stream)."""
+    every other map is unchanged: the spots draw from their own random stream).
+
+    parts: also return the displacement's components, a dict of (H, W) float32 maps (mm):
+    ``pores``, ``creases``, ``bumps``, ``raised_moles``, ``forehead``, ``crows_feet``,
+    ``nasolabial``, whose sum is ``displacement_mm`` (to float rounding): the ground truth
+    of what each kind of detail contributes (vhr.meso's per-component ceilings)."""
 
     check(isinstance(res, (int, np.integer)) and 64 <= res <= 8192, "make_skin()", "texture_res",
           "an int in [64, 8192]", res)
@@ -324,14 +330,17 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     tseg = np.clip(((q - a0) @ (a1 - a0)) / ((a1 - a0) @ (a1 - a0)), 0, 1)
     dseg = np.linalg.norm(q - (a0 + tseg[..., None] * (a1 - a0)), axis=-1)
     nasol = -0.9 * np.exp(-((dseg / 2.0) ** 2)) * front * (1 - lips)
-    total = (pores + creases + bumps + raised_bump
-             + forehead * (w["forehead"] + 0.3 * w["rest"])
-             + crows * (w["crows_feet"] + 0.25 * w["rest"])
-             + nasol * (w["nasolabial"] * 0.8 + 0.2 + 0.2 * w["rest"]))
+    comps = {"pores": pores, "creases": creases, "bumps": bumps, "raised_moles": raised_bump,
+             "forehead": forehead * (w["forehead"] + 0.3 * w["rest"]),
+             "crows_feet": crows * (w["crows_feet"] + 0.25 * w["rest"]),
+             "nasolabial": nasol * (w["nasolabial"] * 0.8 + 0.2 + 0.2 * w["rest"])}
+    total = sum(comps.values())
     lipsmooth = 1 - 0.7 * np.maximum(lips, mouth)
+    fade = lipsmooth * (1 - ears * 0.5)
     total = (total * lipsmooth).astype(np.float32)
     total = total * (1 - ears * 0.5)
-    total = total[skin_raster(res).nearest]       # outside the UV islands: the nearest skin texel
+    near = skin_raster(res).nearest
+    total = total[near]       # outside the UV islands: the nearest skin texel
     med, high = split_bands(total)
 
     # ---- roughness / specular
@@ -342,11 +351,14 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     rough = rough + 0.5 * (-pores) * 2.0
     spec = 0.35 + 0.1 * lips - 0.1 * browa + 0.05 * (1 - front)
     spec = spec * (1 - mouth) + 0.5 * mouth
-    return SkinTextures(
+    out = SkinTextures(
         albedo=np.clip(alb, 0, 1).astype(np.float32), roughness=np.clip(rough, 0.05, 1).astype(np.float32),
         specular=np.clip(spec, 0, 1).astype(np.float32), displacement_mm=total.astype(np.float32),
         displacement_medium_mm=med, displacement_high_mm=high, mask=sm.mask, spots=tuple(spot_list),
         wrinkle_weights=w)
+    if not parts:
+        return out
+    return out, {k: (np.broadcast_to(v, fade.shape) * fade)[near].astype(np.float32) for k, v in comps.items()}
 
 
 def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
