@@ -116,4 +116,18 @@ def test_write_stages_round_trip(tmp_path):
     np.testing.assert_array_equal(d["face_ids"], face)
     np.testing.assert_allclose(np.median(d["corr_landmarks"]), sc["landmarks"].face_corr)
     assert d["err_warped"].shape == (len(face),) and d["faces"].shape == tpl.faces.shape
-    assert not list(tmp_path.glob("*.tmp*"))
+    assert not list(tmp_path.glob("*.part*"))
+
+    # the HTML page draws the saved frame
+    from vhr.recon.report import write_report
+
+    (tmp_path / "seed1-smile-64").mkdir()
+    (tmp_path / "recon.npz").rename(tmp_path / "seed1-smile-64" / "recon.npz")
+    fr = dict(seed=1, expression="smile", seconds=3.0, landmark_source="file",
+              scores={k: {a: getattr(v, a) for a in ("face_median", "face_p90", "face_corr", "back_median",
+                                                      "back_corr")} for k, v in sc.items()})
+    summary = dict(median_err_mm=0.5, p90_err_mm=1.0, corr_err_mm=0.7, landmark_only_mm=1.2, seconds=3.0,
+                   final_stage="warped", config=dict(width=64))
+    page = write_report(tmp_path, dict(summary=summary, frames=[fr])).read_text()
+    assert "seed1-smile-64.png" in page and "median_err_mm=0.500" in page
+    assert (tmp_path / "img" / "seed1-smile-64.png").stat().st_size > 1000

@@ -145,7 +145,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
         iterations: int = 5, baseline: bool = True, final_stage: str = "warped", refine_mask: bool = True,
         show_progress: bool = True, printer=print) -> dict:
     """Render, reconstruct and score; returns the results dict (also written as results.json;
-    each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`).
+    each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`;
+    error maps to ``<out>/report.html``, :func:`vhr.recon.report.write_report`).
 
     final_stage: the stage the last line reports, "warped" (default) or "refined". The
     refinement is scored as its own row either way; it is not the default output because
@@ -279,6 +280,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                                                          for k, v in r["scores"].items()}) for r in rows])
     with atomic_path(out / "results.json") as tmp:
         tmp.write_text(json.dumps(results, indent=1))
+    from vhr.recon.report import write_report
+
+    printer(f"report: {write_report(out, results)}  results: {out / 'results.json'}")
     printer(f"median_err_mm={med:.3f} p90_err_mm={p90:.3f} corr_err_mm={corr:.3f} landmark_only_mm={lm:.3f} "
             f"seconds={secs:.1f}")
     return results
