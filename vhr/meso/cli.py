@@ -7,6 +7,9 @@
 * ``vhr meso infer --texture T.png --model CKPT --out D.exr``: a texture of the model's
   input size (the face window of the atlas, downsampled by the SR factor) -> the total
   displacement in mm at the output size.
+* ``vhr meso refine --data DIR --model CKPT --sample NAME --out R.npz``: the model's
+  prediction of one sample refined against the sample's multi-view renders in Mitsuba
+  (:mod:`vhr.meso.refine`), scored before and after.
 * ``vhr meso evaluate [--fast]``: trains every method, evaluates on held-out identities,
   writes ``results.json`` and ``report.html``; the last line is
   ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vhr.cli import add_common, add_group, positive_int, progress_enabled
+from vhr.cli import add_common, add_group, int_list, positive_int, progress_enabled
 from vhr.errors import InputError, check
 
 # --fast: 6 identities (4 to train on, 2 held out) x 3 expressions (neutral, smile, brow-raise),
@@ -65,6 +68,24 @@ def register(subparsers, groups) -> None:
     i.add_argument("--no-sr", action="store_true", help="bicubic instead of the SR network for D_H")
     add_common(i)
     i.set_defaults(func=cmd_infer)
+
+    r = sub.add_parser("refine", help="refine a model's prediction of a dataset sample against its multi-view "
+                                      "images in Mitsuba (photometric loss, dr.wrap), scored before/after")
+    r.add_argument("--data", required=True, help="a dataset from 'vhr meso dataset' (ground truth for the scores)")
+    r.add_argument("--model", required=True, help="checkpoint from 'vhr meso train' or 'vhr meso evaluate'")
+    r.add_argument("--sample", required=True, help="sample name, e.g. id004_smile (manifest.json lists them)")
+    r.add_argument("--views", type=int_list("--views"), default=None,
+                   help="rig camera indices (default: the dataset's cameras)")
+    r.add_argument("--iterations", type=positive_int("--iterations"), default=20, help="Adam steps (default 20)")
+    r.add_argument("--lr", type=float, default=0.005, help="Adam step, mm (default 0.005)")
+    r.add_argument("--spp", type=positive_int("--spp"), default=4, help="samples per pixel per render (default 4)")
+    r.add_argument("--prior", type=float, default=0.0,
+                   help="weight of the pull towards the network's map (default 0)")
+    r.add_argument("--coarse", type=positive_int("--coarse"), default=1,
+                   help="optimize the correction on a grid this many times coarser than the texels (default 1)")
+    r.add_argument("--out", required=True, help="output .npz (refined window map, mm, and the losses)")
+    add_common(r)
+    r.set_defaults(func=cmd_refine)
 
     e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
     e.add_argument("--fast", action="store_true",
@@ -172,6 +193,31 @@ def cmd_infer(args) -> int:
     write_exr(args.out, d)
     print(f"displacement: {args.out} ({d.shape[1]}x{d.shape[0]}, mm, range [{d.min():.3f}, {d.max():.3f}]; "
           f"{time.perf_counter() - t:.2f} s)")
+    return 0
+
+
+def cmd_refine(args) -> int:
+    _threads()
+    from vhr.io.atomic import atomic_path
+    from vhr.meso.dataset import Dataset
+    from vhr.meso.refine import RefineConfig, measure
+
+    if not str(args.out).lower().endswith(".npz"):
+        raise InputError(f"meso refine: '--out' must be an .npz path, got {args.out!r}")
+    ds = Dataset.open(args.data)
+    cfg = RefineConfig(iterations=args.iterations, lr=args.lr, spp=args.spp, prior=args.prior, coarse=args.coarse)
+    r = measure(ds, args.model, args.sample, views=args.views, config=cfg, show_progress=progress_enabled(args))
+    with atomic_path(args.out) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, refined_mm=r["refined"], losses=r["losses"])
+    print(f"{'':8s} {'L1 mm':>8s} {'pigment':>8s} {'medium':>8s} {'high':>8s} {'ang deg':>8s}")
+    for k in ("zero", "before", "after"):
+        m = r[k]
+        print(f"{k:8s} {m['l1_mm']:8.4f} {m['l1_pigment_mm']:8.4f} {m['l1_medium_mm']:8.4f} {m['l1_high_mm']:8.4f} "
+              f"{m['angular_deg']:8.3f}")
+    print(f"loss over every view, same samples: prediction {r['loss_start']:.6f}, exact map {r['loss_exact']:.6f}")
+    print(f"loss {r['losses'][0]:.5f} -> {r['losses'][-1]:.5f} over {len(r['losses'])} steps, {r['seconds']:.1f} s; "
+          f"refined map: {args.out}")
     return 0
 
 
