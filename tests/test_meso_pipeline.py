@@ -137,3 +137,14 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
         assert main(["meso", "infer", *args, "--out", str(tmp_path / "x.exr"), "-q"]) == 2, args
     with pytest.raises(InputError):
         mev.load_model(other)
+
+    # refine a test sample's prediction through the CLI (2 steps), then its bad input
+    ref = tmp_path / "r.npz"
+    name = ds.names("test")[0]
+    assert main(["meso", "refine", "--data", str(data_dir), "--model", str(ck), "--sample", name, "--iterations",
+                 "2", "--spp", "2", "--out", str(ref), "-q"]) == 0
+    r = np.load(ref)
+    assert r["refined_mm"].shape == (model.output_size, model.output_size) and r["losses"].shape == (2,)
+    for args in (["--sample", "id999_smile", "--out", str(ref)], ["--sample", name, "--out", str(tmp_path / "r.txt")],
+                 ["--sample", name, "--out", str(ref), "--views", "40"]):
+        assert main(["meso", "refine", "--data", str(data_dir), "--model", str(ck), *args, "-q"]) == 2, args
