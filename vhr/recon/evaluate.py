@@ -160,8 +160,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     own well-seen face, away from silhouettes (:func:`vhr.recon.inverse.region_masks`;
     no ground truth involved). Without it the loss is the silhouettes' (measured on the
     fast frame: 0.75 of the warped mesh's loss of 0.89 comes from its non-face vertices)
-    and the face follows them: 1.209 -> 2.39 mm median in 30 iterations at 128 px,
-    1.209 -> 1.254 mm with the mask.
+    and the face follows them: 1.209 -> 2.39 mm median in 30 iterations at 128 px and lr
+    1.5e-4, 1.209 -> 1.254 mm with the mask. Over the default 3 x 3 frames (512 px x 12
+    views, 60 s budget) the refined stage pools to 1.391 mm median / 5.376 mm p90 unmasked
+    and 1.175 / 3.875 masked, against 1.085 / 3.800 after warping.
     """
     import vhr.subject as S
     from vhr.io.atomic import atomic_path
