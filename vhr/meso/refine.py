@@ -93,18 +93,10 @@ class _AtlasFrame:
     """The constants of :func:`vhr.subject.skin.normal_map` at one atlas resolution."""
 
     def __init__(self, res: int):
-        from vhr.subject.skin import skin_raster, surface_maps
+        from vhr.subject.skin import skin_raster, surface_maps, tangent_frame
 
-        sm = surface_maps(res)
-        P = sm.position_mm
-        dPx = np.gradient(P, axis=1)
-        dPy = -np.gradient(P, axis=0)
-        self.lu = np.maximum(np.linalg.norm(dPx, axis=-1), 1e-6)
-        self.lv = np.maximum(np.linalg.norm(dPy, axis=-1), 1e-6)
-        hand = np.sign((np.cross(dPx, dPy) * sm.normal).sum(-1))
-        hand[hand == 0] = 1
-        self.hand = hand
-        self.mask = sm.mask
+        self.lu, self.lv, self.hand = tangent_frame(res)
+        self.mask = surface_maps(res).mask
         near = skin_raster(res).nearest
         self.nearest = (near[0] * res + near[1]).ravel()
         self.res = res
@@ -113,6 +105,7 @@ class _AtlasFrame:
 def normal_map_torch(disp, frame: _AtlasFrame):
     """(H, W) torch displacement (mm) -> (H, W, 3) encoded normal map in [0, 1], the torch
     twin of :func:`vhr.subject.skin.normal_map` (differentiable)."""
+    from vhr.meso.emboss import _neighbours
     from vhr.meso.texture2disp import _torch
 
     torch = _torch()
@@ -122,15 +115,12 @@ def normal_map_torch(disp, frame: _AtlasFrame):
     dt, dev = disp.dtype, disp.device
     t = lambda a: torch.as_tensor(a, dtype=dt, device=dev)  # noqa: E731
 
-    def grad(h, axis):   # numpy.gradient: central inside, one-sided at the borders
-        n = h.shape[axis]
-        i = np.arange(n)
-        lo, hi = np.maximum(i - 1, 0), np.minimum(i + 1, n - 1)
-        d = t(np.maximum(hi - lo, 1).astype(np.float64))
-        li, hi_ = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev)
+    def grad(h, axis):   # numpy.gradient's scheme (central inside, one-sided at the borders)
+        lo, hi, d = _neighbours(h.shape[axis])
+        lo, hi, d = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev), t(d)
         if axis == 1:
-            return (h[:, hi_] - h[:, li]) / d[None, :]
-        return (h[hi_, :] - h[li, :]) / d[:, None]
+            return (h[:, hi] - h[:, lo]) / d[None, :]
+        return (h[hi, :] - h[lo, :]) / d[:, None]
 
     su = grad(disp, 1) / t(frame.lu)
     sv = -grad(disp, 0) / t(frame.lv)
@@ -176,8 +166,6 @@ def refine_displacement(subject, disp0_mm: np.ndarray, cameras: Sequence, images
         check(im.shape == (c.height, c.width, 3), where, f"images[{k}]", f"an ({c.height}, {c.width}, 3) image",
               im.shape)
     r0, c0, side = window if window is not None else (0, 0, res)
-    sel = np.zeros((res, res), bool)
-    sel[r0:r0 + side, c0:c0 + side] = True
 
     extra = {f"sensor_{k:02d}": c.to_mitsuba(spp=config.spp, seed=config.seed) for k, c in enumerate(cams) if k}
     scene, _ = build_scene(subject.render_parts(), cams[0], envmap=mitsuba_envmap(stage_environment()),
@@ -245,8 +233,9 @@ def render_targets(subject, cameras: Sequence, spp: int = 16, seed: int = 1000) 
     from vhr.meso.dataset import stage_environment
     from vhr.render.olat import render_envmap
 
-    return [render_envmap(subject.render_parts(), c, stage_environment(), spp=spp, seed=seed + k,
-                          sampler="multijitter") for k, c in enumerate(cameras)]
+    parts, env = subject.render_parts(), stage_environment()
+    return [render_envmap(parts, c, env, spp=spp, seed=seed + k, sampler="multijitter")
+            for k, c in enumerate(cameras)]
 
 
 def measure(ds, model_path, sample: str, *, views: Sequence[int] | None = None, width: int | None = None,
@@ -267,7 +256,7 @@ def measure(ds, model_path, sample: str, *, views: Sequence[int] | None = None, 
     check(sample in entries, where, "--sample", f"one of {sorted(entries)}", sample)
     model = load_model(model_path)
     window = tuple(int(x) for x in model.meta["window"]) if "window" in model.meta else None
-    split = "test" if sample in {e["name"] for e in ds.entries("test")} else "train"
+    split = "test" if sample in ds.names("test") else "train"
     data = load_split(ds, split, int(model.output_size // model.input_size), window=window)
     i = data["name"].index(sample)
     r0, c0, side = data["window"]
@@ -281,7 +270,7 @@ def measure(ds, model_path, sample: str, *, views: Sequence[int] | None = None, 
         check(all(0 <= v < len(cams) for v in views), where, "--views", f"indices below {len(cams)}", list(views))
         cams = [cams[v] for v in views]
     imgs = render_targets(subj, cams, spp=int(target_spp or st["spp"]))
-    d0 = subj.skin.displacement_mm * 0.0
+    d0 = np.zeros_like(subj.skin.displacement_mm)
     d0[r0:r0 + side, c0:c0 + side] = pred
     res = refine_displacement(subj, d0, cams, imgs, window=(r0, c0, side), config=config,
                               reference=subj.skin.displacement_mm, show_progress=show_progress)

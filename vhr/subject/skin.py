@@ -361,10 +361,10 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     return out, {k: (np.broadcast_to(v, fade.shape) * fade)[near].astype(np.float32) for k, v in comps.items()}
 
 
-def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
-    """Tangent-space normal map (H, W, 3) in [0, 1] of a displacement map, for Mitsuba's
-    ``normalmap`` BSDF (frame: s = dp/du projected on the surface, t = n x s)."""
-    res = displacement_mm.shape[0]
+@functools.lru_cache(maxsize=4)
+def tangent_frame(res: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lu, lv, hand), each (res, res): the template surface's mm per texel along +u and +v
+    and the UV handedness (+-1) against the surface normal, as :func:`normal_map` uses them."""
     sm = surface_maps(res)
     P = sm.position_mm
     dPx = np.gradient(P, axis=1)          # per texel along +u
@@ -373,6 +373,15 @@ def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
     lv = np.maximum(np.linalg.norm(dPy, axis=-1), 1e-6)
     hand = np.sign((np.cross(dPx, dPy) * sm.normal).sum(-1))
     hand[hand == 0] = 1
+    return lu, lv, hand
+
+
+def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
+    """Tangent-space normal map (H, W, 3) in [0, 1] of a displacement map, for Mitsuba's
+    ``normalmap`` BSDF (frame: s = dp/du projected on the surface, t = n x s)."""
+    res = displacement_mm.shape[0]
+    sm = surface_maps(res)
+    lu, lv, hand = tangent_frame(res)
     h = displacement_mm.astype(np.float64)
     su = np.gradient(h, axis=1) / lu
     sv = -np.gradient(h, axis=0) / lv
