@@ -68,3 +68,56 @@ def test_per_corner_uvs_and_errors():
         build_dense_mesh(faces, uv, n=1)
     _, ok = lookup(dm.to_grid(dm.positions(np.c_[uv, np.zeros(len(uv))])), np.array([[1.5, 0.5], [0.01, 0.01]]))
     assert not ok.any()
+
+
+def test_grid_laplacian_and_smoothing_known_answers():
+    """The graph Laplacian annihilates constants; the regularised update reproduces a
+    uniform displacement exactly, fills cue-less vertices from their neighbours, and tends
+    to the raw cues as the smoothing weight goes to zero."""
+    from vhr.recon.dense_mesh import grid_laplacian, smooth_displacement
+
+    uv, faces = uv_patch()
+    X = np.c_[uv, 0.1 * uv[:, 0] ** 2]
+    dm = build_dense_mesh(faces, uv, n=48)
+    L = grid_laplacian(dm)
+    K = len(dm.vertex_ids)
+    assert L.shape == (K, K) and np.abs(L @ np.ones(K)).max() < 1e-12
+    assert np.abs((L - L.T).toarray()).max() == 0
+    P = dm.positions(X)
+    rng = np.random.default_rng(0)
+    w = rng.uniform(0.5, 2.0, K)
+    w[rng.random(K) < 0.3] = 0.0
+    shift = np.array([1e-3, -2e-3, 5e-4])
+    T = np.where((w > 0)[:, None], P + shift, np.nan)
+    d = smooth_displacement(L, T, w, P, smooth=4.0)
+    assert np.abs(d - shift).max() < 1e-9
+    noisy = P + rng.normal(0, 1e-3, P.shape)
+    raw = smooth_displacement(L, noisy, np.ones(K), P, smooth=1e-6)
+    assert np.abs(raw - (noisy - P)).max() < 1e-6
+    smooth = smooth_displacement(L, noisy, np.ones(K), P, smooth=4.0)
+    assert np.abs(L @ smooth).mean() < 0.5 * np.abs(L @ raw).mean()
+
+
+def test_dense_targets_carry_a_translation_to_the_artist_vertices():
+    from types import SimpleNamespace
+
+    from vhr.recon.dense_mesh import artist_uvs, dense_states, dense_targets, grid_laplacian
+
+    uv, faces = uv_patch()
+    X = np.c_[uv, 0.1 * uv[:, 1]]
+    dm = build_dense_mesh(faces, uv, n=48)
+    uva = artist_uvs(faces, uv[faces], len(X))
+    assert np.allclose(uva, uv)
+    P = dm.positions(X)
+    shift = np.array([2e-3, 0.0, -1e-3])
+    up = SimpleNamespace(targets=P + shift, confidence=np.ones(len(P)))
+    T, c = dense_targets(dm, grid_laplacian(dm), X, up, uva, P, smooth=4.0)
+    inner = (uv > 0.07).all(1) & (uv < 0.93).all(1)
+    assert (c[inner] > 0).all()
+    assert np.abs(T[c > 0] - (X[c > 0] + shift)).max() < 1e-9
+    # visibility and facing carried barycentrically
+    st = SimpleNamespace(visible=np.ones(len(X), bool), facing=np.linspace(0, 1, len(X)))
+    (s,) = dense_states(dm, [st])
+    fi = dm.face.ravel()[dm.vertex_ids]
+    assert s.visible.all() and s.facing.min() >= 0 and s.facing.max() <= 1
+    assert np.allclose(s.facing, (dm.bary.reshape(-1, 3)[dm.vertex_ids] * st.facing[faces[fi]]).sum(1))

@@ -39,9 +39,12 @@ def test_pipeline_improves_over_landmarks(tiny):
     from vhr.recon.pipeline import PipelineConfig, reconstruct
 
     _, cap, tpl = tiny
-    res = reconstruct(cap, tpl, PipelineConfig(iterations=3, landmarks="file"), show_progress=False)
+    res = reconstruct(cap, tpl, PipelineConfig(iterations=3, polish=2, landmarks="file"), show_progress=False)
     assert res.landmark_source == "file"
-    assert list(res.stages) == ["registered", "landmarks", "warp-1", "warp-2", "warp-3"]
+    assert list(res.stages) == ["registered", "landmarks", "warp-1", "warp-2", "warp-3", "polish-1", "polish-2"]
+    # gamma 0 first (reference cues only), stereo only from the last warp iteration on
+    assert res.cues[0][0] == 0 and res.cues[0][1] > 0
+    assert all(c[1] == 0 and c[0] > 0 for c in res.cues[2:])
     assert res.vertices.shape == tpl.vertices.shape and np.isfinite(res.vertices).all()
     face, back = regions(cap.ground_truth, cap.cameras)
     lm = score(res.stages["landmarks"], cap.ground_truth, face, back)
@@ -50,6 +53,43 @@ def test_pipeline_improves_over_landmarks(tiny):
     assert fin.face_median < lm.face_median
     assert all(c[2] > 100 for c in res.cues)       # confident vertices every iteration
     assert res.seconds > 0 and set(res.timings) >= {"landmarks", "flows", "update", "regularize"}
+
+
+def test_polish_recomputes_flows_without_the_template(tiny, monkeypatch):
+    """Each polish iteration recomputes the flows (stereo only); the seed's schedule keeps
+    its two computations (start, after iteration 2)."""
+    import vhr.recon.pipeline as PL
+
+    _, cap, tpl = tiny
+    calls = []
+    real = PL.compute_flows
+
+    def spy(*a, **k):
+        calls.append(k.get("reference", True))
+        return real(*a, **k)
+
+    monkeypatch.setattr(PL, "compute_flows", spy)
+    PL.reconstruct(cap, tpl, PL.PipelineConfig(iterations=3, polish=2, landmarks="file"), show_progress=False)
+    assert calls == [True, False, False, False]
+    with pytest.raises(Exception, match="polish"):
+        PL.PipelineConfig(polish=-1)
+
+
+def test_dense_mesh_in_the_loop(tiny):
+    """``dense_grid`` (3.4.3): the dense update runs in every iteration and the result still
+    beats the landmark fit."""
+    from vhr.recon.evaluate import regions, score
+    from vhr.recon.pipeline import PipelineConfig, reconstruct
+
+    _, cap, tpl = tiny
+    res = reconstruct(cap, tpl, PipelineConfig(iterations=3, polish=1, dense_grid=64, landmarks="file"),
+                      show_progress=False)
+    assert res.timings["dense"] > 0 and np.isfinite(res.vertices).all()
+    face, back = regions(cap.ground_truth, cap.cameras)
+    assert score(res.vertices, cap.ground_truth, face, back).face_median < \
+        score(res.stages["landmarks"], cap.ground_truth, face, back).face_median
+    with pytest.raises(Exception, match="dense_grid"):
+        PipelineConfig(dense_grid=8)
 
 
 def test_write_result_and_cli(tiny, tmp_path):

@@ -82,6 +82,25 @@ def test_dis_recovers_shift_within_0p2_px():
         assert np.percentile(err, 95) < 0.4, method
 
 
+def test_dis_full_resolution_follows_fine_flow():
+    """A flow varying over 32 px (1.5 px amplitude): DIS solved at full resolution (vhr's
+    default ``finest_scale=0``) follows it, the MEDIUM preset's half resolution does not."""
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(0)
+    n = 192
+    tex = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 1.2)
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+    u = 1.5 * np.sin(2 * np.pi * yy / 32.0)
+    moved = cv2.remap(tex, xx - u, yy, cv2.INTER_CUBIC)           # moved(p + u) ~ tex(p)
+    err = {}
+    for fs in (0, None):
+        f = compute_flow(tex, moved, "dis", finest_scale=fs)[16:-16, 16:-16]
+        err[fs] = float(np.hypot(f[..., 0] - u[16:-16, 16:-16], f[..., 1]).mean())
+    assert err[0] < 0.2 and err[0] < 0.5 * err[None], err
+    with pytest.raises(InputError, match="finest_scale"):
+        compute_flow(tex, moved, "dis", finest_scale=-1)
+
+
 def test_concatenated_field_recovers_true_correspondence():
     """Mesh-based warp slightly wrong (1.5 px off, 1 % scale); flow fixes the rest."""
     cv2.setNumThreads(1)

@@ -39,6 +39,11 @@ def register(subparsers, groups) -> None:
     f.add_argument("--template", required=True, help="template folder (captures + template.npz)")
     f.add_argument("--out", required=True, help="output folder")
     f.add_argument("--iterations", type=int, default=5, help="warping iterations (0: landmarks only)")
+    f.add_argument("--polish", type=int, default=4,
+                   help="stereo-only iterations after them, each on recomputed flows (0: the seed's schedule only)")
+    f.add_argument("--dense-grid", type=int, default=0,
+                   help="side of the seed's dense UV-grid mesh (3.4.3; 512 in the seed; 0: off, the default, "
+                        "which measured more accurate here)")
     f.add_argument("--landmarks", choices=("auto", "dlib", "file"), default="auto",
                    help="dlib, the capture's landmarks.json, or dlib with landmarks.json as fallback")
     f.add_argument("--flow", choices=("dis", "deepflow"), default=None, help="optical flow method")
@@ -57,6 +62,8 @@ def register(subparsers, groups) -> None:
                    help="dlib (auto: noisy ground-truth points where dlib finds < 2 faces) or always those")
     e.add_argument("--no-baseline", action="store_true", help="skip the LargeSteps-alone baseline")
     e.add_argument("--iterations", type=int, default=5, help="warping iterations")
+    e.add_argument("--polish", type=int, default=4, help="stereo-only polish iterations after them")
+    e.add_argument("--dense-grid", type=int, default=0, help="dense UV-grid mesh side (3.4.3; 0: off)")
     e.add_argument("--final", choices=("warped", "refined"), default="warped",
                    help="the stage the last line reports (the refinement is scored as a row either way)")
     e.add_argument("--refine-budget", type=float, default=60.0,
@@ -85,11 +92,13 @@ def cmd_frame(args) -> int:
     from vhr.recon.captures import read_captures, read_template
     from vhr.recon.pipeline import PipelineConfig, reconstruct, write_result
 
-    if args.iterations < 0:
-        raise InputError(f"vhr recon frame: '--iterations' must be >= 0, got {args.iterations}")
+    for name in ("iterations", "polish", "dense_grid"):
+        if getattr(args, name) < 0:
+            raise InputError(f"vhr recon frame: '--{name.replace('_', '-')}' must be >= 0, got {getattr(args, name)}")
     caps = read_captures(args.captures)
     tpl = read_template(args.template)
-    cfg = PipelineConfig(iterations=args.iterations, landmarks=args.landmarks)
+    cfg = PipelineConfig(iterations=args.iterations, polish=args.polish, dense_grid=args.dense_grid,
+                         landmarks=args.landmarks)
     if args.flow:
         cfg = replace(cfg, update=replace(cfg.update, flow_method=args.flow))
     res = reconstruct(caps, tpl, cfg, show_progress=progress_enabled(args))
@@ -105,6 +114,6 @@ def cmd_evaluate(args) -> int:
     exprs = None if args.expressions is None else tuple(x for x in args.expressions.split(",") if x)
     run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
         spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks, iterations=args.iterations,
-        baseline=not args.no_baseline, refine_mask=not args.refine_unmasked,
+        polish=args.polish, dense_grid=args.dense_grid, baseline=not args.no_baseline, refine_mask=not args.refine_unmasked,
         show_progress=progress_enabled(args))
     return 0

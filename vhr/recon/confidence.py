@@ -42,15 +42,24 @@ def _flow(flow: np.ndarray, where: str, param: str) -> np.ndarray:
 def sample_field(field: np.ndarray, points: np.ndarray, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
     """Bilinear lookup of an (H, W, C) field at (N, 2) continuous pixel coordinates -> (N, C).
 
-    Uses ``cv2.remap`` with the points as a 1 x N map (pixel centres at integers, OpenCV).
+    Uses ``cv2.remap`` with the points as a map of rows of at most 4096 (pixel centres at
+    integers, OpenCV; remap's maps must be under 32767 a side).
     """
     f = np.asarray(field, dtype=np.float32)
     squeeze = f.ndim == 2
     if squeeze:
         f = f[..., None]
-    p = np.asarray(points, dtype=np.float32).reshape(1, -1, 2)
-    out = cv2.remap(f, p[..., 0].copy(), p[..., 1].copy(), cv2.INTER_LINEAR, borderMode=border)
-    out = out.reshape(p.shape[1], -1)
+    p = np.asarray(points, dtype=np.float32).reshape(-1, 2)
+    n = len(p)
+    if n == 0:
+        return np.zeros((0,) if squeeze else (0, f.shape[2]), np.float32)
+    w = min(n, 4096)
+    rows = -(-n // w)
+    q = np.zeros((rows * w, 2), np.float32)
+    q[:n] = p
+    q = q.reshape(rows, w, 2)
+    out = cv2.remap(f, q[..., 0].copy(), q[..., 1].copy(), cv2.INTER_LINEAR, borderMode=border)
+    out = out.reshape(rows * w, -1)[:n]
     return out[:, 0] if squeeze else out
 
 

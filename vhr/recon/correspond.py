@@ -187,11 +187,12 @@ class CorrespondenceField:
 
 def correspondence_field(image_k: np.ndarray, image_l: np.ndarray, coords: np.ndarray, valid: np.ndarray, *,
                          blur_sigma_px: float = 2.0, flow_method: str = "dis", fill: str = "auto",
-                         match_sigma_px: float = 2.0) -> CorrespondenceField:
+                         match_sigma_px: float = 2.0, finest_scale: int | None = 0) -> CorrespondenceField:
     """Seed 3.4.1: smooth warp field, warp view l to look like view k, flow, concatenate.
 
     image_k, image_l: (H, W) float images (pre-processed for flow: e.g. gamma-encoded);
-    coords, valid: from :func:`coordinate_image`. With no valid pixel the field is the
+    coords, valid: from :func:`coordinate_image`; finest_scale: DIS's finest pyramid level
+    (:func:`vhr.recon.warp.compute_flow`). With no valid pixel the field is the
     identity with zero matching confidence.
     """
     H, Wd = np.asarray(image_k).shape[:2]
@@ -200,7 +201,7 @@ def correspondence_field(image_k: np.ndarray, image_l: np.ndarray, coords: np.nd
         return CorrespondenceField(ident, np.zeros_like(ident), np.zeros((H, Wd), np.float32), 0.0)
     field = W.smooth_warp_field(coords, valid, blur_sigma_px=blur_sigma_px, method=fill)
     warped = W.warp_image(np.asarray(image_l, np.float32), field)
-    flow = W.compute_flow(np.asarray(image_k, np.float32), warped, flow_method)
+    flow = W.compute_flow(np.asarray(image_k, np.float32), warped, flow_method, finest_scale=finest_scale)
     full = W.concatenate(field, flow)
     disp = W.to_flow(full)
     match = matching_confidence(image_k, image_l, disp, sigma_px=match_sigma_px)

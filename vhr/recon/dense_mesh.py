@@ -164,3 +164,79 @@ def update_artist_vertices(dense: DenseMesh, dense_before: np.ndarray, dense_aft
     filled = fill_holes(disp, dense.valid, "biharmonic", band_px=3).astype(np.float64)
     d, ok = lookup(filled, artist_uvs)
     return X + np.where(ok[:, None], d, 0.0)
+
+
+# ----------------------------------------------------------------- the dense update (3.4.3)
+def artist_uvs(faces: np.ndarray, corner_uvs: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(V, 2) one UV per artist vertex (a corner's; on a seam, the last face's), NaN for
+    vertices of no face in ``faces``. corner_uvs: (F, 3, 2)."""
+    out = np.full((int(n_vertices), 2), np.nan)
+    out[np.asarray(faces, np.int64).ravel()] = np.asarray(corner_uvs, np.float64).reshape(-1, 2)
+    return out
+
+
+def dense_states(dense: DenseMesh, states) -> list:
+    """Per view, the artist :class:`vhr.recon.update.ViewState` carried to the dense vertices:
+    ``facing`` interpolated barycentrically, ``visible`` where all three corners are."""
+    from vhr.recon.update import ViewState
+
+    fi = dense.face.ravel()[dense.vertex_ids]
+    b = dense.bary.reshape(-1, 3)[dense.vertex_ids]
+    tri = dense.artist_faces[fi]
+    return [ViewState(None, np.asarray(s.visible)[tri].all(1), (b * np.asarray(s.facing)[tri]).sum(1))
+            for s in states]
+
+
+def grid_laplacian(dense: DenseMesh):
+    """(K, K) scipy.sparse graph Laplacian (degree - adjacency) of the grid triangles: the
+    surface Laplacian of a regular UV grid (uniform weights; every cell is the same shape)."""
+    import scipy.sparse as sp
+
+    F = dense.faces
+    i = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
+    j = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    K = len(dense.vertex_ids)
+    A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(K, K)).tocsr()
+    A = ((A + A.T) > 0).astype(np.float64)
+    return (sp.diags(np.asarray(A.sum(1)).ravel()) - A).tocsr()
+
+
+def smooth_displacement(laplacian, targets: np.ndarray, confidence: np.ndarray, positions: np.ndarray,
+                        smooth: float) -> np.ndarray:
+    """(K, 3) the dense update regularised by the surface Laplacian:
+    ``argmin_d sum_i w_i |d_i - (t_i - x_i)|^2 + mu d^T L d`` with ``mu = smooth * mean(w > 0)``,
+    i.e. ``(W + mu L) d = W (t - x)`` (one sparse factorisation, three right-hand sides).
+    Vertices without a cue (w = 0, t NaN) are filled by the Laplacian from their neighbours."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import factorized
+
+    w = np.where(np.isfinite(targets).all(1), np.asarray(confidence, np.float64), 0.0)
+    if not (w > 0).any():
+        return np.zeros_like(np.asarray(positions, np.float64))
+    r = np.where(w[:, None] > 0, np.asarray(targets, np.float64) - positions, 0.0)
+    mu = float(smooth) * float(w[w > 0].mean())
+    # a tiny ridge keeps grid components without any cue (islands) non-singular: they stay put
+    M = (sp.diags(w + 1e-9 * mu) + mu * laplacian).tocsc()
+    solve = factorized(M)
+    return np.stack([solve(w * r[:, c]) for c in range(3)], axis=1)
+
+
+def dense_targets(dense: DenseMesh, laplacian, X: np.ndarray, update, uv: np.ndarray, positions: np.ndarray,
+                  smooth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Seed 3.4.3: artist targets (V, 3) (NaN: none) and confidences (V,) from the dense update.
+
+    update: the :class:`vhr.recon.update.UpdateResult` of the dense vertices at ``positions``
+    (K, 3); uv: (V, 2) artist UVs (:func:`artist_uvs`). The dense displacement is regularised
+    (:func:`smooth_displacement`) and read at the artist UVs (:func:`update_artist_vertices`);
+    an artist vertex's confidence is the summed cue weight of the dense vertices around it
+    (looked up the same way)."""
+    d = smooth_displacement(laplacian, update.targets, update.confidence, positions, smooth)
+    X = np.asarray(X, np.float64)
+    has_uv = np.isfinite(uv).all(1)
+    uv0 = np.where(has_uv[:, None], uv, -1.0)
+    T = update_artist_vertices(dense, positions, positions + d, X, uv0)
+    w = np.where(np.isfinite(update.targets).all(1), update.confidence, 0.0)
+    wg, ok = lookup(dense.to_grid(np.repeat(w[:, None], 3, axis=1)), uv0)
+    conf = np.where(ok & has_uv, np.nan_to_num(wg[:, 0]), 0.0)
+    T = np.where((conf > 0)[:, None], T, np.nan)
+    return T, conf

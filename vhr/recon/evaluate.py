@@ -142,7 +142,7 @@ def _inverse():
 def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None = None,
         expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
-        iterations: int = 5, baseline: bool = True, final_stage: str = "warped", refine_mask: bool = True,
+        iterations: int = 5, polish: int = 4, dense_grid: int = 0, baseline: bool = True, final_stage: str = "warped", refine_mask: bool = True,
         show_progress: bool = True, printer=print) -> dict:
     """Render, reconstruct and score; returns the results dict (also written as results.json;
     each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`;
@@ -150,8 +150,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
 
     final_stage: the stage the last line reports, "warped" (default) or "refined". The
     refinement is scored as its own row either way; it is not the default output because
-    on the pipeline's frames it made the visible face worse (seed 3 smile at 256 px: warped
-    1.223 mm median, refined 1.823 / 3.103 mm with a 60 s budget with free / fixed eyes).
+    on the pipeline's frames it makes the visible face worse: over the default 3 x 3 frames
+    (512 px x 12 views, 60 s budget, masked) the warped stage pools to 0.808 mm median /
+    2.943 mm p90 / 3.847 mm correspondence and the refined one to 1.057 / 3.218 / 3.954,
+    worse on every frame (the LargeSteps-alone baseline: 1.619 / 5.513 / 4.970).
 
     landmarks: "auto" (dlib, falling back to the noisy ground-truth points where dlib finds
     a face in fewer than 2 views), "dlib", or "oracle" (always the noisy ground truth).
@@ -161,9 +163,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     no ground truth involved). Without it the loss is the silhouettes' (measured on the
     fast frame: 0.75 of the warped mesh's loss of 0.89 comes from its non-face vertices)
     and the face follows them: 1.209 -> 2.39 mm median in 30 iterations at 128 px and lr
-    1.5e-4, 1.209 -> 1.254 mm with the mask. Over the default 3 x 3 frames (512 px x 12
-    views, 60 s budget) the refined stage pools to 1.391 mm median / 5.376 mm p90 unmasked
-    and 1.175 / 3.875 masked, against 1.085 / 3.800 after warping.
+    1.5e-4, 1.209 -> 1.254 mm with the mask. Over the default 3 x 3 frames, before the
+    polish iterations and full-resolution flows, the refined stage pooled to 1.391 mm
+    median / 5.376 mm p90 unmasked and 1.175 / 3.875 masked, against 1.085 / 3.800 after
+    warping.
     """
     import vhr.subject as S
     from vhr.io.atomic import atomic_path
@@ -181,7 +184,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
           landmarks)
     from vhr.recon.pipeline import PipelineConfig
 
-    pcfg = PipelineConfig(iterations=int(iterations), landmarks="file" if landmarks == "oracle" else landmarks)
+    pcfg = PipelineConfig(iterations=int(iterations), polish=int(polish), dense_grid=int(dense_grid),
+                          landmarks="file" if landmarks == "oracle" else landmarks)
     for e in base["expressions"]:
         check(e in S.PRESETS, "recon evaluate", "expressions", f"names in {sorted(S.PRESETS)}", e)
     check(all(int(s) >= 1 for s in base["seeds"]), "recon evaluate", "seeds",

@@ -16,7 +16,9 @@ captured frame:
    (:mod:`vhr.recon.correspond`), computed from the landmark fit and recomputed after
    iteration 2; the flow update of eq 3.2 with gamma from 0 to 1 (:mod:`vhr.recon.update`);
    Laplacian regularisation (:mod:`vhr.recon.regularize`); the eyeballs
-   (:mod:`vhr.recon.eyefit`).
+   (:mod:`vhr.recon.eyefit`);
+5. ``polish`` (4) stereo-only iterations (gamma = 1), each with the flows recomputed on the
+   current estimate (vhr's addition, below).
 
 vhr's additions, both weak quadratic pulls inside eq 3.3: ``anchor`` (each warping
 iteration, towards the previous estimate) and ``landmark_anchor`` (the landmark fit, towards
@@ -26,8 +28,46 @@ median error after 5 iterations 3.25 -> 3.10 mm with anchor 0.05, 3.25 -> 1.85 w
 2.82 -> 1.20 with 0.001 (landmark_anchor 0.005, which alone took the landmark fit from 3.25 to
 2.82 mm and the back of the head's correspondence error from 16.2 to 8.4 mm).
 
-The dense 512 x 512 UV mesh of 3.4.3 (:mod:`vhr.recon.dense_mesh`) is not used: the update
-is evaluated at the template vertices only (see the issue notes for the measured cost).
+The polish iterations continue the seed's fixed point: after its five iterations the
+estimate still moves, and flows recomputed on it (warped images closer to the targets)
+keep lowering the error. Chosen on development frames that are not in the evaluation
+(seeds 8 and 9, smile and jaw-open, 512 px, 12 views, dlib landmarks; visible-face median
+error in mm, pooled over the 4 frames / mean of the per-frame medians):
+
+==========================================  ==============  ==============
+flows                                       DIS half res    DIS full res
+==========================================  ==============  ==============
+the seed's 5 iterations                     1.005           - / 0.813
++ 3 polish                                  0.900           0.699 / 0.714
++ 4 polish (default)                        -               - / 0.705
++ 7 polish                                  0.922           0.679 / 0.694
+==========================================  ==============  ==============
+
+Per frame the error levels off after 3-4 polish iterations and then wanders by about
++-0.03 mm. "Half res" is OpenCV's MEDIUM preset as it is (finest pyramid level 1); vhr
+solves DIS at full resolution (``UpdateConfig.dis_finest_scale = 0``). A polish iteration
+skips the template flows (gamma = 1 does not use them) and costs about 9 s per frame.
+
+The dense UV-grid mesh of 3.4.3 (``dense_grid``, :func:`vhr.recon.dense_mesh.dense_targets`)
+is in the loop but off by default: the same flows update the grid's vertices, a surface
+Laplacian (weight ``dense_smooth`` times the mean cue weight) regularises their
+displacement, and the artist vertices take it at their UVs. Here it made the surface
+worse on the development frames (visible-face median / correspondence, mm, 4 polish
+iterations, full-resolution DIS):
+
+================  =============  =============  =============  =============
+dense_grid        0 (off)        512            512            512
+dense_smooth      -              4              0.5            0.01
+================  =============  =============  =============  =============
+seed 9 smile      0.614 / 2.857  0.720 / 2.749  0.675 / 2.805  0.633 / 2.747
+seed 8 jaw-open   0.674 / 4.238  -              0.752 / 4.325  -
+================  =============  =============  =============  =============
+
+The less it smooths, the closer it comes to the artist-vertex update. A likely reason:
+DIS's variational refinement and the warp field's blur already make the flows smooth, so
+the aliasing the seed guards against is small here, and the grid's extra smoothing only
+costs accuracy. It also takes
+about 2.5 times as long per frame (measured while another job shared the machine).
 """
 
 from __future__ import annotations
@@ -40,6 +80,13 @@ import numpy as np
 
 from vhr.errors import InputError, check
 from vhr.recon.captures import Captures, Template
+from vhr.recon.dense_mesh import (
+    artist_uvs,
+    build_dense_mesh,
+    dense_states,
+    dense_targets,
+    grid_laplacian,
+)
 from vhr.recon.eyefit import EyeConfig, eye_model, update_eyes
 from vhr.recon.landmarks import similarity_register
 from vhr.recon.regularize import RegularizeConfig, Regularizer
@@ -62,7 +109,11 @@ class PipelineConfig:
     """Settings of :func:`reconstruct`.
 
     iterations: warping iterations (5); recompute_after: iterations after which the flows are
-    recomputed ((2,)); landmarks: "auto" (dlib, else landmarks.json), "dlib" or "file";
+    recomputed ((2,)); polish: stereo-only iterations after them, each on recomputed flows (4);
+    dense_grid: side of the dense UV-grid mesh of 3.4.3 (0: off; the seed's 512), whose
+    update replaces the artist vertices' cues (:func:`vhr.recon.dense_mesh.dense_targets`);
+    dense_smooth: its surface-Laplacian weight relative to the mean cue weight;
+    landmarks: "auto" (dlib, else landmarks.json), "dlib" or "file";
     use_jaw: include the 17 jaw-contour landmarks; landmark_threshold_px: the robust
     triangulation's inlier threshold at 512 px (scaled with the width); eyes: run the eye
     step; anchor: weight (before sigma) pulling every skin vertex towards the previous
@@ -76,6 +127,9 @@ class PipelineConfig:
 
     iterations: int = 5
     recompute_after: tuple = (2,)
+    polish: int = 4
+    dense_grid: int = 0
+    dense_smooth: float = 4.0
     landmarks: str = "auto"
     use_jaw: bool = False
     landmark_threshold_px: float = 6.0
@@ -88,6 +142,10 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         check(int(self.iterations) >= 0, "PipelineConfig()", "iterations", ">= 0", self.iterations)
+        check(int(self.polish) >= 0, "PipelineConfig()", "polish", ">= 0", self.polish)
+        check(int(self.dense_grid) == 0 or int(self.dense_grid) >= 16, "PipelineConfig()", "dense_grid",
+              "0 (off) or a grid size >= 16", self.dense_grid)
+        check(self.dense_smooth > 0, "PipelineConfig()", "dense_smooth", "> 0", self.dense_smooth)
         check(self.anchor >= 0 and self.landmark_anchor >= 0, "PipelineConfig()", "anchor/landmark_anchor", ">= 0",
               (self.anchor, self.landmark_anchor))
         check(self.landmarks in LANDMARK_SOURCES, "PipelineConfig()", "landmarks", f"one of {LANDMARK_SOURCES}",
@@ -99,7 +157,8 @@ class ReconResult:
     """Result of :func:`reconstruct`.
 
     vertices: (V, 3) final mesh (template topology, metres); stages: {name: (V, 3)} the
-    estimate after "registered", "landmarks", "warp-1" ... "warp-N"; landmarks3d: (68, 3)
+    estimate after "registered", "landmarks", "warp-1" ... "warp-N", "polish-1" ... "polish-M";
+    landmarks3d: (68, 3)
     triangulated landmarks (NaN: rejected); landmark_source: "dlib" or "file";
     eye_pivots: (2, 3); timings: {step: seconds}; seconds: total wall time; cues: per
     iteration (stereo pairs, reference cue pairs, constrained vertices).
@@ -221,30 +280,55 @@ def reconstruct(captures: Captures, template: Template, config: PipelineConfig |
     t_cams = template.captures.cameras
     t_states = view_states(t_cams, Y, faces, skin_faces, vis_tol_m=ucfg.vis_tol_m)
     t_images = median_eye_region(t_images, t_states, eye_faces)
-    gammas = gamma_schedule(cfg.iterations) if cfg.iterations > 0 else []
+    n_warp = int(cfg.iterations)
+    n_polish = int(cfg.polish) if n_warp > 0 else 0
+    # (gamma, stage name) per iteration: the seed's schedule, then the stereo-only polish
+    steps = [(float(g), f"warp-{k + 1}") for k, g in enumerate(gamma_schedule(n_warp) if n_warp > 0 else [])]
+    steps += [(1.0, f"polish-{k + 1}") for k in range(n_polish)]
     fs = None
     cues = []
-    timings.update(flows=0.0, update=0.0, regularize=0.0, eyes=0.0)
-    for it in progress(range(int(cfg.iterations)), desc="warp iterations", disable=not show_progress):
+    timings.update(flows=0.0, update=0.0, dense=0.0, regularize=0.0, eyes=0.0)
+    dense = None
+    if cfg.dense_grid > 0 and steps:
+        t = time.perf_counter()
+        sk = tpl.face_part == PARTS.index("skin")
+        dense = build_dense_mesh(faces[sk], tpl.uvs[tpl.face_uvs[sk]], cfg.dense_grid)
+        lap_d = grid_laplacian(dense)
+        uv_a = artist_uvs(faces[sk], tpl.uvs[tpl.face_uvs[sk]], len(X))
+        Yd = dense.positions(Y)
+        t_states_d = dense_states(dense, t_states)
+        timings["dense"] += time.perf_counter() - t
+    for it in progress(range(len(steps)), desc="warp iterations", disable=not show_progress):
+        gamma, name = steps[it]
         t = time.perf_counter()
         states = view_states(cams, X, faces, skin_faces, vis_tol_m=ucfg.vis_tol_m)
-        if fs is None or it in cfg.recompute_after:
+        if fs is None or it in cfg.recompute_after or it >= n_warp:
             imgs = median_eye_region(images, states, eye_faces)
             fs = compute_flows(imgs, cams, X, t_images, t_cams, Y, faces, skin_ids, states, t_states, ucfg,
-                               show_progress=show_progress)
+                               reference=gamma < 1, show_progress=show_progress)
         timings["flows"] += time.perf_counter() - t
         t = time.perf_counter()
-        up = flow_update(fs, cams, X, states, t_cams, Y, t_states, float(gammas[it]), ucfg)
+        up = flow_update(fs, cams, X, states, t_cams, Y, t_states, gamma, ucfg)
         timings["update"] += time.perf_counter() - t
         n_con = int((up.confidence > 0).sum())
         cues.append((up.n_stereo, up.n_reference, n_con))
         if n_con == 0:
             log.warning("iteration %d: no confident cue; keeping the estimate", it + 1)
-            stages[f"warp-{it + 1}"] = X.copy()
+            stages[name] = X.copy()
             continue
         t = time.perf_counter()
-        wf = np.where(np.isfinite(up.targets).all(1), up.confidence, 0.0)
-        tf = np.where(wf[:, None] > 0, up.targets, 0.0)
+        cue_t, cue_c = up.targets, up.confidence
+        if dense is not None:     # 3.4.3: the same flows at the dense vertices, read back at the artist UVs
+            Xd = dense.positions(X)
+            upd = flow_update(fs, cams, Xd, dense_states(dense, states), t_cams, Yd, t_states_d, gamma, ucfg)
+            Td, cd = dense_targets(dense, lap_d, X, upd, uv_a, Xd, cfg.dense_smooth)
+            on = cd > 0
+            cue_t = np.where(on[:, None], Td, cue_t)
+            cue_c = np.where(on, cd, cue_c)
+        timings["dense"] += time.perf_counter() - t
+        t = time.perf_counter()
+        wf = np.where(np.isfinite(cue_t).all(1), cue_c, 0.0)
+        tf = np.where(wf[:, None] > 0, cue_t, 0.0)
         wt = wf + cfg.anchor
         tgt = np.where(wt[:, None] > 0, (wf[:, None] * tf + cfg.anchor * X) / np.maximum(wt, 1e-300)[:, None],
                        np.nan)
@@ -255,7 +339,7 @@ def reconstruct(captures: Captures, template: Template, config: PipelineConfig |
             Xn, pivots = update_eyes(eyes, Yr, Xn, up.targets, up.confidence, cfg.eye)
         timings["eyes"] += time.perf_counter() - t
         X = Xn
-        stages[f"warp-{it + 1}"] = X.copy()
+        stages[name] = X.copy()
     return ReconResult(X, stages, tri.points, source, pivots, timings, time.perf_counter() - t0, cues)
 
 

@@ -59,6 +59,8 @@ class UpdateConfig:
     kept per view whatever their angle (see module docstring); reference_views: template views
     flowed to each target view (the nearest by head rotation); blur_sigma_px: Gaussian blur of
     the warp field at 512 px (scaled with the image width); flow_method: "dis" or "deepflow";
+    dis_finest_scale: DIS's finest pyramid level (0: full resolution; 1: the MEDIUM preset's
+    half resolution, :func:`vhr.recon.warp.compute_flow`);
     tukey_m: the Tukey cut of the per-step displacement (1 cm); vis_tol_m: z-buffer tolerance;
     image_gamma: exponent applied to the linear images before flow (1 / 2.2).
     """
@@ -70,6 +72,7 @@ class UpdateConfig:
     reference_views: int = 1
     blur_sigma_px: float = 2.0
     flow_method: str = "dis"
+    dis_finest_scale: int = 0
     tukey_m: float = 0.01
     vis_tol_m: float = 2e-3
     image_gamma: float = 1.0 / 2.2
@@ -82,6 +85,7 @@ class UpdateConfig:
         check(self.reference_views >= 1, w, "reference_views", ">= 1", self.reference_views)
         check(self.flow_method in ("dis", "deepflow"), w, "flow_method", "'dis' or 'deepflow'", self.flow_method)
         check(self.tukey_m > 0, w, "tukey_m", "> 0", self.tukey_m)
+        check(int(self.dis_finest_scale) >= 0, w, "dis_finest_scale", ">= 0", self.dis_finest_scale)
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,12 +181,13 @@ def prepare_images(images: Sequence[np.ndarray], gamma: float) -> list[np.ndarra
 def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np.ndarray,
                   t_images: Sequence[np.ndarray], t_cameras: Sequence[Camera], Y: np.ndarray, faces: np.ndarray,
                   skin_ids: np.ndarray, states: Sequence[ViewState], t_states: Sequence[ViewState],
-                  config: UpdateConfig, *, show_progress: bool = True) -> FlowSet:
+                  config: UpdateConfig, *, reference: bool = True, show_progress: bool = True) -> FlowSet:
     """Stereo fields between selected target views and reference fields template -> target (3.4.1).
 
     images / t_images: pre-processed (H, W) target and template images (:func:`prepare_images`);
     X: current estimate, Y: the template mesh (same topology); states / t_states: their
-    :func:`view_states`.
+    :func:`view_states`; reference: False skips the template fields (for gamma = 1, where
+    eq 3.2 does not use them).
     """
     from vhr.progress import progress
 
@@ -197,24 +202,27 @@ def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np
         js = [int(j) for j in np.argsort(rang[:, k])]
         keep = [j for j in js if rang[j, k] <= config.max_pair_rotation_deg][:config.reference_views]
         refs += [(j, k) for j in (keep or js[:1])]
+    if not reference:
+        refs = []
     stereo, ref, back, rt = {}, {}, {}, {}
     jobs = [("s", a, b) for a, b in pairs] + [("r", j, k) for j, k in refs] + [("b", j, k) for j, k in refs]
+    def field(img_a, img_b, c, v):
+        return correspondence_field(img_a, img_b, c, v, blur_sigma_px=blur, flow_method=config.flow_method,
+                                    finest_scale=config.dis_finest_scale)
+
     for kind, a, b in progress(jobs, desc="flows", disable=not show_progress):
         if kind == "s":
             c, v = coordinate_image(cameras[a], states[a].raster, X, cameras[b], states[b].raster, X, F,
                                     tol_m=config.vis_tol_m)
-            stereo[(a, b)] = correspondence_field(images[a], images[b], c, v, blur_sigma_px=blur,
-                                                  flow_method=config.flow_method)
+            stereo[(a, b)] = field(images[a], images[b], c, v)
         elif kind == "r":   # template view a -> target view b
             c, v = coordinate_image(t_cameras[a], t_states[a].raster, Y, cameras[b], states[b].raster, X, F,
                                     tol_m=config.vis_tol_m)
-            ref[(a, b)] = correspondence_field(t_images[a], images[b], c, v, blur_sigma_px=blur,
-                                               flow_method=config.flow_method)
+            ref[(a, b)] = field(t_images[a], images[b], c, v)
         else:               # target view b -> template view a
             c, v = coordinate_image(cameras[b], states[b].raster, X, t_cameras[a], t_states[a].raster, Y, F,
                                     tol_m=config.vis_tol_m)
-            back[(a, b)] = correspondence_field(images[b], t_images[a], c, v, blur_sigma_px=blur,
-                                                flow_method=config.flow_method)
+            back[(a, b)] = field(images[b], t_images[a], c, v)
     for (k, l), f in stereo.items():  # noqa: E741
         rt[("s", k, l)] = round_trip_confidence(f.flow, stereo[(l, k)].flow, config.kappa)
     for (j, k), f in ref.items():

@@ -262,12 +262,18 @@ def to_uint8(image: np.ndarray, lo: float | None = None, hi: float | None = None
 
 
 def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
-                 preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM) -> np.ndarray:
+                 preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, finest_scale: int | None = 0) -> np.ndarray:
     """(H, W, 2) float32 OpenCV flow with ``image0(p) ~ image1(p + flow(p))``.
 
     method: "dis" (``cv2.DISOpticalFlow``, ``preset`` one of its presets) or "deepflow"
     (``cv2.optflow.createOptFlow_DeepFlow``, the seed's [106]). Both images are converted
-    to 8-bit grey with a common intensity range.
+    to 8-bit grey with a common intensity range. finest_scale (DIS): the finest pyramid
+    level solved, 0 = full resolution (vhr's default); None keeps the preset's (1 for
+    MEDIUM: solved at half resolution and upsampled). On the reconstruction's development
+    frames full resolution took the visible-face median from 0.900 to 0.699 mm
+    (:mod:`vhr.recon.pipeline`); a 512 px flow field takes about 2.5 times as long
+    (``benchmarks/recon_flow.py``), and the flows are most of a frame's time (70-113 s of
+    81-131 s in ``vhr recon evaluate``'s 9 frames).
     """
     where = "compute_flow()"
     check(method in FLOW_METHODS, where, "method", f"one of {FLOW_METHODS}", method)
@@ -282,6 +288,9 @@ def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
         g0, g1 = to_uint8(a, lo, hi), to_uint8(b, lo, hi)
     if method == "dis":
         algo = cv2.DISOpticalFlow_create(preset)
+        if finest_scale is not None:
+            check(int(finest_scale) >= 0, where, "finest_scale", "an int >= 0 or None", finest_scale)
+            algo.setFinestScale(int(finest_scale))
     else:
         algo = cv2.optflow.createOptFlow_DeepFlow()
     return algo.calc(g0, g1, None).astype(np.float32)
