@@ -66,8 +66,8 @@ seed 8 jaw-open   0.674 / 4.238  -              0.752 / 4.325  -
 The less it smooths, the closer it comes to the artist-vertex update. A likely reason:
 DIS's variational refinement and the warp field's blur already make the flows smooth, so
 the aliasing the seed guards against is small here, and the grid's extra smoothing only
-costs accuracy. It also takes
-about 2.5 times as long per frame (measured while another job shared the machine).
+costs accuracy. It also takes about 2.5 times as long per frame (measured while another
+job shared the machine).
 """
 
 from __future__ import annotations
@@ -109,7 +109,8 @@ class PipelineConfig:
     """Settings of :func:`reconstruct`.
 
     iterations: warping iterations (5); recompute_after: iterations after which the flows are
-    recomputed ((2,)); polish: stereo-only iterations after them, each on recomputed flows (4);
+    recomputed ((2,)); polish: stereo-only iterations after them, each on recomputed flows (4;
+    none when ``iterations`` is 0);
     dense_grid: side of the dense UV-grid mesh of 3.4.3 (0: off; the seed's 512), whose
     update replaces the artist vertices' cues (:func:`vhr.recon.dense_mesh.dense_targets`);
     dense_smooth: its surface-Laplacian weight relative to the mean cue weight;
