@@ -23,15 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _timing import median_time  # noqa: E402
 
-from vhr.recon.warp import compute_flow, textured_pair  # noqa: E402
-
-
-def fine_pair(size: int, period: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(image0, image1, u): image1(p + (u, 0)) ~ image0(p), u = 1.5 sin(2 pi y / period)."""
-    tex = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), 1.2)
-    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
-    u = (1.5 * np.sin(2 * np.pi * yy / period)).astype(np.float32)
-    return tex, cv2.remap(tex, xx - u, yy, cv2.INTER_CUBIC), u
+from vhr.recon.warp import compute_flow, textured_pair, varying_pair  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +38,7 @@ def main() -> None:
     cv2.setNumThreads(a.threads)
     rng = np.random.default_rng(0)
     s0, s1 = textured_pair(a.size, (2.6, -1.3), rng)
-    f0, f1, u = fine_pair(a.size, a.period, rng)
+    f0, f1, u = varying_pair(a.size, a.period, rng)
     b = 16
     rows = {}
     for name, fs in (("MEDIUM preset (level 1)", None), ("full resolution (level 0)", 0)):

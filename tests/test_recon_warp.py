@@ -14,6 +14,7 @@ from vhr.recon.warp import (
     select_flow_method,
     smooth_warp_field,
     textured_pair,
+    varying_pair,
     warp_image,
 )
 
@@ -86,12 +87,7 @@ def test_dis_full_resolution_follows_fine_flow():
     """A flow varying over 32 px (1.5 px amplitude): DIS solved at full resolution (vhr's
     default ``finest_scale=0``) follows it, the MEDIUM preset's half resolution does not."""
     cv2.setNumThreads(1)
-    rng = np.random.default_rng(0)
-    n = 192
-    tex = cv2.GaussianBlur(rng.random((n, n)).astype(np.float32), (0, 0), 1.2)
-    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
-    u = 1.5 * np.sin(2 * np.pi * yy / 32.0)
-    moved = cv2.remap(tex, xx - u, yy, cv2.INTER_CUBIC)           # moved(p + u) ~ tex(p)
+    tex, moved, u = varying_pair(192, 32.0, np.random.default_rng(0))   # moved(p + u) ~ tex(p)
     err = {}
     for fs in (0, None):
         f = compute_flow(tex, moved, "dis", finest_scale=fs)[16:-16, 16:-16]

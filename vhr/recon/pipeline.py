@@ -293,9 +293,10 @@ def reconstruct(captures: Captures, template: Template, config: PipelineConfig |
     if cfg.dense_grid > 0 and steps:
         t = time.perf_counter()
         sk = tpl.face_part == PARTS.index("skin")
-        dense = build_dense_mesh(faces[sk], tpl.uvs[tpl.face_uvs[sk]], cfg.dense_grid)
+        corner_uv = tpl.uvs[tpl.face_uvs[sk]]
+        dense = build_dense_mesh(faces[sk], corner_uv, cfg.dense_grid)
         lap_d = grid_laplacian(dense)
-        uv_a = artist_uvs(faces[sk], tpl.uvs[tpl.face_uvs[sk]], len(X))
+        uv_a = artist_uvs(faces[sk], corner_uv, len(X))
         Yd = dense.positions(Y)
         t_states_d = dense_states(dense, t_states)
         timings["dense"] += time.perf_counter() - t

@@ -319,6 +319,17 @@ def textured_pair(size: int, shift: tuple[float, float], rng: np.random.Generato
     return img0, img1
 
 
+def varying_pair(size: int, period: float, rng: np.random.Generator,
+                 amplitude: float = 1.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(image0, image1, u): band-limited noise and its copy moved by a horizontal flow that
+    varies along y, ``u = amplitude sin(2 pi y / period)``, so ``image1(p + (u, 0)) ~ image0(p)``
+    (the case where a flow solved at half resolution cannot follow)."""
+    tex = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), 1.2)
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+    u = (amplitude * np.sin(2 * np.pi * yy / period)).astype(np.float32)
+    return tex, cv2.remap(tex, xx - u, yy, cv2.INTER_CUBIC), u
+
+
 def benchmark_flow(size: int = 512, shift: tuple[float, float] = (3.3, -1.7), *, methods=FLOW_METHODS,
                    seed: int = 0, border: int = 16) -> list[FlowBenchmark]:
     """Measure each method's end-point error and time on :func:`textured_pair` (interior only)."""
