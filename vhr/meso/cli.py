@@ -48,6 +48,9 @@ def register(subparsers, groups) -> None:
     d.add_argument("--sampler", choices=("multijitter", "independent", "stratified", "ldsampler"),
                    default="multijitter")
     d.add_argument("--shading", choices=("normalmap", "emboss"), default="normalmap")
+    d.add_argument("--no-occlusion", dest="occlusion", action="store_false",
+                   help="render without the relief's micro-occlusion (the normal map alone does not darken "
+                        "cavities; see vhr.subject.skin.micro_occlusion)")
     d.add_argument("--cameras", default=None, help="comma-separated indices of the rig's cameras (default all 12)")
     d.add_argument("--out", required=True, help="output folder (samples are cached: a rerun resumes)")
     add_common(d)
@@ -56,7 +59,7 @@ def register(subparsers, groups) -> None:
     t = sub.add_parser("train", help="train Texture2Disp + super-resolution (resumable)")
     t.add_argument("--data", required=True, help="a folder from 'vhr meso dataset'")
     t.add_argument("--out", required=True, help="model checkpoint to write")
-    t.add_argument("--fast", action="store_true", help="small networks, few epochs, SR x2")
+    t.add_argument("--fast", action="store_true", help="small networks (the --fast evaluation's settings), SR x2")
     t.add_argument("--epochs", type=positive_int("--epochs"), default=None, help="Texture2Disp epochs")
     add_common(t)
     t.set_defaults(func=cmd_train)
@@ -91,6 +94,8 @@ def register(subparsers, groups) -> None:
     e.add_argument("--fast", action="store_true",
                    help="6 identities (2 held out) x 3 expressions at 512, small networks (minutes on 2 cores)")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
+    e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
+                   help="Texture2Disp epochs (default 400 with --fast, 200 without; lower it for a larger --data)")
     e.add_argument("--work", default=None, help="folder for the dataset, models and report "
                                                 "(default meso-eval or meso-eval-fast)")
     add_common(e)
@@ -118,7 +123,7 @@ def cmd_dataset(args) -> int:
             raise InputError(f"meso dataset: '--cameras' must be comma-separated integers, got {args.cameras!r}") from None
     cfg = DatasetConfig(identities=args.identities, expressions=args.expressions, res=args.res,
                         held_out=args.held_out, width=args.width, spp=args.spp, light=args.light,
-                        shading=args.shading, cameras=cams, sampler=args.sampler)
+                        shading=args.shading, cameras=cams, sampler=args.sampler, occlusion=args.occlusion)
     t = time.perf_counter()
     ds = build(args.out, cfg, show_progress=progress_enabled(args))
     print(f"dataset: {len(ds.manifest['samples'])} samples ({len(ds.names('train'))} train, "
@@ -233,7 +238,7 @@ def cmd_evaluate(args) -> int:
     else:
         cfg = DatasetConfig(**FAST_DATA) if args.fast else DatasetConfig()
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
-    st = _settings(args.fast)
+    st = _settings(args.fast, args.epochs)
     res = evaluate(ds, work, st, show_progress=progress_enabled(args))
     s = res["summary"]
     info = res["info"]

@@ -25,7 +25,8 @@ that makes the irradiance depend on the normal (E ~ 1 + c n_y), and the texture 
 displacement's slopes. ``light="uniform"`` is a constant white environment over the full
 sphere, the ideal limit: a Lambertian surface's irradiance does not depend on its normal
 there, only occlusion darkens it, so a normal-mapped texture carries almost no detail.
-Measured on the --fast data (512 atlas, 128 x 128 network input, 2.6 mm per texel): the
+Measured on the --fast data of dataset format 2 (the low relief still in the map, no
+micro-occlusion; 512 atlas, 128 x 128 network input, 2.6 mm per texel): the
 high-passed luminance correlates with the displacement's vertical slope at +0.14 under
 "stage" and 0.00 under "uniform" (the previous default); the shading the normal map adds
 (a render with minus one without it, 512 atlas, 512 px cameras) correlates at +0.87 with
@@ -34,6 +35,14 @@ both high-passed) stays near 0 under both: the stage light shows slopes, not dep
 ``light="dome"`` drives the ``capture-sphere`` LEDs with ``flat(dome, "white")`` (346 small
 emitters: very noisy at low spp; 64+ spp needed). ``sampler``: Mitsuba's sampler
 (``multijitter``, stratified, halves the noise of ``independent`` at the same spp).
+
+Micro-occlusion (``occlusion=True``, default): a normal map tilts the shading normal but
+never shadows, so a normal-mapped fold would receive the light of a flat patch. The skin is
+rendered with :func:`occluded_skin_albedo`, its albedo darkened by the relief's horizon-based
+visibility (:func:`vhr.subject.skin.micro_occlusion`) with the walls' bounce light, as the
+cavities of a real flat-lit capture are. At a 512 atlas the effect is small: about 1.4 %
+darker along a smile's nasolabial fold (seed 2); at a 1K atlas the bottoms of a brow
+raise's forehead lines see 0.96-0.98 of the sky (seed 4); the flat skin is unchanged. The stored ``albedo`` stays the pigment albedo.
 
 Identities are split by seed: the last ``held_out`` identities are never trained on.
 Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an
@@ -52,7 +61,7 @@ from vhr.errors import InputError, check
 from vhr.progress import progress
 
 EXPRESSIONS = ("neutral", "smile", "brow-raise", "squint", "frown", "surprise", "jaw-open", "pucker")
-FORMAT = 2  # 2: the stage light (light/sampler settings)
+FORMAT = 3  # 2: the stage light (light/sampler settings); 3: the low relief in the base mesh, micro-occlusion
 LIGHTS = ("stage", "uniform", "dome")
 SAMPLERS = ("multijitter", "independent", "stratified", "ldsampler")
 
@@ -69,6 +78,8 @@ class DatasetConfig:
     held_out: identities kept out of training (the last ones); default ``max(1, identities // 5)``.
     rig, width: camera rig and image width (pixels); default width ``res``.
     spp: samples per pixel; light: "stage", "uniform" or "dome"; shading: "normalmap" or "emboss".
+    occlusion: the relief's micro-occlusion in the renders (:func:`occluded_skin_albedo`;
+        normal-map shading only: an embossed mesh shadows itself).
     sampler: Mitsuba sampler ("multijitter", "independent", "stratified", "ldsampler").
     cos_power: the extraction's cos^k.
     first_seed: the first identity seed.
@@ -88,6 +99,7 @@ class DatasetConfig:
     first_seed: int = 0
     cameras: tuple[int, ...] | None = None
     sampler: str = "multijitter"
+    occlusion: bool = True
 
     def __post_init__(self) -> None:
         w = "DatasetConfig()"
@@ -104,6 +116,7 @@ class DatasetConfig:
         check(self.light in LIGHTS, w, "light", f"one of {list(LIGHTS)}", self.light)
         check(self.sampler in SAMPLERS, w, "sampler", f"one of {list(SAMPLERS)}", self.sampler)
         check(self.shading in ("normalmap", "emboss"), w, "shading", "'normalmap' or 'emboss'", self.shading)
+        check(isinstance(self.occlusion, (bool, np.bool_)), w, "occlusion", "True or False", self.occlusion)
         if self.cameras is not None:
             object.__setattr__(self, "cameras", tuple(int(i) for i in self.cameras))
             check(len(self.cameras) >= 1 and min(self.cameras) >= 0, w, "cameras", "non-empty camera indices",
@@ -198,6 +211,16 @@ def stage_environment(height: int = 64, full_deg: float = 30.0, zero_deg: float 
     return np.repeat(m[..., None], 3, axis=2).astype(np.float32)
 
 
+def occluded_skin_albedo(subject) -> np.ndarray:
+    """(res, res, 3) the skin albedo as the flat-lit cameras see it: darkened in the relief's
+    cavities (:func:`vhr.subject.skin.micro_occlusion` of the subject's displacement map,
+    :func:`~vhr.subject.skin.occluded_albedo`). At the map's own resolution: the skin's
+    noise fields are drawn per resolution, so a finer map would be another skin's relief."""
+    from vhr.subject.skin import micro_occlusion, occluded_albedo
+
+    return occluded_albedo(subject.skin.albedo, micro_occlusion(subject.skin.displacement_mm))
+
+
 def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndarray]:
     from vhr.render.olat import render_envmap, render_patterns
 
@@ -221,7 +244,8 @@ def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     from vhr.subject.template import PARTS
 
     subj = _subject.make(int(seed), expression, texture_res=cfg.res)
-    parts = subj.render_parts(emboss=cfg.shading == "emboss")
+    alb = occluded_skin_albedo(subj) if cfg.occlusion and cfg.shading == "normalmap" else None
+    parts = subj.render_parts(emboss=cfg.shading == "emboss", albedo=alb)
     cams = load_rig(cfg.rig, width=cfg.width)
     if cfg.cameras is not None:
         check(max(cfg.cameras) < len(cams), "make_sample()", "cameras", f"indices below {len(cams)}", cfg.cameras)

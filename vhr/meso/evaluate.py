@@ -22,9 +22,10 @@ Protocol (choices the seed leaves open are stated here):
   and ``train_mean`` (the per-texel mean training displacement: the atlas is shared, so
   it knows where folds usually are); oracles (ground truth, not methods: what a perfect
   prediction of some of the subject's detail components would score, :func:`oracle_predictions`):
-  ``oracle_no_bumps`` knows every component but the low bumps (30 um at 5 mm, whose shading
-  is far below the albedo's variation), ``oracle_wrinkles`` knows only the wrinkles and
-  raised moles.
+  ``oracle_wrinkles`` knows the wrinkles and raised moles exactly and nothing of the pores
+  and creases (sub-texel at a 512 atlas), ``oracle_input_res`` knows the exact displacement
+  at the network's input resolution (area-downsampled, then bicubic up like ``no_sr``): what
+  the input's texel grid can hold at all.
 * **Metrics**: L1 (mm) overall and on pigment-only texels; per band (each prediction
   split by the subject's own Gaussian, 29 taps at 4K scaled to the atlas resolution);
   normal-map angular error (degrees, :func:`vhr.meso.emboss.normal_map` with the face's
@@ -45,7 +46,7 @@ from vhr.errors import InputError, check
 MODEL_KIND = "vhr.meso.model"
 SIGMA_4K = 0.3 * ((29 - 1) * 0.5 - 1) + 0.8  # OpenCV's sigma of the seed's 29-tap kernel (skin.split_bands)
 METHODS = ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean")
-ORACLES = ("oracle_no_bumps", "oracle_wrinkles")
+ORACLES = ("oracle_wrinkles", "oracle_input_res")
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,15 @@ class Settings:
     t2d_lr: Adam's learning rate (2e-4 in pix2pix).
     sr_epochs, sr_steps, sr_batch: SR training; sr_patch, sr_overlap: low-res patch grid.
     seed: seeds the networks and the data order.
+    prior: the networks learn the residual from the training set's per-texel mean
+        displacement, low-passed to the input's texel size (the "atlas prior", stored in the
+        bundle and added back at inference; the mean's finer detail is the training
+        identities' own pores, which cost L1 on others).
+        The seed relies on the shared UV space for this ("the displacement data
+        parameterized in a common 2D texture space ... helps the network to encapsulate the
+        geometric characteristics of each facial region", 4.3); our small CPU U-Nets with
+        instance norm and random crops do not learn where the folds sit (they tied the
+        zero map while ``train_mean`` beat both), so it is handed to them.
     """
 
     scale: int = 4
@@ -83,15 +93,19 @@ class Settings:
     sr_patch: int = 32
     sr_overlap: int = 8
     seed: int = 0
+    prior: bool = True
 
     @staticmethod
     def fast() -> "Settings":
-        """``vhr meso evaluate --fast``: a small U-Net trained for 30 epochs on random 64 x 64
-        crops (with mirroring) of the 128 x 128 inputs, the L1 term weighted 1000 (the
-        adversarial term at 100 made the few-epoch network hallucinate medium-band detail
-        that costs L1), SR x2."""
-        return Settings(scale=2, t2d_epochs=30, t2d_width=8, t2d_batch=3, t2d_crop=64, t2d_flip=True,
-                        t2d_lambda_l1=1000.0, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16, sr_overlap=4)
+        """``vhr meso evaluate --fast``: a small U-Net (``ngf`` 16) trained for 400 epochs
+        (1600 steps of 3 whole 128 x 128 inputs, mirrored at random) at Adam lr 1e-3, the L1
+        term weighted 1000 (the adversarial term at 100 made a few-epoch network hallucinate
+        medium-band detail that costs L1), SR x2. The earlier 30 epochs of 64 x 64 crops at
+        lr 2e-4 (120 steps) left the network at the atlas prior: on the --fast data it scored
+        exactly ``train_mean`` (L1 0.0117 mm), against 0.0097 now."""
+        return Settings(scale=2, t2d_epochs=400, t2d_width=16, t2d_batch=3, t2d_crop=None, t2d_flip=True,
+                        t2d_lambda_l1=1000.0, t2d_lr=1e-3, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16,
+                        sr_overlap=4)
 
 
 def _torch():
@@ -206,7 +220,11 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     n_in = data["tex_in"].shape[1]
-    disp_in = area_down(data["total"].transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
+    prior = np.zeros(data["total"].shape[1:], np.float32)
+    if st.prior:   # the mean's detail finer than an input texel is the training identities' pores: left out
+        prior = separation.split(data["total"].mean(0).astype(np.float32), _hr_split_size(st.scale)).low
+    target = data["total"] - prior
+    disp_in = area_down(target.transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
     cfg = _t2d_config(st)
     net = texture2disp.build(cfg, seed=st.seed)
     tcfg = train.T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3,
@@ -216,12 +234,13 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     payload = {"kind": MODEL_KIND, "format": 1, "single": bool(single), "settings": asdict(st),
                "input_size": int(n_in), "output_size": int(n_in * st.scale), "window": list(data["window"]),
                "atlas_res": int(data["atlas_res"]), "mm_per_texel": data["mm_per_texel"],
+               "prior_mm": torch.from_numpy(prior),
                "t2d": {"config": asdict(cfg), "state": net.state_dict()}, "t2d_history": hist[-1:] if hist else []}
     if not single:
         scfg = _sr_config(st, n_in)
         sr = superres.build(scfg, seed=st.seed)
         size = _hr_split_size(st.scale)
-        maps = [cfg.encoding.encode_high(separation.split(d, size).high) for d in data["total"]]
+        maps = [cfg.encoding.encode_high(separation.split(d, size).high) for d in target]
         scfg_t = train.SRTrainConfig(epochs=st.sr_epochs, steps_per_epoch=st.sr_steps, batch_size=st.sr_batch,
                                      seed=st.seed)
         shist = train.train_superres(sr, maps, scfg_t, checkpoint=f"{out}.sr.train")
@@ -230,7 +249,7 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     payload["train_s"] = time.perf_counter() - t0
     with atomic_path(out) as tmp:
         torch.save(payload, tmp)
-    return {k: v for k, v in payload.items() if k not in ("t2d", "sr")}
+    return {k: v for k, v in payload.items() if k not in ("t2d", "sr", "prior_mm")}
 
 
 @dataclass(eq=False)
@@ -249,6 +268,12 @@ class Model:
     def output_size(self) -> int:
         return int(self.meta["output_size"])
 
+    @property
+    def prior(self) -> np.ndarray:
+        """(output_size, output_size) mm: the atlas prior added to the networks' output
+        (:attr:`Settings.prior`; zeros for a model trained without it)."""
+        return self.meta["prior_mm"]
+
     def predict(self, texture_in: np.ndarray, use_sr: bool = True, timings: dict | None = None) -> np.ndarray:
         """(n, n, 3) input texture -> (n scale, n scale) total displacement (mm)."""
         from vhr.meso import infer, resize, texture2disp
@@ -258,11 +283,11 @@ class Model:
         check(tex.shape[:2] == (self.input_size, self.input_size), "Model.predict()", "texture",
               f"{self.input_size}x{self.input_size} texels (the model's input size)", tex.shape[:2])
         if self.sr is not None and use_sr:
-            return infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings)["total"]
+            return infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings)["total"] + self.prior
         low, high = texture2disp.predict(self.t2d, tex)
         if self.meta.get("single"):
-            return resize(low, self.output_size)
-        return resize(low, self.output_size) + resize(high, self.output_size)
+            return resize(low, self.output_size) + self.prior
+        return resize(low, self.output_size) + resize(high, self.output_size) + self.prior
 
 
 def load_model(path) -> Model:
@@ -282,7 +307,13 @@ def load_model(path) -> Model:
     if ck.get("sr") is not None:
         sr = superres.build(_config_from_dict(superres.SRConfig, ck["sr"]["config"], where))
         load_state(sr, ck["sr"]["state"], where)
-    meta = {k: v for k, v in ck.items() if k not in ("t2d", "sr")}
+    meta = {k: v for k, v in ck.items() if k not in ("t2d", "sr", "prior_mm")}
+    n_out = int(ck["output_size"])
+    prior = ck.get("prior_mm")
+    prior = np.zeros((n_out, n_out), np.float32) if prior is None else prior.numpy().astype(np.float32)
+    if prior.shape != (n_out, n_out):
+        raise InputError(f"{where}: 'path' must hold a {n_out}x{n_out} prior map, got {prior.shape}")
+    meta["prior_mm"] = prior
     if sr is not None and ck["input_size"] * sr.cfg.scale != ck["output_size"]:
         raise InputError(f"{where}: 'path' must have output_size = input_size x SR scale, got {ck['output_size']}")
     return Model(t2d, sr, meta)
@@ -454,13 +485,14 @@ def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, i
     return out / "report.html"
 
 
-def oracle_predictions(split_d: dict) -> dict[str, list[np.ndarray]] | None:
+def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]] | None:
     """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each.
 
     The components come from :func:`vhr.subject.skin.make_skin` (``parts=True``) of each
     sample's seed and expression; None when they do not reproduce the dataset's displacement
     (a dataset written by another version of the subject generator)."""
     import vhr.subject as vs
+    from vhr.meso import resize
     from vhr.subject.skin import make_skin
 
     r0, c0, side = split_d["window"]
@@ -471,9 +503,9 @@ def oracle_predictions(split_d: dict) -> dict[str, list[np.ndarray]] | None:
         sk, parts = make_skin(int(seed), subj.identity, subj.expression, int(split_d["atlas_res"]), parts=True)
         if not np.allclose(sk.displacement_mm[win], split_d["total"][i], atol=1e-5):
             return None
-        out["oracle_no_bumps"].append((sk.displacement_mm - parts["bumps"])[win].astype(np.float32))
         wr = parts["forehead"] + parts["crows_feet"] + parts["nasolabial"] + parts["raised_moles"]
         out["oracle_wrinkles"].append(wr[win].astype(np.float32))
+        out["oracle_input_res"].append(resize(area_down(split_d["total"][i], scale), side))
     return out
 
 
@@ -530,7 +562,7 @@ def evaluate(ds, out, st: Settings, show_progress: bool = True) -> dict:
         preds["zero"].append(np.zeros((side, side), np.float32))
         preds["train_mean"].append(mean_map.astype(np.float32))
     timing["predict_s"] = time.perf_counter() - t
-    oracles = oracle_predictions(test_d)
+    oracles = oracle_predictions(test_d, st.scale)
     if oracles is not None:
         preds.update(oracles)
     per = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in preds.items()}

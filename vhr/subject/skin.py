@@ -12,9 +12,12 @@ are pigment only: they leave the displacement untouched (the "dark is deep" trap
 seed ch. 4); "raised" moles add a 0.25 mm dome. Both are listed in the ground truth.
 
 Displacement (mm, outward): pores (3D cellular noise, F1 Worley, 0.9 mm cells), fine
-creases (ridged noise), low bumps, and wrinkles whose depth follows the expression
-weights: forehead lines (brow raise), crow's feet (smile, squint), nasolabial folds
-(smile), plus age-dependent resting wrinkles. Seed 4.3 / 4.6 split: the medium band is a
+creases (ridged noise), and wrinkles whose depth follows the expression weights: forehead
+lines (brow raise), crow's feet (smile, squint), nasolabial folds (smile), plus
+age-dependent resting wrinkles. The skin's low, broad relief (30 um RMS, 7 mm correlation:
+:func:`base_relief_mm`) is in the base mesh, not in the map: a displacement map holds what
+the base mesh cannot (seed 4.3: detail "beyond the resolution of a few tens of thousands
+vertices in our base mesh"), and the template's 3-7 mm edges carry a 7 mm field. Seed 4.3 / 4.6 split: the medium band is a
 Gaussian blur of the total with the seed's kernel (size 29 at 4K, scaled with the
 resolution, :func:`split_bands`), the high band the remainder, so ``total == medium + high``
 exactly and vhr.meso's split has exact ground truth.
@@ -119,6 +122,20 @@ def _smooth_noise(rng, res: int, sigma_px: float) -> np.ndarray:
     n = rng.standard_normal((res, res)).astype(np.float32)
     n = cv2.GaussianBlur(n, (0, 0), max(sigma_px, 0.3))
     return n / max(float(n.std()), 1e-9)
+
+
+def base_relief_mm(seed: int, points_mm: np.ndarray, rms_mm: float = 0.03, length_mm: float = 7.0,
+                   features: int = 256) -> np.ndarray:
+    """The skin's low relief (mm, outward) at (N, 3) neutral-template points (mm): a smooth
+    Gaussian random field (squared-exponential correlation of length ``length_mm``, ``rms_mm``
+    RMS) drawn as random Fourier features (Rahimi & Recht 2007), so it is defined on the
+    surface itself, free of UV seams and of the texture resolution. :func:`vhr.subject.make`
+    displaces the skin vertices by it along their normals (the base mesh's share of the detail)."""
+    rng = np.random.default_rng([int(seed), 7, 2])
+    w = rng.standard_normal((int(features), 3)) / float(length_mm)
+    b = rng.uniform(0.0, 2 * np.pi, int(features))
+    p = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
+    return (rms_mm * np.sqrt(2.0 / features) * np.cos(p @ w.T + b).sum(1)).astype(np.float64)
 
 
 def worley_f1(p_mm: np.ndarray, cell_mm: float, seed: int, mask: np.ndarray | None = None) -> np.ndarray:
@@ -226,7 +243,7 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     every other map is unchanged: the spots draw from their own random stream).
 
     parts: also return the displacement's components, a dict of (H, W) float32 maps (mm):
-    ``pores``, ``creases``, ``bumps``, ``raised_moles``, ``forehead``, ``crows_feet``,
+    ``pores``, ``creases``, ``raised_moles``, ``forehead``, ``crows_feet``,
     ``nasolabial``, whose sum is ``displacement_mm`` (to float rounding): the ground truth
     of what each kind of detail contributes (vhr.meso's per-component ceilings)."""
 
@@ -310,7 +327,6 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     pores = -pore_depth * np.exp(-((f1 / 0.2) ** 2))
     ridge = 1 - np.abs(_smooth_noise(rng, res, 1.2 * mm_per_px)) / 2.5
     creases = -0.012 * np.clip(ridge, 0, 1) ** 10
-    bumps = 0.03 * _smooth_noise(rng, res, 5.0 * mm_per_px)
     # forehead lines: horizontal, slightly arched
     yy = y - 0.004 * x ** 2
     fh_reg = _soft(y, 26, 32) * (1 - _soft(y, 62, 72)) * (1 - _soft(ax, 40, 55)) * front
@@ -330,7 +346,7 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     tseg = np.clip(((q - a0) @ (a1 - a0)) / ((a1 - a0) @ (a1 - a0)), 0, 1)
     dseg = np.linalg.norm(q - (a0 + tseg[..., None] * (a1 - a0)), axis=-1)
     nasol = -0.9 * np.exp(-((dseg / 2.0) ** 2)) * front * (1 - lips)
-    comps = {"pores": pores, "creases": creases, "bumps": bumps, "raised_moles": raised_bump,
+    comps = {"pores": pores, "creases": creases, "raised_moles": raised_bump,
              "forehead": forehead * (w["forehead"] + 0.3 * w["rest"]),
              "crows_feet": crows * (w["crows_feet"] + 0.25 * w["rest"]),
              "nasolabial": nasol * (w["nasolabial"] * 0.8 + 0.2 + 0.2 * w["rest"])}
@@ -391,3 +407,46 @@ def normal_map(displacement_mm: np.ndarray) -> np.ndarray:
     # one texel ring inside the islands has one-sided differences: take the next texel in
     n = n[skin_raster(res).nearest]
     return ((n + 1) * 0.5).astype(np.float32)
+
+
+def micro_occlusion(displacement_mm: np.ndarray, radius_mm: float = 3.0, directions: int = 8) -> np.ndarray:
+    """Ambient visibility (H, W) in (0, 1] of the displacement's relief: the cosine-weighted
+    share of the sky a texel sees past its neighbours (horizon-based ambient occlusion of the
+    height field, Bavoil et al. 2008 / GTAO, Jimenez et al. 2016: a slice whose horizon sits
+    at elevation theta on one side keeps cos^2(theta) of that side's light).
+
+    Why: a tangent-space normal map tilts the shading normal but never shadows, so a normal-
+    mapped fold or pore receives the light of a flat patch; in a real flat-lit capture the
+    cavities are darker (the cue of "dark is deep", seed ch. 4). The horizons are searched in
+    ``directions`` texel directions (8: the compass), out to ``radius_mm`` on the template
+    surface (mm per texel from :func:`tangent_frame`); the base surface counts as flat (its
+    curvature is rendered by the mesh)."""
+    d = np.asarray(displacement_mm, dtype=np.float32)
+    res = d.shape[0]
+    check(d.ndim == 2 and d.shape[1] == res, "micro_occlusion()", "displacement_mm", "a square (H, W) map", d.shape)
+    check(directions in (4, 8), "micro_occlusion()", "directions", "4 or 8", directions)
+    lu, lv, _ = tangent_frame(res)
+    steps = max(1, int(np.ceil(radius_mm / max(float(np.median(np.minimum(lu, lv))), 1e-6))))
+    pad = np.pad(d, steps, mode="edge")
+    offs = [(0, 1), (0, -1), (1, 0), (-1, 0)] + ([(1, 1), (1, -1), (-1, 1), (-1, -1)] if directions == 8 else [])
+    vis = np.zeros_like(d)
+    for dr, dc in offs:
+        per = np.hypot(dc * lu, dr * lv).astype(np.float32)         # mm per step in this direction
+        tan_max = np.zeros_like(d)
+        for k in range(1, steps + 1):
+            r = k * per
+            shifted = pad[steps + k * dr: steps + k * dr + res, steps + k * dc: steps + k * dc + res]
+            t = np.where(r <= radius_mm, (shifted - d) / r, 0.0)
+            np.maximum(tan_max, t, out=tan_max)
+        vis += 1.0 / (1.0 + tan_max ** 2)                            # cos^2(atan(t))
+    return (vis / len(offs)).astype(np.float32)
+
+
+def occluded_albedo(albedo: np.ndarray, visibility: np.ndarray) -> np.ndarray:
+    """The albedo a flat-lit camera sees, (H, W, 3): ``albedo x E`` with the irradiance factor
+    ``E = V / (1 - albedo (1 - V))`` of a cavity of visibility V whose walls bounce light
+    back (the geometric series of the walls' reflections; V = 1: unchanged). Rendering this
+    map with the normal map approximates rendering the relief as geometry."""
+    a = np.asarray(albedo, dtype=np.float32)
+    v = np.asarray(visibility, dtype=np.float32)[..., None]
+    return (a * v / (1.0 - a * (1.0 - v))).astype(np.float32)

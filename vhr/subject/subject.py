@@ -18,7 +18,7 @@ from vhr.mesh import Material, RenderPart, vertex_normals
 from vhr.subject import eyes as _eyes
 from vhr.subject.expression import expression_offsets, resolve
 from vhr.subject.identity import Identity, apply_identity, random_identity
-from vhr.subject.skin import SkinTextures, make_skin, normal_map
+from vhr.subject.skin import SkinTextures, base_relief_mm, make_skin, normal_map
 from vhr.subject.template import PARTS, check_topology, load_template
 
 IRIS_COLOURS = {"brown": (0.16, 0.07, 0.025), "hazel": (0.22, 0.14, 0.05), "green": (0.10, 0.17, 0.07),
@@ -187,18 +187,26 @@ class Subject:
         return replace(self, vertices=check_topology(vertices, "Subject.with_vertices()", "vertices"))
 
     # ---- rendering
-    def render_parts(self, emboss: bool = False, subdivisions: int = 2) -> list[RenderPart]:
+    def render_parts(self, emboss: bool = False, subdivisions: int = 2,
+                     albedo: np.ndarray | None = None) -> list[RenderPart]:
         """Renderable parts for :mod:`vhr.render`: head (skin), mouth (interior), teeth-upper,
         teeth-lower, tongue, eye-l, eye-r. Vertices are split at UV seams.
 
         emboss=False: the skin's displacement rendered through a tangent-space normal map
         (cheap, exact shading normals of the mm-scale detail, no silhouette change).
         emboss=True: the skin is midpoint-subdivided ``subdivisions`` times and displaced
-        along its normals by the total displacement (geometry; no normal map)."""
+        along its normals by the total displacement (geometry; no normal map).
+        albedo: an (H, W, 3) map rendered instead of the skin's albedo (for example the
+        micro-occluded albedo of :func:`vhr.meso.dataset.occluded_skin_albedo`)."""
         v = self.vertices
         vn_all = vertex_normals(v, self.skin_faces)
         out = []
-        skin_mat_kw = dict(kind="skin", albedo=self.skin.albedo, roughness=self.skin.roughness,
+        if albedo is not None:
+            albedo = np.asarray(albedo, dtype=np.float32)
+            check(albedo.shape == self.skin.albedo.shape, "Subject.render_parts()", "albedo",
+                  f"an {self.skin.albedo.shape} map like the skin's", albedo.shape)
+        skin_mat_kw = dict(kind="skin", albedo=self.skin.albedo if albedo is None else albedo,
+                           roughness=self.skin.roughness,
                            specular=float(np.mean(self.skin.specular[self.skin.mask])))
         nmap = None if emboss else normal_map(self.skin.displacement_mm)
         for name, pname in (("head", "skin"), ("mouth", "mouth")):
@@ -264,10 +272,14 @@ def _identity_shape(seed: int):
     return ident, v + shift, piv + shift, esc
 
 
-def _pose_geometry(v_id, piv, esc, weights, ident, gaze):
-    """Expression offsets, eyelid clearance and eyeballs on an identity's neutral shape."""
+def _pose_geometry(v_id, piv, esc, weights, ident, gaze, seed):
+    """Expression offsets, the skin's low relief (:func:`~vhr.subject.skin.base_relief_mm`),
+    eyelid clearance and eyeballs on an identity's neutral shape."""
     t = load_template()
     v = v_id + expression_offsets(weights, ident, t.n_vertices)
+    sv = t.skin_vertices
+    n = vertex_normals(v, t.faces[t.face_part <= PARTS.index("mouth")])[sv]
+    v[sv] += n * (base_relief_mm(seed, t.vertices[sv] * 1000.0) * 1e-3)[:, None]
     radii = _eyes.EYE_RADIUS_M * np.clip(esc, 0.95, 1.05)
     v = _eyes.clear_eyelids(v, t.skin_vertices, piv, radii, faces=t.faces[t.face_part <= PARTS.index("mouth")])
     ev = _eyes.place_eyes(t.eye_rest, piv, radii, gaze)
@@ -283,7 +295,7 @@ def geometry(seed: int, expression: str | Mapping[str, float] = "neutral", gaze=
     check(isinstance(seed, (int, np.integer)) and seed >= 0, where, "seed", "an int >= 0", seed)
     weights = resolve(expression, where)
     ident, v_id, piv, esc = _identity_shape(int(seed))
-    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, _eyes.check_gaze(gaze, where))
+    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, _eyes.check_gaze(gaze, where), int(seed))
     return v, piv.copy(), radii
 
 
@@ -315,7 +327,7 @@ def make(seed: int = 0, expression: str | Mapping[str, float] = "neutral", textu
         shift = -piv.mean(0)
         v_id, piv = v_id + shift, piv + shift
         skin = make_skin(int(seed), ident, weights, int(texture_res))
-    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, g)
+    v, radii = _pose_geometry(v_id, piv, esc, weights, ident, g, int(seed))
     rng = np.random.default_rng([int(seed), 5])
     iris = list(IRIS_COLOURS)[int(rng.integers(len(IRIS_COLOURS)))] if ident.dominant_ethnicity == "caucasian" \
         else ("brown" if rng.random() < 0.85 else "hazel")
