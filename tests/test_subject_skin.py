@@ -45,8 +45,9 @@ def test_high_band_narrow_against_medium():
     for seed, expr in ((4, "neutral"), (2, "smile")):
         s = vs.make(seed, expr, 1024)
         m = s.skin.mask
-        spread = lambda x: np.ptp(np.percentile(x[m], [0.1, 99.9]))  # noqa: E731
-        assert spread(s.displacement_high_mm) < 0.5 * spread(s.displacement_medium_mm)
+        hi, med = (np.ptp(np.percentile(x[m], [0.1, 99.9])) for x in (s.displacement_high_mm,
+                                                                         s.displacement_medium_mm))
+        assert hi < 0.5 * med
     s = vs.make(4, "brow-raise", 1024)
     med, high = split_bands(s.displacement_mm)
     assert np.allclose(med, s.displacement_medium_mm) and np.allclose(high, s.displacement_high_mm)
