@@ -42,7 +42,8 @@ rendered with :func:`occluded_skin_albedo`, its albedo darkened by the relief's 
 visibility (:func:`vhr.subject.skin.micro_occlusion`) with the walls' bounce light, as the
 cavities of a real flat-lit capture are. At a 512 atlas the effect is small: about 1.4 %
 darker along a smile's nasolabial fold (seed 2); at a 1K atlas the bottoms of a brow
-raise's forehead lines see 0.96-0.98 of the sky (seed 4); the flat skin is unchanged. The stored ``albedo`` stays the pigment albedo.
+raise's forehead lines see 0.96-0.98 of the sky (seed 4); the flat skin is unchanged.
+The stored ``albedo`` stays the pigment albedo.
 
 Identities are split by seed: the last ``held_out`` identities are never trained on.
 Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an

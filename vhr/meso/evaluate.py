@@ -73,9 +73,9 @@ class Settings:
         identities' own pores, which cost L1 on others).
         The seed relies on the shared UV space for this ("the displacement data
         parameterized in a common 2D texture space ... helps the network to encapsulate the
-        geometric characteristics of each facial region", 4.3); our small CPU U-Nets with
-        instance norm and random crops do not learn where the folds sit (they tied the
-        zero map while ``train_mean`` beat both), so it is handed to them.
+        geometric characteristics of each facial region", 4.3); our small CPU U-Nets
+        (instance norm, random crops) did not learn where the folds sit: they tied the
+        zero map while ``train_mean`` beat both, so the prior is handed to them.
     """
 
     scale: int = 4
@@ -102,7 +102,7 @@ class Settings:
         term weighted 1000 (the adversarial term at 100 made a few-epoch network hallucinate
         medium-band detail that costs L1), SR x2. The earlier 30 epochs of 64 x 64 crops at
         lr 2e-4 (120 steps) left the network at the atlas prior: on the --fast data it scored
-        exactly ``train_mean`` (L1 0.0117 mm), against 0.0097 now."""
+        exactly ``train_mean`` (L1 0.0117 mm), against 0.0098 now."""
         return Settings(scale=2, t2d_epochs=400, t2d_width=16, t2d_batch=3, t2d_crop=None, t2d_flip=True,
                         t2d_lambda_l1=1000.0, t2d_lr=1e-3, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16,
                         sr_overlap=4)

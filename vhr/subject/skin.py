@@ -17,10 +17,11 @@ lines (brow raise), crow's feet (smile, squint), nasolabial folds (smile), plus
 age-dependent resting wrinkles. The skin's low, broad relief (30 um RMS, 7 mm correlation:
 :func:`base_relief_mm`) is in the base mesh, not in the map: a displacement map holds what
 the base mesh cannot (seed 4.3: detail "beyond the resolution of a few tens of thousands
-vertices in our base mesh"), and the template's 3-7 mm edges carry a 7 mm field. Seed 4.3 / 4.6 split: the medium band is a
-Gaussian blur of the total with the seed's kernel (size 29 at 4K, scaled with the
-resolution, :func:`split_bands`), the high band the remainder, so ``total == medium + high``
-exactly and vhr.meso's split has exact ground truth.
+vertices in our base mesh"), and the template's 3-7 mm edges carry a 7 mm field.
+
+Seed 4.3 / 4.6 split: the medium band is a Gaussian blur of the total with the seed's
+kernel (size 29 at 4K, scaled with the resolution, :func:`split_bands`), the high band the
+remainder, so ``total == medium + high`` exactly and vhr.meso's split has exact ground truth.
 """
 
 from __future__ import annotations
