@@ -194,3 +194,16 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
     for args in (["--sample", "id999_smile", "--out", str(ref)], ["--sample", name, "--out", str(tmp_path / "r.txt")],
                  ["--sample", name, "--out", str(ref), "--views", "40"]):
         assert main(["meso", "refine", "--data", str(data_dir), "--model", str(ck), *args, "-q"]) == 2, args
+
+
+def test_evaluate_default_configuration():
+    """``vhr meso evaluate`` without --fast: the 19 x 6 set at a 1K atlas, the --fast networks
+    for 60 epochs, an input size the U-Net accepts."""
+    from vhr.meso import cli as mcli
+
+    cfg = mds.DatasetConfig(**mcli.FULL_DATA)
+    assert (cfg.identities, cfg.expressions, cfg.res, cfg.held_out) == (19, 6, 1024, 3)
+    st = mcli._evaluation_settings(False)
+    assert st == mev.Settings.evaluation() and st.t2d_epochs == 60
+    assert ((cfg.res // 2) // st.scale) % 16 == 0
+    assert mcli._evaluation_settings(True, epochs=5).t2d_epochs == 5

@@ -13,6 +13,9 @@
 * ``vhr meso evaluate [--fast]``: trains every method, evaluates on held-out identities,
   writes ``results.json`` and ``report.html``; the last line is
   ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
+  Default: 19 identities (3 held out) x 6 expressions at a 1K atlas (:data:`FULL_DATA`) with
+  :meth:`~vhr.meso.evaluate.Settings.evaluation` (about 33 min on 2 cores); ``--fast``: the
+  6 x 3 set at 512 with :meth:`~vhr.meso.evaluate.Settings.fast` (about 6.5 min).
 """
 
 from __future__ import annotations
@@ -29,6 +32,10 @@ from vhr.errors import InputError, check
 # a 512 atlas (the face at about 1.3 mm per texel), the four frontal cameras at 256 pixels
 # (about 1.5 mm per pixel at the head), 16 spp stratified, the flat-lit stage light.
 FAST_DATA = dict(identities=6, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
+# the default evaluation: 19 identities (16 to train on, 3 held out) x 6 expressions, a 1K atlas (the
+# face at about 0.64 mm per texel), the same four cameras at 512 pixels, 16 spp. The seed's twelve
+# views at full resolution and 36 spp (DatasetConfig's defaults) take hours to render on 2 cores.
+FULL_DATA = dict(identities=19, expressions=6, res=1024, width=512, spp=16, cameras=(2, 3, 8, 9))
 
 
 def register(subparsers, groups) -> None:
@@ -92,10 +99,12 @@ def register(subparsers, groups) -> None:
 
     e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
     e.add_argument("--fast", action="store_true",
-                   help="6 identities (2 held out) x 3 expressions at 512, small networks (minutes on 2 cores)")
+                   help="6 identities (2 held out) x 3 expressions at a 512 atlas (about 6.5 min on 2 cores); "
+                        "default: 19 identities (3 held out) x 6 expressions at 1K (about 33 min)")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
     e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
-                   help="Texture2Disp epochs (default 400 with --fast, 200 without; lower it for a larger --data)")
+                   help="Texture2Disp epochs (default 400 with --fast, 60 without; scale it with the "
+                        "training set: both are about 1600-1900 steps of 3 pairs)")
     e.add_argument("--work", default=None, help="folder for the dataset, models and report "
                                                 "(default meso-eval or meso-eval-fast)")
     add_common(e)
@@ -138,6 +147,15 @@ def _settings(fast: bool, epochs=None):
     from vhr.meso.evaluate import Settings
 
     st = Settings.fast() if fast else Settings()
+    return replace(st, t2d_epochs=epochs) if epochs else st
+
+
+def _evaluation_settings(fast: bool, epochs=None):
+    from dataclasses import replace
+
+    from vhr.meso.evaluate import Settings
+
+    st = Settings.fast() if fast else Settings.evaluation()
     return replace(st, t2d_epochs=epochs) if epochs else st
 
 
@@ -236,9 +254,9 @@ def cmd_evaluate(args) -> int:
     if args.data:
         ds = Dataset.open(args.data)
     else:
-        cfg = DatasetConfig(**FAST_DATA) if args.fast else DatasetConfig()
+        cfg = DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA))
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
-    st = _settings(args.fast, args.epochs)
+    st = _evaluation_settings(args.fast, args.epochs)
     res = evaluate(ds, work, st, show_progress=progress_enabled(args))
     s = res["summary"]
     info = res["info"]

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +106,17 @@ class Settings:
         return Settings(scale=2, t2d_epochs=400, t2d_width=16, t2d_batch=3, t2d_crop=None, t2d_flip=True,
                         t2d_lambda_l1=1000.0, t2d_lr=1e-3, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16,
                         sr_overlap=4)
+
+    @staticmethod
+    def evaluation() -> "Settings":
+        """The default ``vhr meso evaluate`` (96 training samples at a 1K atlas): the --fast
+        networks for 60 epochs (1920 steps of 3 whole 256 x 256 inputs), SR x2. The input
+        texel has to be fine: on the --fast held-out frames (seeds 4, 5), the exact map at the
+        input resolution (``oracle_input_res``) scores 0.0111 mm with 64 x 64 inputs (512
+        atlas, x4), 0.0077 with 128 x 128 (512, x2), 0.0080 with 128 x 128 (1K, x4) and
+        0.0054 with 256 x 256 (1K, x2), against 0.0130 for the zero map. The seed's x4 at this
+        input texel would need a 2K atlas: hours of rendering and training on 2 cores."""
+        return replace(Settings.fast(), t2d_epochs=60)
 
 
 def _torch():
