@@ -102,7 +102,9 @@ class Settings:
         term weighted 1000 (the adversarial term at 100 made a few-epoch network hallucinate
         medium-band detail that costs L1), SR x2. The earlier 30 epochs of 64 x 64 crops at
         lr 2e-4 (120 steps) left the network at the atlas prior: on the --fast data it scored
-        exactly ``train_mean`` (L1 0.0117 mm), against 0.0098 now."""
+        exactly ``train_mean`` (L1 0.0117 mm), against 0.0092-0.0098 now (two runs from
+        scratch: Mitsuba's threaded renders differ by 2e-7 between runs, and the GAN's 1600
+        steps amplify that)."""
         return Settings(scale=2, t2d_epochs=400, t2d_width=16, t2d_batch=3, t2d_crop=None, t2d_flip=True,
                         t2d_lambda_l1=1000.0, t2d_lr=1e-3, sr_epochs=12, sr_steps=40, sr_batch=8, sr_patch=16,
                         sr_overlap=4)
