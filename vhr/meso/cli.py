@@ -141,22 +141,19 @@ def cmd_dataset(args) -> int:
     return 0
 
 
-def _settings(fast: bool, epochs=None):
+def _settings(fast: bool, epochs=None, evaluation: bool = False):
+    """--fast: Settings.fast(); otherwise Settings.evaluation() for ``evaluate``, the seed-sized
+    Settings() for ``train``; ``epochs`` overrides the Texture2Disp epochs."""
     from dataclasses import replace
 
     from vhr.meso.evaluate import Settings
 
-    st = Settings.fast() if fast else Settings()
+    st = Settings.fast() if fast else Settings.evaluation() if evaluation else Settings()
     return replace(st, t2d_epochs=epochs) if epochs else st
 
 
 def _evaluation_settings(fast: bool, epochs=None):
-    from dataclasses import replace
-
-    from vhr.meso.evaluate import Settings
-
-    st = Settings.fast() if fast else Settings.evaluation()
-    return replace(st, t2d_epochs=epochs) if epochs else st
+    return _settings(fast, epochs, evaluation=True)
 
 
 def cmd_train(args) -> int:

@@ -296,11 +296,13 @@ class Model:
         check(tex.shape[:2] == (self.input_size, self.input_size), "Model.predict()", "texture",
               f"{self.input_size}x{self.input_size} texels (the model's input size)", tex.shape[:2])
         if self.sr is not None and use_sr:
-            return infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings)["total"] + self.prior
-        low, high = texture2disp.predict(self.t2d, tex)
-        if self.meta.get("single"):
-            return resize(low, self.output_size) + self.prior
-        return resize(low, self.output_size) + resize(high, self.output_size) + self.prior
+            net = infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings)["total"]
+        else:
+            low, high = texture2disp.predict(self.t2d, tex)
+            net = resize(low, self.output_size)
+            if not self.meta.get("single"):
+                net = net + resize(high, self.output_size)
+        return net + self.prior
 
 
 def load_model(path) -> Model:

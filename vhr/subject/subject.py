@@ -272,16 +272,26 @@ def _identity_shape(seed: int):
     return ident, v + shift, piv + shift, esc
 
 
+@functools.lru_cache(maxsize=32)
+def _relief_m(seed: int) -> np.ndarray:
+    """(skin vertices,) metres: :func:`~vhr.subject.skin.base_relief_mm` at the neutral template
+    (per identity, shared by every expression and sequence frame)."""
+    t = load_template()
+    r = base_relief_mm(seed, t.vertices[t.skin_vertices] * 1000.0) * 1e-3
+    r.setflags(write=False)
+    return r
+
+
 def _pose_geometry(v_id, piv, esc, weights, ident, gaze, seed):
     """Expression offsets, the skin's low relief (:func:`~vhr.subject.skin.base_relief_mm`),
     eyelid clearance and eyeballs on an identity's neutral shape."""
     t = load_template()
     v = v_id + expression_offsets(weights, ident, t.n_vertices)
     sv = t.skin_vertices
-    n = vertex_normals(v, t.faces[t.face_part <= PARTS.index("mouth")])[sv]
-    v[sv] += n * (base_relief_mm(seed, t.vertices[sv] * 1000.0) * 1e-3)[:, None]
+    skin_faces = t.faces[t.face_part <= PARTS.index("mouth")]
+    v[sv] += vertex_normals(v, skin_faces)[sv] * _relief_m(seed)[:, None]
     radii = _eyes.EYE_RADIUS_M * np.clip(esc, 0.95, 1.05)
-    v = _eyes.clear_eyelids(v, t.skin_vertices, piv, radii, faces=t.faces[t.face_part <= PARTS.index("mouth")])
+    v = _eyes.clear_eyelids(v, sv, piv, radii, faces=skin_faces)
     ev = _eyes.place_eyes(t.eye_rest, piv, radii, gaze)
     v[t.part_vertices("eye-l")] = ev[0]
     v[t.part_vertices("eye-r")] = ev[1]
