@@ -10,6 +10,8 @@
 * ``vhr meso refine --data DIR --model CKPT --sample NAME --out R.npz``: the model's
   prediction of one sample refined against the sample's multi-view renders in Mitsuba
   (:mod:`vhr.meso.refine`), scored before and after.
+* ``vhr meso ceiling --res 2048 --factors 2,4``: the L1 the exact map keeps at each SR
+  factor's input texel, as a share of the zero map's (:mod:`vhr.meso.ceiling`; no rendering).
 * ``vhr meso evaluate [--fast]``: trains every method, evaluates on held-out identities,
   writes ``results.json`` and ``report.html``; the last line is
   ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
@@ -96,6 +98,18 @@ def register(subparsers, groups) -> None:
     r.add_argument("--out", required=True, help="output .npz (refined window map, mm, and the losses)")
     add_common(r)
     r.set_defaults(func=cmd_refine)
+
+    c = sub.add_parser("ceiling", help="the best L1 any method can reach at an atlas size and SR factor "
+                                       "(the exact map at the input texel; no rendering)")
+    c.add_argument("--res", type=positive_int("--res"), default=1024, help="atlas side (default 1024)")
+    c.add_argument("--identities", type=int_list("--identities"), default=[16, 17, 18],
+                   help="identity seeds (default 16,17,18: the default evaluation's held-out ones)")
+    c.add_argument("--expressions", default="neutral,smile,brow-raise",
+                   help="comma-separated expressions (default neutral,smile,brow-raise)")
+    c.add_argument("--factors", type=int_list("--factors"), default=[2, 4, 8],
+                   help="SR factors: the input is the face window divided by each (default 2,4,8)")
+    add_common(c)
+    c.set_defaults(func=cmd_ceiling)
 
     e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
     e.add_argument("--fast", action="store_true",
@@ -238,6 +252,28 @@ def cmd_refine(args) -> int:
     print(f"loss over every view, same samples: prediction {r['loss_start']:.6f}, exact map {r['loss_exact']:.6f}")
     print(f"loss {r['losses'][0]:.5f} -> {r['losses'][-1]:.5f} over {len(r['losses'])} steps, {r['seconds']:.1f} s; "
           f"refined map: {args.out}")
+    return 0
+
+
+def cmd_ceiling(args) -> int:
+    from vhr.meso.ceiling import texel_ceiling
+
+    t = time.perf_counter()
+    from vhr.meso.dataset import EXPRESSIONS
+
+    exprs = [e.strip() for e in args.expressions.split(",") if e.strip()]
+    check(len(exprs) > 0 and all(e in EXPRESSIONS for e in exprs), "meso ceiling", "--expressions",
+          f"comma-separated names from {', '.join(EXPRESSIONS)}", args.expressions)
+    check(args.res >= 64 and args.res & (args.res - 1) == 0, "meso ceiling", "--res", "a power of two >= 64",
+          args.res)
+    c = texel_ceiling(args.identities, exprs, args.res, args.factors, show_progress=progress_enabled(args))
+    print(f"texel ceiling: {len(c.samples)} maps at a {c.res} atlas ({c.mm_per_texel:.2f} mm/texel on the face); "
+          f"zero map L1 {c.zero_mm:.4f} mm, pigment {c.zero_pigment_mm:.4f} mm")
+    print(f"{'SR factor':>9s} {'input mm':>9s} {'L1 mm':>8s} {'/ zero':>7s} {'pigment':>8s} {'/ zero':>7s}")
+    for r in c.rows:
+        print(f"{r.factor:9d} {r.input_texel_mm:9.2f} {r.l1_mm:8.4f} {r.ratio:7.3f} {r.l1_pigment_mm:8.4f} "
+              f"{r.ratio_pigment:7.3f}")
+    print(f"({time.perf_counter() - t:.1f} s)")
     return 0
 
 

@@ -1,0 +1,111 @@
+"""How much displacement an input texel can hold, before any dataset is rendered (seed 4.3-4.5).
+
+Texture2Disp sees the texture at the atlas's face window divided by the super-resolution
+factor, and predicts D_L and D_H there; detail finer than that input texel has to come from
+the SR network, which sees only the predicted D_H. For stochastic detail (pores, fine
+creases: :func:`vhr.subject.skin.make_skin`) whose phase the coarse map does not fix, the
+L1-optimal upsampling is close to a smooth interpolation, so the exact map box-downsampled
+to the input grid and bicubic back up (the evaluation's ``oracle_input_res`` row) bounds
+what the whole method can reach. :func:`texel_ceiling` scores that oracle for any atlas
+resolution and SR factor from the subject generator alone (seconds per map at 1K, about a
+minute at 4K), as a share of the zero map's L1: a goal "at most 1/k of the zero map" is out
+of reach for any method where the ratio is above 1/k. At coarse inputs (several mm) the
+ratio can exceed 1: bicubic interpolation of the box means of sparse pits overshoots, and the
+zero map is then the better answer (the bound is min(ratio, 1)).
+
+The mask is the skin of the face region (the evaluation also drops texels no camera sees
+well, which needs renders), and pigment-only texels are :func:`vhr.meso.dataset.pigment_mask`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from vhr.errors import check
+
+
+@dataclass(frozen=True)
+class CeilingRow:
+    """One SR factor of :func:`texel_ceiling` (L1 in mm, means over the maps' masked texels).
+
+    factor: the SR factor (1: the atlas itself, error 0); input_texel_mm: the input's texel
+    on the face; l1_mm, l1_pigment_mm: the oracle's L1 overall and on pigment-only skin;
+    ratio, ratio_pigment: the same divided by the zero map's.
+    """
+
+    factor: int
+    input_texel_mm: float
+    l1_mm: float
+    l1_pigment_mm: float
+    ratio: float
+    ratio_pigment: float
+
+
+@dataclass(frozen=True)
+class Ceiling:
+    """Result of :func:`texel_ceiling`: ``rows`` per factor; ``zero_mm`` and
+    ``zero_pigment_mm``: the zero map's L1 (the mean absolute displacement); ``res``, the atlas
+    side; ``mm_per_texel``: the atlas texel on the face (median); ``samples``: (seed, expression)."""
+
+    res: int
+    mm_per_texel: float
+    zero_mm: float
+    zero_pigment_mm: float
+    rows: tuple[CeilingRow, ...]
+    samples: tuple[tuple[int, str], ...]
+
+
+def texel_ceiling(seeds: Sequence[int], expressions: Sequence[str], res: int,
+                  factors: Sequence[int] = (2, 4, 8), show_progress: bool = False) -> Ceiling:
+    """Score the input-texel oracle (module docstring) on the subjects ``seeds`` x ``expressions``
+    at a ``res`` atlas, in the evaluation's face window (:func:`vhr.meso.evaluate.face_window`)."""
+    import vhr.subject as vs
+    from vhr.meso import resize
+    from vhr.meso.dataset import EXPRESSIONS, pigment_mask
+    from vhr.meso.evaluate import area_down, face_window
+    from vhr.progress import progress
+    from vhr.subject.skin import surface_maps
+    from vhr.subject.template import PARTS
+
+    w = "texel_ceiling()"
+    check(len(seeds) > 0, w, "seeds", "at least one identity seed", list(seeds))
+    check(len(expressions) > 0 and all(e in EXPRESSIONS for e in expressions), w, "expressions",
+          f"names from {list(EXPRESSIONS)}", list(expressions))
+    check(res >= 64 and res & (res - 1) == 0, w, "res", "a power of two >= 64", res)
+    sm = surface_maps(res)
+    face = sm.regions["face"] > 0.5
+    r0, c0, side = face_window(face)
+    for f in factors:
+        check(int(f) >= 1 and side % int(f) == 0 and side // int(f) >= 8, w, "factors",
+              f"integers >= 1 dividing the face window ({side}) into at least 8 texels", list(factors))
+    win = (slice(r0, r0 + side), slice(c0, c0 + side))
+    skin = sm.part != PARTS.index("mouth")
+    mm = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[face & sm.mask], axis=-1)))
+    sums = np.zeros((len(factors) + 1, 2))
+    counts = np.zeros(2)
+    samples = [(int(s), e) for s in seeds for e in expressions]
+    for seed, expr in progress(samples, desc="texel ceiling", disable=not show_progress):
+        subj = vs.make(seed, expr, texture_res=res)
+        sk = subj.skin
+        ev = (sk.mask & skin & (sm.regions["inside-mouth"] < 0.1) & face)[win]
+        pig = pigment_mask(subj)[win] & ev
+        d = sk.displacement_mm[win].astype(np.float32)
+        counts += (ev.sum(), pig.sum())
+        sums[0] += (np.abs(d[ev]).sum(dtype=np.float64), np.abs(d[pig]).sum(dtype=np.float64))
+        for k, f in enumerate(factors, start=1):
+            up = resize(area_down(d, int(f)), side) if int(f) > 1 else d
+            e = np.abs(up - d)
+            sums[k] += (e[ev].sum(dtype=np.float64), e[pig].sum(dtype=np.float64))
+    check(counts[1] > 0, w, "seeds", "subjects with pigment-only texels in the face window", list(seeds))
+    means = sums / counts
+    rows = tuple(CeilingRow(int(f), mm * int(f), float(means[k, 0]), float(means[k, 1]),
+                            float(means[k, 0] / means[0, 0]), float(means[k, 1] / means[0, 1]))
+                 for k, f in enumerate(factors, start=1))
+    return Ceiling(res=int(res), mm_per_texel=mm, zero_mm=float(means[0, 0]), zero_pigment_mm=float(means[0, 1]),
+                   rows=rows, samples=tuple(samples))
+
+
+__all__ = ["Ceiling", "CeilingRow", "texel_ceiling"]
