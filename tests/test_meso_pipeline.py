@@ -203,7 +203,9 @@ def test_evaluate_default_configuration():
 
     cfg = mds.DatasetConfig(**mcli.FULL_DATA)
     assert (cfg.identities, cfg.expressions, cfg.res, cfg.held_out) == (19, 6, 1024, 3)
-    st = mcli._evaluation_settings(False)
+    st = mcli._settings(False)
     assert st == mev.Settings.evaluation() and st.t2d_epochs == 60
     assert ((cfg.res // 2) // st.scale) % 16 == 0
-    assert mcli._evaluation_settings(True, epochs=5).t2d_epochs == 5
+    assert mcli._settings(True, epochs=5).t2d_epochs == 5
+    assert mcli._settings(False, seed_settings=True) == mev.Settings()
+    assert main(["meso", "train", "--data", "d", "--out", "o", "--fast", "--seed-settings", "-q"]) == 2

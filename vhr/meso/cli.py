@@ -3,7 +3,9 @@
 * ``vhr meso dataset --identities 19 --expressions 6 --res 512 --out DIR``: render and
   extract the training/test textures with exact displacement (:mod:`vhr.meso.dataset`).
 * ``vhr meso train --data DIR --out CKPT``: Texture2Disp + SR on the training identities
-  (resumable: rerun the same command to continue).
+  with the default evaluation's settings (``--fast``: the --fast evaluation's;
+  ``--seed-settings``: the seed's x4 and pix2pix's optimizer, unmeasured); resumable: rerun
+  the same command to continue.
 * ``vhr meso infer --texture T.png --model CKPT --out D.exr``: a texture of the model's
   input size (the face window of the atlas, downsampled by the SR factor) -> the total
   displacement in mm at the output size.
@@ -68,7 +70,11 @@ def register(subparsers, groups) -> None:
     t = sub.add_parser("train", help="train Texture2Disp + super-resolution (resumable)")
     t.add_argument("--data", required=True, help="a folder from 'vhr meso dataset'")
     t.add_argument("--out", required=True, help="model checkpoint to write")
-    t.add_argument("--fast", action="store_true", help="small networks (the --fast evaluation's settings), SR x2")
+    t.add_argument("--fast", action="store_true", help="the --fast evaluation's settings (400 epochs); default: "
+                                                    "the default evaluation's (the same networks, 60 epochs, SR x2)")
+    t.add_argument("--seed-settings", action="store_true",
+                   help="the seed's x4 SR with pix2pix's lr 2e-4 and batch 1, 200 epochs (not measured; at a 512 "
+                        "atlas the input is 64 px, whose texel holds little of the map: see 'vhr meso ceiling')")
     t.add_argument("--epochs", type=positive_int("--epochs"), default=None, help="Texture2Disp epochs")
     add_common(t)
     t.set_defaults(func=cmd_train)
@@ -101,7 +107,8 @@ def register(subparsers, groups) -> None:
 
     c = sub.add_parser("ceiling", help="the best L1 any method can reach at an atlas size and SR factor "
                                        "(the exact map at the input texel; no rendering)")
-    c.add_argument("--res", type=positive_int("--res"), default=1024, help="atlas side (default 1024)")
+    c.add_argument("--res", type=positive_int("--res"), default=1024,
+                   help="atlas side (default 1024; 4096 takes about a minute and 9 GB per map)")
     c.add_argument("--identities", type=int_list("--identities"), default=[16, 17, 18],
                    help="identity seeds (default 16,17,18: the default evaluation's held-out ones)")
     c.add_argument("--expressions", default="neutral,smile,brow-raise",
@@ -155,19 +162,17 @@ def cmd_dataset(args) -> int:
     return 0
 
 
-def _settings(fast: bool, epochs=None, evaluation: bool = False):
-    """--fast: Settings.fast(); otherwise Settings.evaluation() for ``evaluate``, the seed-sized
-    Settings() for ``train``; ``epochs`` overrides the Texture2Disp epochs."""
+def _settings(fast: bool, epochs=None, seed_settings: bool = False):
+    """--fast: Settings.fast(); otherwise Settings.evaluation() (the measured default of both
+    ``train`` and ``evaluate``), or the seed-sized Settings() with ``seed_settings`` (x4,
+    pix2pix's lr 2e-4 and batch 1, 200 epochs: not measured); ``epochs`` overrides the
+    Texture2Disp epochs."""
     from dataclasses import replace
 
     from vhr.meso.evaluate import Settings
 
-    st = Settings.fast() if fast else Settings.evaluation() if evaluation else Settings()
+    st = Settings() if seed_settings else Settings.fast() if fast else Settings.evaluation()
     return replace(st, t2d_epochs=epochs) if epochs else st
-
-
-def _evaluation_settings(fast: bool, epochs=None):
-    return _settings(fast, epochs, evaluation=True)
 
 
 def cmd_train(args) -> int:
@@ -175,8 +180,10 @@ def cmd_train(args) -> int:
     from vhr.meso.dataset import Dataset
     from vhr.meso.evaluate import load_split, train_model
 
+    if args.fast and args.seed_settings:
+        raise InputError("meso train: '--seed-settings' and '--fast' choose different settings; give one of them")
     ds = Dataset.open(args.data)
-    st = _settings(args.fast, args.epochs)
+    st = _settings(args.fast, args.epochs, args.seed_settings)
     data = load_split(ds, "train", st.scale)
     side = data["total"].shape[1]
     check((side // st.scale) % 16 == 0 and side % st.scale == 0, "meso train", "--data",
@@ -289,7 +296,7 @@ def cmd_evaluate(args) -> int:
     else:
         cfg = DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA))
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
-    st = _evaluation_settings(args.fast, args.epochs)
+    st = _settings(args.fast, args.epochs)
     res = evaluate(ds, work, st, show_progress=progress_enabled(args))
     s = res["summary"]
     info = res["info"]

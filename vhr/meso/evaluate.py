@@ -117,7 +117,9 @@ class Settings:
         input resolution (``oracle_input_res``) scores 0.0111 mm with 64 x 64 inputs (512
         atlas, x4), 0.0077 with 128 x 128 (512, x2), 0.0080 with 128 x 128 (1K, x4) and
         0.0054 with 256 x 256 (1K, x2), against 0.0130 for the zero map. The seed's x4 at this
-        input texel would need a 2K atlas: hours of rendering and training on 2 cores."""
+        input texel would need a 2K atlas: hours of rendering and training on 2 cores.
+        :func:`vhr.meso.ceiling.texel_ceiling` (``vhr meso ceiling``) gives the same bound for
+        any atlas and factor without rendering. This is also ``vhr meso train``'s default."""
         return replace(Settings.fast(), t2d_epochs=60)
 
 
