@@ -63,12 +63,10 @@ def texel_ceiling(seeds: Sequence[int], expressions: Sequence[str], res: int,
     """Score the input-texel oracle (module docstring) on the subjects ``seeds`` x ``expressions``
     at a ``res`` atlas, in the evaluation's face window (:func:`vhr.meso.evaluate.face_window`)."""
     import vhr.subject as vs
-    from vhr.meso import resize
-    from vhr.meso.dataset import EXPRESSIONS, pigment_mask
-    from vhr.meso.evaluate import area_down, face_window
+    from vhr.meso.dataset import EXPRESSIONS, face_mm_per_texel, pigment_mask, skin_mask
+    from vhr.meso.evaluate import face_window, input_res_oracle
     from vhr.progress import progress
     from vhr.subject.skin import surface_maps
-    from vhr.subject.template import PARTS
 
     w = "texel_ceiling()"
     check(len(seeds) > 0, w, "seeds", "at least one identity seed", list(seeds))
@@ -78,30 +76,27 @@ def texel_ceiling(seeds: Sequence[int], expressions: Sequence[str], res: int,
     sm = surface_maps(res)
     face = sm.regions["face"] > 0.5
     r0, c0, side = face_window(face)
-    for f in factors:
-        check(int(f) >= 1 and side % int(f) == 0 and side // int(f) >= 8, w, "factors",
-              f"integers >= 1 dividing the face window ({side}) into at least 8 texels", list(factors))
+    factors = [int(f) for f in factors]
+    check(all(f >= 1 and side % f == 0 and side // f >= 8 for f in factors), w, "factors",
+          f"integers >= 1 dividing the face window ({side}) into at least 8 texels", factors)
     win = (slice(r0, r0 + side), slice(c0, c0 + side))
-    skin = sm.part != PARTS.index("mouth")
-    mm = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[face & sm.mask], axis=-1)))
+    mm = face_mm_per_texel(sm, sm.mask)
     sums = np.zeros((len(factors) + 1, 2))
     counts = np.zeros(2)
     samples = [(int(s), e) for s in seeds for e in expressions]
     for seed, expr in progress(samples, desc="texel ceiling", disable=not show_progress):
         subj = vs.make(seed, expr, texture_res=res)
-        sk = subj.skin
-        ev = (sk.mask & skin & (sm.regions["inside-mouth"] < 0.1) & face)[win]
+        ev = (skin_mask(subj.skin, sm) & face)[win]
         pig = pigment_mask(subj)[win] & ev
-        d = sk.displacement_mm[win].astype(np.float32)
+        d = subj.skin.displacement_mm[win].astype(np.float32)
         counts += (ev.sum(), pig.sum())
         sums[0] += (np.abs(d[ev]).sum(dtype=np.float64), np.abs(d[pig]).sum(dtype=np.float64))
         for k, f in enumerate(factors, start=1):
-            up = resize(area_down(d, int(f)), side) if int(f) > 1 else d
-            e = np.abs(up - d)
+            e = np.abs(input_res_oracle(d, f) - d)
             sums[k] += (e[ev].sum(dtype=np.float64), e[pig].sum(dtype=np.float64))
     check(counts[1] > 0, w, "seeds", "subjects with pigment-only texels in the face window", list(seeds))
     means = sums / counts
-    rows = tuple(CeilingRow(int(f), mm * int(f), float(means[k, 0]), float(means[k, 1]),
+    rows = tuple(CeilingRow(f, mm * f, float(means[k, 0]), float(means[k, 1]),
                             float(means[k, 0] / means[0, 0]), float(means[k, 1] / means[0, 1]))
                  for k, f in enumerate(factors, start=1))
     return Ceiling(res=int(res), mm_per_texel=mm, zero_mm=float(means[0, 0]), zero_pigment_mm=float(means[0, 1]),

@@ -264,10 +264,9 @@ def cmd_refine(args) -> int:
 
 def cmd_ceiling(args) -> int:
     from vhr.meso.ceiling import texel_ceiling
-
-    t = time.perf_counter()
     from vhr.meso.dataset import EXPRESSIONS
 
+    t = time.perf_counter()
     exprs = [e.strip() for e in args.expressions.split(",") if e.strip()]
     check(len(exprs) > 0 and all(e in EXPRESSIONS for e in exprs), "meso ceiling", "--expressions",
           f"comma-separated names from {', '.join(EXPRESSIONS)}", args.expressions)

@@ -236,13 +236,26 @@ def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndar
                             show_progress=False, sampler=cfg.sampler)[0] for cam in cameras]
 
 
+def skin_mask(skin, maps) -> np.ndarray:
+    """(H, W) bool: the skin texels the evaluation scores (``skin.mask`` without the mouth part
+    and the mouth's interior); ``maps``: :func:`vhr.subject.skin.surface_maps` of the same res."""
+    from vhr.subject.template import PARTS
+
+    return skin.mask & (maps.part != PARTS.index("mouth")) & (maps.regions["inside-mouth"] < 0.1)
+
+
+def face_mm_per_texel(maps, mask: np.ndarray) -> float:
+    """Median texel size (mm, along u) on the face region's texels of ``mask``."""
+    sel = (maps.regions["face"] > 0.5) & mask
+    return float(np.median(np.linalg.norm(np.gradient(maps.position_mm, axis=1)[sel], axis=-1)))
+
+
 def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     """Render and extract one sample (see the module docstring); a dict of arrays."""
     from vhr import subject as _subject
     from vhr.render.texture import extract_texture
     from vhr.stage.presets import load_rig
     from vhr.subject.skin import surface_maps
-    from vhr.subject.template import PARTS
 
     subj = _subject.make(int(seed), expression, texture_res=cfg.res)
     alb = occluded_skin_albedo(subj) if cfg.occlusion and cfg.shading == "normalmap" else None
@@ -256,7 +269,7 @@ def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     ex = extract_texture(imgs, cams, head, cfg.res, occluders=parts, cos_power=cfg.cos_power)
     sk = subj.skin
     sm = surface_maps(cfg.res)
-    skin = sk.mask & (sm.part != PARTS.index("mouth")) & (sm.regions["inside-mouth"] < 0.1)
+    skin = skin_mask(sk, sm)
     return {
         "texture": ex.texture.astype(np.float32),
         "disp_total": sk.displacement_mm.astype(np.float32),
@@ -268,8 +281,7 @@ def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
         "face": sm.regions["face"] > 0.5,
         "seen": ex.seen,
         "best_cos": ex.best_cos.astype(np.float16),
-        "mm_per_texel": np.float32(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[
-            (sm.regions["face"] > 0.5) & sk.mask], axis=-1))),
+        "mm_per_texel": np.float32(face_mm_per_texel(sm, sk.mask)),
     }
 
 

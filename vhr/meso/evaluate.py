@@ -502,6 +502,14 @@ def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, i
     return out / "report.html"
 
 
+def input_res_oracle(disp: np.ndarray, scale: int) -> np.ndarray:
+    """The exact (side, side) map at the network's input grid: box-downsampled by ``scale``
+    and bicubic back up, as ``no_sr`` upsamples (``scale`` 1: the map itself)."""
+    from vhr.meso import resize
+
+    return resize(area_down(disp, scale), disp.shape[0]) if scale > 1 else disp
+
+
 def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]] | None:
     """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each.
 
@@ -509,7 +517,6 @@ def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]]
     sample's seed and expression; None when they do not reproduce the dataset's displacement
     (a dataset written by another version of the subject generator)."""
     import vhr.subject as vs
-    from vhr.meso import resize
     from vhr.subject.skin import make_skin
 
     r0, c0, side = split_d["window"]
@@ -522,7 +529,7 @@ def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]]
             return None
         wr = parts["forehead"] + parts["crows_feet"] + parts["nasolabial"] + parts["raised_moles"]
         out["oracle_wrinkles"].append(wr[win].astype(np.float32))
-        out["oracle_input_res"].append(resize(area_down(split_d["total"][i], scale), side))
+        out["oracle_input_res"].append(input_res_oracle(split_d["total"][i], scale))
     return out
 
 
