@@ -17,10 +17,10 @@ test: setup
 test-slow: setup
 	$(VENV)/bin/python -m pytest -q -m slow
 
+# every script in benchmarks/ (each prints a ratio against a baseline measured in the same run)
+BENCHMARKS := $(sort $(filter-out benchmarks/_%,$(wildcard benchmarks/*.py)))
 bench: setup
-	$(VENV)/bin/python benchmarks/olat_render.py
-	$(VENV)/bin/python benchmarks/relight_stack.py
-	$(VENV)/bin/python benchmarks/hid_upload.py
+	@set -e; for b in $(BENCHMARKS); do echo "== $$b"; $(VENV)/bin/python $$b; done
 
 lint: setup
 	$(VENV)/bin/ruff check .

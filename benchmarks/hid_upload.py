@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from vhr.commands.dome import load_dome
 from vhr.hardware import DomeController, FakeDomeDevice, FaultPlan
-from vhr.hardware.cli import load_dome
 from vhr.hardware.controller import DEFAULT_WINDOW
 from vhr.hardware.sequencer import olat_plan
 

@@ -1,6 +1,6 @@
 """Benchmark: relighting a (41, 512, 512, 3) float32 OLAT stack vs a 2-thread torch copy.
 
-:func:`vhr.render.relight.relight` with 41 scalar weights and with 41 RGB weights,
+:func:`vhr.render.relighting.relight` with 41 scalar weights and with 41 RGB weights,
 against ``dst.copy_(src)`` of the same stack in torch with 2 threads (a memory-bandwidth
 yardstick measured in the same run). Each time is the median of ``--reps`` repetitions
 after one warm-up. The last line printed is exactly ``ratio=<relight_time/torch_copy_time>``
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from vhr.render.relight import relight
+    from vhr.render.relighting import relight
 
     torch.set_num_threads(2)
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Mitsuba plugins written in Python, registered by :func:`plugins.register` after the
+"""Mitsuba plugins written in Python, registered by :func:`vhr.plugins.register` after the
 variant is set (``vhr.backend.init`` calls it)."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ def register() -> None:
     key = mi.variant()
     if key in _REGISTERED:
         return
-    from plugins.olat_integrator import register as register_olat
+    from vhr.plugins.olat_integrator import register as register_olat
 
     register_olat()
     _REGISTERED.add(key)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
-from vhr.io import calibration as cal
+from vhr.stage import calibration as cal
 from vhr.stage.camera import Camera
 from vhr.stage.presets import load_rig
 

@@ -54,6 +54,23 @@ def test_project_matches_cv2(np_rng, distorted):
     assert worst < 1e-6
 
 
+@pytest.mark.parametrize("distorted", [False, True])
+def test_rays_invert_project(np_rng, distorted):
+    """A pixel's ray, projected back, lands on that pixel, lens distortion included."""
+    worst = 0.0
+    for _ in range(20):
+        cam = _random_camera(np_rng, distorted)
+        # pixels of points in front (so the distortion stays in its invertible range)
+        X = _points_in_front(np_rng, cam, 100)
+        X = X[np.abs(cam.world_to_camera(X)[:, :2] / cam.world_to_camera(X)[:, 2:]).max(1) < 0.5]
+        px = cam.project(X)
+        o, d = cam.rays(px)
+        assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+        assert np.allclose(o, cam.center)
+        worst = max(worst, np.abs(cam.project(o + 2.0 * d) - px).max())
+    assert worst < 1e-6, worst
+
+
 @pytest.mark.parametrize("rig", list_rigs())
 def test_preset_project_matches_cv2(np_rng, rig):
     for cam in load_rig(rig):

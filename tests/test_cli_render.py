@@ -130,17 +130,6 @@ def test_stage_list_and_calib(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "ndt-931" in out and "mvs-12" in out and "ndt-50" in out
     assert main(["stage", "calib", "--rig", "mvs-12", "--res", "64", "--out", str(tmp_path / "rig.yaml")]) == 0
-    from vhr.io.calibration import read_rig
+    from vhr.stage.calibration import read_rig
 
     assert len(read_rig(tmp_path / "rig.yaml")) == 12
-
-
-def test_validate_stage_last_line(capsys, tmp_path):
-    rc = main(["validate", "stage", "--subject", "sphere", "--res", "16", "--spp", "2", "--json", str(tmp_path / "v.json"), "-q"])
-    assert rc == 0
-    last = capsys.readouterr().out.strip().splitlines()[-1]
-    keys = [kv.split("=")[0] for kv in last.split()]
-    assert keys == ["linearity_rel_err", "env_err_41", "env_err_146", "env_err_931"]
-    vals = {kv.split("=")[0]: float(kv.split("=")[1]) for kv in last.split()}
-    assert all(np.isfinite(v) and v >= 0 for v in vals.values())
-    assert json.loads((tmp_path / "v.json").read_text())["res"] == 16

@@ -255,7 +255,7 @@ def test_relit_olat_set_approaches_direct_envmap_render():
 
     from vhr.mesh import Material, RenderPart
     from vhr.render.olat import render_envmap, render_olat
-    from vhr.render.relight import relight
+    from vhr.render.relighting import relight
     from vhr.render.validate import far_field, rel_l1
     from vhr.stage.camera import Camera
 

@@ -10,6 +10,7 @@ import pytest
 from vhr.hardware import DomeController, FakeDomeDevice
 from vhr.hardware import bridge as B
 from vhr.hardware import sequencer as S
+from vhr.render.frames import render_frames
 from vhr.stage import patterns as pat
 from vhr.stage.dome import Dome
 
@@ -29,7 +30,7 @@ def _run(dome, plan):
 
 
 def test_frames_map_to_patterns_and_render_once_deduplicated(dome, monkeypatch):
-    import vhr.render
+    import vhr.render.frames
 
     plan = S.olat_plan(dome, None, frames_per_condition=2)  # 8 frames, 4 distinct patterns
     dev = _run(dome, plan)
@@ -44,12 +45,12 @@ def test_frames_map_to_patterns_and_render_once_deduplicated(dome, monkeypatch):
         return np.stack([np.full((3, 5, 3), float(np.argmax(p.condition_weights(d)[:, 0])), np.float32)
                          for p in patterns])
 
-    monkeypatch.setattr(vhr.render, "render_patterns", fake_render, raising=False)
+    monkeypatch.setattr(vhr.render.frames, "render_patterns", fake_render)
 
     class Cam:
         width, height = 5, 3
 
-    imgs = B.render_frames([], dome, Cam(), pats + [None], spp=4, seed=9)
+    imgs = render_frames([], dome, Cam(), pats + [None], spp=4, seed=9)
     assert calls == [(4, 4, 9)]
     assert imgs.shape == (9, 3, 5, 3) and imgs.dtype == np.float32
     assert imgs[:, 0, 0, 0].tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 0]
@@ -62,10 +63,6 @@ def test_unique_patterns_by_levels(dome):
 
 
 def test_render_frames_with_the_simulator():
-    try:
-        from vhr.render import render_patterns  # noqa: F401
-    except (ImportError, AttributeError) as exc:
-        pytest.skip(f"vhr.render.render_patterns not available yet: {exc}")
     import trimesh
 
     from vhr.mesh import Material, RenderPart
@@ -81,7 +78,7 @@ def test_render_frames_with_the_simulator():
     frames = B.frame_lights(dev.timeline())
     assert [f.slot for f in frames] == [0, 1, 2, 0]
     t = time.perf_counter()
-    imgs = B.render_frames([part], small, cam, B.frame_patterns(dev, frames), spp=4, seed=0)
+    imgs = render_frames([part], small, cam, B.frame_patterns(dev, frames), spp=4, seed=0)
     assert time.perf_counter() - t < 20
     assert imgs.shape == (4, 16, 16, 3) and np.isfinite(imgs).all()
     np.testing.assert_array_equal(imgs[0], imgs[3])  # the same pattern, rendered once

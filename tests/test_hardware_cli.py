@@ -70,7 +70,7 @@ def test_no_device_exits_1_with_one_line(capsys):
 
 
 def test_importing_vhr_hardware_does_not_import_hid():
-    code = ("import sys, vhr.hardware, vhr.hardware.transport, vhr.hardware.cli, vhr.hardware.bridge; "
+    code = ("import sys, vhr.hardware, vhr.hardware.transport, vhr.commands.dome, vhr.hardware.bridge; "
             "assert 'hid' not in sys.modules, 'hid imported at import time'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -22,7 +22,7 @@ def small_dome():
 
 @pytest.fixture(scope="module")
 def ndt931():
-    from vhr.hardware.cli import load_dome
+    from vhr.commands.dome import load_dome
 
     return load_dome("ndt-931")
 

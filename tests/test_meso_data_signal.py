@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
+from vhr.meso import darkdeep as mdd
 from vhr.meso import dataset as mds
-from vhr.meso import evaluate as mev
 
 
 def _irradiance(env, n):
@@ -49,10 +49,10 @@ def test_dataset_config_light_and_sampler():
 
 
 def test_weighted_median():
-    assert mev.weighted_median([1.0, 2.0, 3.0], [1, 1, 1]) == 2.0
-    assert mev.weighted_median([1.0, 2.0, 3.0], [1, 1, 5]) == 3.0
+    assert mdd.weighted_median([1.0, 2.0, 3.0], [1, 1, 1]) == 2.0
+    assert mdd.weighted_median([1.0, 2.0, 3.0], [1, 1, 5]) == 3.0
     with pytest.raises(InputError):
-        mev.weighted_median([1.0], [0.0])
+        mdd.weighted_median([1.0], [0.0])
 
 
 def _split(rng, scale, n=3, side=64, sc=2):
@@ -77,7 +77,7 @@ def test_dark_is_deep_fit_is_l1_optimal_on_the_training_set():
 
     rng = np.random.default_rng(3)
     data = _split(rng, -0.4)
-    fit = mev.fit_dark_is_deep(data, sizes=(5, 7, 9))
+    fit = mdd.fit_dark_is_deep(data, sizes=(5, 7, 9))
     assert fit.size == 7 and fit.scale == pytest.approx(-0.4, rel=0.02)
 
     def train_l1(scale, size):
@@ -87,10 +87,10 @@ def test_dark_is_deep_fit_is_l1_optimal_on_the_training_set():
     assert fit.rms_mm == pytest.approx(train_l1(fit.scale, fit.size), rel=1e-4)
     for f in (0.9, 1.1):                      # no other scale does better on the training L1
         assert train_l1(fit.scale * f, fit.size) >= fit.rms_mm
-    ls = mev.fit_dark_is_deep(data, sizes=(5, 7, 9), criterion="ls")
+    ls = mdd.fit_dark_is_deep(data, sizes=(5, 7, 9), criterion="ls")
     assert ls.size == 7 and ls.scale == pytest.approx(-0.4, rel=0.05)
     with pytest.raises(InputError):
-        mev.fit_dark_is_deep(data, criterion="l2")
+        mdd.fit_dark_is_deep(data, criterion="l2")
 
 
 def test_texture2disp_random_jitter_trains_on_crops_and_resumes(tmp_path):

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
+from vhr.io.images import sample_uv
+from vhr.mesh import vertex_normals
 from vhr.meso import emboss as em
 
 
@@ -28,11 +30,11 @@ def test_bilinear_sampling_and_uv_origin():
     img = 3.0 * c - 2.0 * r + 1.0                       # bilinear functions are reproduced exactly
     uv = np.array([[(c0 + 0.5) / W, 1 - (r0 + 0.5) / H] for r0, c0 in [(0, 0), (3.25, 4.5), (6.9, 8.1)]])
     want = np.array([1.0, 3 * 4.5 - 2 * 3.25 + 1, 3 * 8.1 - 2 * 6.9 + 1])
-    np.testing.assert_allclose(em.sample_bilinear(img, uv), want, atol=1e-12)
+    np.testing.assert_allclose(sample_uv(img, uv), want, atol=1e-12)
     # v = 1 is the top row (OBJ's bottom-left origin), clamped outside
-    np.testing.assert_allclose(em.sample_bilinear(img, np.array([[0.0, 1.0], [1.0, 0.0]])), [img[0, 0], img[-1, -1]])
+    np.testing.assert_allclose(sample_uv(img, np.array([[0.0, 1.0], [1.0, 0.0]])), [img[0, 0], img[-1, -1]])
     rgb = np.stack([img, 2 * img, -img], -1)
-    np.testing.assert_allclose(em.sample_bilinear(rgb, uv), np.stack([want, 2 * want, -want], -1), atol=1e-12)
+    np.testing.assert_allclose(sample_uv(rgb, uv), np.stack([want, 2 * want, -want], -1), atol=1e-12)
 
 
 def test_subdivide_to_texel_size():
@@ -61,7 +63,8 @@ def test_emboss_moves_vertices_along_normals():
     rr = np.clip((1 - vv) * H - 0.5, 0, H - 1)
     np.testing.assert_allclose(out.displacement_mm, 0.5 + 0.1 * cc - 0.05 * rr, atol=1e-12)
     # a cube's corners: welded normals at split (seam) vertices agree
-    n = em.vertex_normals(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0.0]]), np.array([[0, 1, 2], [3, 2, 1]]))
+    n = vertex_normals(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0.0]]), np.array([[0, 1, 2], [3, 2, 1]]),
+                       default=(0.0, 0.0, 0.0), weld_decimals=9)
     np.testing.assert_allclose(n[0], n[3])
     with pytest.raises(InputError, match="'disp_mm' must be an \\(H, W\\) map"):
         em.emboss(v, f, uv, np.zeros(5))

@@ -4,6 +4,7 @@ and the ``vhr meso`` CLI, at tiny sizes (128 atlas, 64 px cameras, a few epochs)
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -15,9 +16,13 @@ from vhr.cli import main  # noqa: E402
 from vhr.errors import InputError  # noqa: E402
 from vhr.meso import dataset as mds  # noqa: E402
 from vhr.meso import evaluate as mev  # noqa: E402
+from vhr.meso import model as mmod  # noqa: E402
+from vhr.meso import train as mtr  # noqa: E402
+from vhr.meso.ceiling import ORACLES  # noqa: E402
+from vhr.meso.settings import Settings  # noqa: E402
 
-TINY = mev.Settings(scale=2, t2d_epochs=2, t2d_width=4, sr_epochs=1, sr_steps=2, sr_batch=2, sr_patch=16,
-                    sr_overlap=4)
+TINY = Settings(scale=2, t2d_epochs=2, t2d_width=4, sr_epochs=1, sr_steps=2, sr_batch=2, sr_patch=16,
+                sr_overlap=4)
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +105,8 @@ def test_dataset_config_errors():
         mds.Dataset.open("/nonexistent/meso")
 
 
-def test_evaluate_train_infer_cli(data_dir, tmp_path):
+def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
     ds = mds.Dataset.open(data_dir)
     res = mev.evaluate(ds, tmp_path / "ev", TINY, show_progress=False)
     s = res["summary"]
@@ -108,10 +114,10 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
         assert m in s and np.isfinite(s[m]["l1_mm"]) and s[m]["texels"] > 0
     assert s["full"]["pigment_texels"] > 0
     # the ground-truth ceilings: knowing more of the detail can only lower the L1 on average
-    assert set(mev.ORACLES) <= set(s)
+    assert set(ORACLES) <= set(s)
     assert s["oracle_wrinkles"]["l1_mm"] <= s["zero"]["l1_mm"] + 1e-6
     # (oracle_input_res need not beat zero here: at a 128 atlas every detail is sub-texel and
-    # the bicubic of its box average rings; on the --fast data it scores 0.0077 against 0.0130)
+    # the bicubic of its box average rings; on the --fast data it does beat zero)
     assert np.isfinite(s["oracle_input_res"]["l1_mm"])
     line = mev.final_line(s)
     assert line.startswith("l1_mm=") and len(line.split()) == 4
@@ -119,38 +125,41 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
                                                          "l1_pigment_darkdeep_mm"]
     assert (tmp_path / "ev" / "report.html").is_file()
     assert json.loads((tmp_path / "ev" / "results.json").read_text())["info"]["test_seeds"] == [1]
+    rec = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert rec["name"] == "meso" and rec["key_line"] == line and rec["methods"]["full"]["texels"] > 0
+    assert "<!-- vhr-results:meso begin -->" in (tmp_path / "results.md").read_text()
     html = (tmp_path / "ev" / "report.html").read_text()
     assert "_err.png" in html and "_shade.png" in html
 
     # resumable training: a second call with more epochs continues the checkpoint
-    train_d = mev.load_split(ds, "train", TINY.scale)
+    train_d = mds.load_split(ds, "train", TINY.scale)
     ck = tmp_path / "m.pt"
-    meta1 = mev.train_model(train_d, ck, TINY)
+    meta1 = mtr.train_model(train_d, ck, TINY)
     from dataclasses import replace
 
-    meta2 = mev.train_model(train_d, ck, replace(TINY, t2d_epochs=3))
+    meta2 = mtr.train_model(train_d, ck, replace(TINY, t2d_epochs=3))
     assert meta1["t2d_history"][-1]["epoch"] == 2 and meta2["t2d_history"][-1]["epoch"] == 3
 
     # the atlas prior: the training mean low-passed to the input texel, added to the networks'
     # output; a model trained without it stores zeros
     from vhr.meso import separation
 
-    model = mev.load_model(ck)
-    expect = separation.split(train_d["total"].mean(0), mev._hr_split_size(TINY.scale)).low
+    model = mmod.load_model(ck)
+    expect = separation.split(train_d["total"].mean(0), mtr.hr_split_size(TINY.scale)).low
     np.testing.assert_allclose(model.prior, expect, atol=1e-6)
     x0 = train_d["tex_in"][0]
-    bare = mev.Model(model.t2d, model.sr, {**model.meta, "prior_mm": np.zeros_like(model.prior)})
+    bare = mmod.Model(model.t2d, model.sr, {**model.meta, "prior_mm": np.zeros_like(model.prior)})
     np.testing.assert_allclose(model.predict(x0) - bare.predict(x0), model.prior, atol=1e-6)
     np.testing.assert_allclose(model.predict(x0, use_sr=False) - bare.predict(x0, use_sr=False), model.prior,
                                atol=1e-6)
-    mev.train_model(train_d, tmp_path / "np.pt", replace(TINY, prior=False))
-    assert not mev.load_model(tmp_path / "np.pt").prior.any()
+    mtr.train_model(train_d, tmp_path / "np.pt", replace(TINY, prior=False))
+    assert not mmod.load_model(tmp_path / "np.pt").prior.any()
     bad_prior = tmp_path / "bad_prior.pt"
     ckp = torch.load(ck, weights_only=True)
     ckp["prior_mm"] = torch.zeros(3, 3)
     torch.save(ckp, bad_prior)
     with pytest.raises(InputError, match="prior"):
-        mev.load_model(bad_prior)
+        mmod.load_model(bad_prior)
 
     # infer through the CLI: a texture of the model's input size
     from vhr.io.images import read_exr, write_png
@@ -182,7 +191,7 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
                  ["--texture", str(tex), "--model", str(other)], ["--texture", str(tex), "--model", str(bad)]):
         assert main(["meso", "infer", *args, "--out", str(tmp_path / "x.exr"), "-q"]) == 2, args
     with pytest.raises(InputError):
-        mev.load_model(other)
+        mmod.load_model(other)
 
     # refine a test sample's prediction through the CLI (2 steps), then its bad input
     ref = tmp_path / "r.npz"
@@ -196,16 +205,37 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path):
         assert main(["meso", "refine", "--data", str(data_dir), "--model", str(ck), *args, "-q"]) == 2, args
 
 
+def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
+    """``vhr meso evaluate``: the key line is the last line on stdout and stderr together
+    (a subprocess, INFO logging on), and the results section is named for the configuration
+    (here --epochs and another dataset)."""
+    import subprocess
+    import sys
+
+    monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
+    work = tmp_path / "ev"
+    r = subprocess.run([sys.executable, "-m", "vhr.cli", "meso", "evaluate", "--data", str(data_dir), "--epochs", "1",
+                        "--work", str(work)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                       env=dict(os.environ, VHR_NO_PROGRESS="1"), timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:]
+    lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
+    rec = json.loads((work / "results.json").read_text())
+    assert rec["name"] == "meso-epochs1-data" and rec["command"].startswith("vhr meso evaluate --epochs 1 --data")
+    assert lines[-1] == rec["key_line"], lines[-5:]
+    assert rec["key_line"] == mev.final_line(rec["methods"])
+    assert [r["method"] for r in rec["table"]][:2] == ["full", "no_sr"]
+
+
 def test_evaluate_default_configuration():
     """``vhr meso evaluate`` without --fast: the 19 x 6 set at a 1K atlas, the --fast networks
     for 60 epochs, an input size the U-Net accepts."""
-    from vhr.meso import cli as mcli
+    from vhr.commands import meso as mcli
 
     cfg = mds.DatasetConfig(**mcli.FULL_DATA)
     assert (cfg.identities, cfg.expressions, cfg.res, cfg.held_out) == (19, 6, 1024, 3)
     st = mcli._settings(False)
-    assert st == mev.Settings.evaluation() and st.t2d_epochs == 60
+    assert st == Settings.evaluation() and st.t2d_epochs == 60
     assert ((cfg.res // 2) // st.scale) % 16 == 0
     assert mcli._settings(True, epochs=5).t2d_epochs == 5
-    assert mcli._settings(False, seed_settings=True) == mev.Settings()
+    assert mcli._settings(False, seed_settings=True) == Settings()
     assert main(["meso", "train", "--data", "d", "--out", "o", "--fast", "--seed-settings", "-q"]) == 2

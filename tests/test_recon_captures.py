@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
-from vhr.io.calibration import write_rig
 from vhr.io.images import write_exr
 from vhr.recon.captures import read_captures, read_template
+from vhr.stage.calibration import write_rig
 from vhr.stage.presets import load_rig
 
 

@@ -16,8 +16,8 @@ def test_frame_missing_captures(tmp_path, capsys):
 
 
 def test_frame_count_mismatch(tmp_path, capsys):
-    from vhr.io.calibration import write_rig
     from vhr.io.images import write_exr
+    from vhr.stage.calibration import write_rig
     from vhr.stage.presets import load_rig
 
     cams = load_rig("mvs-12", width=16)[:3]
@@ -31,8 +31,8 @@ def test_frame_count_mismatch(tmp_path, capsys):
 
 
 def test_frame_bad_template_topology(tmp_path, capsys):
-    from vhr.io.calibration import write_rig
     from vhr.io.images import write_exr
+    from vhr.stage.calibration import write_rig
     from vhr.stage.presets import load_rig
 
     cams = load_rig("mvs-12", width=16)[:2]

@@ -1,4 +1,4 @@
-"""Issue 6 item 7: inverse-rendering refinement (vhr.recon.inverse) on a small synthetic case."""
+"""Inverse-rendering refinement (vhr.recon.inverse) on a small synthetic case."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from vhr.errors import InputError
-from vhr.mesh import Material, RenderPart
+from vhr.mesh import Material, RenderPart, surface_distance, vertex_normals
 from vhr.recon import inverse as inv
 from vhr.stage import patterns as P
 from vhr.stage.camera import Camera
@@ -121,7 +121,7 @@ def test_parametrization_matches_finite_differences():
     u = mi.Float(np.asarray(init["u"]) + rng.normal(size=3 * len(v0)).astype(np.float32) * 1e-2)
     v = np.asarray(par.positions(u, init["d"]), dtype=np.float64).reshape(-1, 3)
     dv = v - v0
-    n0 = inv.vertex_normals(v0, f)
+    n0 = vertex_normals(v0, f, default=(0.0, 0.0, 0.0))
     tang = dv - n0 * np.einsum("ij,ij->i", dv, n0)[:, None]
     assert np.abs(tang).max() < 1e-5 and np.abs(dv[~fixed]).max() > 1e-4
     np.testing.assert_allclose(dv[fixed], 0.0, atol=1e-7)
@@ -135,7 +135,7 @@ def test_midpoint_subdivision_keeps_the_surface():
     assert fs.shape == (16 * len(f), 3) and idx.shape[1] == 3  # a midpoint of midpoints mixes 3 vertices
     np.testing.assert_allclose(w.sum(1), 1.0)
     np.testing.assert_allclose(vs[: len(v)], v)
-    assert inv.surface_distance(vs, v, f).max() < 1e-9  # on the input's triangles
+    assert surface_distance(vs, v, f).max() < 1e-9  # on the input's triangles
     assert len(vs) == len(trimesh.Trimesh(vs, fs, process=True).vertices)  # no duplicates
 
 
@@ -156,7 +156,7 @@ def test_geometry_errors_and_surface_distance():
     e = inv.geometry_errors_mm(v * 1.01, v, f)
     assert abs(e["corr_median_mm"] - 1.0) < 1e-6 and 0.9 < e["median_mm"] <= 1.0 + 1e-6
     # sliding along the surface: correspondence error, no surface error
-    n = inv.vertex_normals(v, f)
+    n = vertex_normals(v, f, default=(0.0, 0.0, 0.0))
     t = np.cross(n, [0.0, 1.0, 0.0])
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
     vs = v + 1e-3 * t

@@ -171,3 +171,43 @@ def test_write_stages_round_trip(tmp_path):
     page = write_report(tmp_path, dict(summary=summary, frames=[fr])).read_text()
     assert "seed1-smile-64.png" in page and "median_err_mm=0.500" in page
     assert (tmp_path / "img" / "seed1-smile-64.png").stat().st_size > 1000
+
+
+def test_evaluate_section_names():
+    """Each configuration of ``vhr recon evaluate`` has its own results section and command."""
+    from vhr.recon.evaluate import run_identity
+
+    assert run_identity(False, {}) == ("recon", "vhr recon evaluate")
+    assert run_identity(True, {}) == ("recon-fast", "vhr recon evaluate --fast")
+    name, cmd = run_identity(True, {"seeds": (1, 2), "landmarks": "oracle", "baseline": False})
+    assert name == "recon-fast-seeds-1_2-landmarks-oracle-no-baseline"
+    assert cmd == "vhr recon evaluate --fast --seeds 1,2 --landmarks oracle --no-baseline"
+
+
+def test_evaluate_writes_results_and_ends_with_key_line(tmp_path):
+    """A tiny ``vhr recon evaluate``: results.json and its section of docs/results.md are
+    written, and the key=value line is the last line of stdout and stderr together."""
+    import json
+    import os
+    import re
+    import subprocess
+    import sys
+
+    md = tmp_path / "results.md"
+    env = dict(os.environ, VHR_RESULTS_MD=str(md), VHR_NO_PROGRESS="1")
+    args = ["recon", "evaluate", "--out", str(tmp_path / "eval"), "--seeds", "5", "--expressions", "smile",
+            "--width", "64", "--views", ",".join(map(str, VIEWS)), "--spp", "4", "--refine-budget", "0",
+            "--iterations", "1", "--polish", "0", "--landmarks", "oracle"]
+    p = subprocess.run([sys.executable, "-c", "import sys; from vhr.cli import main; sys.exit(main(sys.argv[1:]))",
+                        *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-2000:]
+    last = p.stdout.strip().splitlines()[-1]
+    m = re.fullmatch(r"median_err_mm=([\d.]+) p90_err_mm=([\d.]+) corr_err_mm=([\d.]+) "
+                     r"landmark_only_mm=([\d.]+) seconds=([\d.]+)", last)
+    assert m, p.stdout[-2000:]
+    rec = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert rec["name"].startswith("recon-") and "--refine-budget 0" in rec["command"]
+    assert rec["summary"]["median_err_mm"] == float(m.group(1)) and rec["summary"]["seconds"] == float(m.group(5))
+    assert {r["stage"] for r in rec["table"]} == {"landmarks", "warped"} and rec["frames"][0]["seed"] == 5
+    assert f"vhr-results:{rec['name']} begin" in md.read_text()
+    assert (tmp_path / "eval" / "report.html").is_file()

@@ -5,16 +5,13 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
+from vhr.recon.flow_pairs import textured_pair, varying_pair
 from vhr.recon.warp import (
-    FlowBenchmark,
     compute_flow,
     concatenate,
     fill_holes,
     identity_field,
-    select_flow_method,
     smooth_warp_field,
-    textured_pair,
-    varying_pair,
     warp_image,
 )
 
@@ -114,15 +111,6 @@ def test_concatenated_field_recovers_true_correspondence():
     err = np.hypot(*(full - true_map)[16:-16, 16:-16].transpose(2, 0, 1))
     assert before.mean() > 1.5
     assert err.mean() < 0.2
-
-
-def test_select_flow_method_by_accuracy_per_time():
-    b = [FlowBenchmark("dis", 0.08, 0.05), FlowBenchmark("deepflow", 0.05, 1.0)]
-    assert select_flow_method(b, px_per_second=0.05) == "dis"
-    assert select_flow_method(b, px_per_second=0.0) == "deepflow"
-    assert select_flow_method(b, px_per_second=0.01) == "deepflow"
-    with pytest.raises(InputError):
-        select_flow_method([])
 
 
 def test_biharmonic_fill_reproduces_affine_up_to_the_border():

@@ -12,16 +12,9 @@ pytest.importorskip("cv2")
 
 from vhr.errors import InputError  # noqa: E402
 from vhr.relight import baselines as bl  # noqa: E402
-from vhr.relight.data import (  # noqa: E402
-    DataConfig,
-    RelightDataset,
-    build_dataset,
-    check_olat,
-    grabcut_mask,
-    load_dataset,
-    load_heldout,
-    mask_iou,
-)
+from vhr.relight.capture import DataConfig, build_dataset  # noqa: E402
+from vhr.relight.dataset import RelightDataset, check_olat, load_dataset, load_heldout  # noqa: E402
+from vhr.relight.masks import grabcut_mask, mask_iou  # noqa: E402
 
 TINY = DataConfig(size=32, exemplars=2, frames=2, spp=2, video_spp=2, texture_res=64, probe_res=32, probe_spp=4)
 
@@ -92,7 +85,7 @@ def test_grabcut_on_a_disk():
 
 
 def test_calibration_runs(tiny):
-    from vhr.relight.evaluate import fit_calibration, linearize_frames
+    from vhr.relight.calibration import fit_calibration, linearize_frames
 
     ds = load_dataset(tiny)
     cal = fit_calibration(ds, "dual")
@@ -186,7 +179,7 @@ def test_missing_manifest(tmp_path):
 
 
 def _tiny_model_dir(tmp_path, depth=3, size=(32, 32)):
-    from vhr.relight.evaluate import Calibration
+    from vhr.relight.calibration import Calibration
     from vhr.relight.unet import UNet, UNetConfig, save_unet
 
     torch.manual_seed(0)
@@ -253,8 +246,8 @@ def test_video_cli_end_to_end(tmp_path):
 
 
 def test_fast_metrics_match_the_reference():
-    from vhr.relight.evaluate import psnr_np, ssim_fast
-    from vhr.relight.metrics import masked_psnr, masked_ssim
+    """The evaluation's float32 SSIM and capped PSNR against the float64 masked_* of the same home."""
+    from vhr.relight.metrics import masked_psnr, masked_ssim, psnr_images, ssim_images
 
     rng = np.random.default_rng(0)
     g = rng.uniform(size=(2, 24, 20, 3)).astype(np.float32)
@@ -265,8 +258,8 @@ def test_fast_metrics_match_the_reference():
     def t(x):
         return torch.as_tensor(np.transpose(x, (0, 3, 1, 2))).double()
 
-    assert np.allclose(ssim_fast(p, g, m), masked_ssim(t(p), t(g), torch.as_tensor(m)).numpy(), atol=1e-5)
-    assert np.allclose(psnr_np(p, g, m), masked_psnr(t(p), t(g), torch.as_tensor(m)).numpy(), atol=1e-4)
+    assert np.allclose(ssim_images(p, g, m), masked_ssim(t(p), t(g), torch.as_tensor(m)), atol=1e-5)
+    assert np.allclose(psnr_images(p, g, m), masked_psnr(t(p), t(g), torch.as_tensor(m)), atol=1e-4)
 
 
 def test_cli_leaves_registered():
@@ -284,8 +277,10 @@ def test_cli_leaves_registered():
 def test_train_and_predict_tiny(tiny, tmp_path):
     from dataclasses import replace
 
-    from vhr.relight.evaluate import fast_config, fit_calibration, predict_olat, train_variant
-    from vhr.relight.infer import load_relighter
+    from vhr.relight.calibration import fit_calibration
+    from vhr.relight.config import fast_config
+    from vhr.relight.infer import load_relighter, predict_olat
+    from vhr.relight.variants import train_variant
 
     ds = load_dataset(tiny)
     cal = fit_calibration(ds)
@@ -302,7 +297,7 @@ def test_train_and_predict_tiny(tiny, tmp_path):
 def test_interview_image_noise_is_independent_of_the_olats():
     """The interview-lit image comes from a second OLAT render (other seeds): its render
     noise differs from the returned OLAT set's, its expectation is the same."""
-    from vhr.relight.data import _render_pose
+    from vhr.relight.capture import _render_pose
     from vhr.render.subjects import resolve_subject
     from vhr.stage.patterns import interview
     from vhr.stage.presets import load_rig, load_stage
@@ -320,3 +315,40 @@ def test_interview_image_noise_is_independent_of_the_olats():
     diff = np.abs(inter - relit)[fg].mean() / relit[fg].mean()
     assert 1e-3 < diff < 0.5                      # other noise, same picture
     assert abs(inter[fg].mean() / relit[fg].mean() - 1) < 0.1
+
+
+def test_evaluate_cli_ends_with_the_key_line(tmp_path):
+    """``vhr relight evaluate`` writes results.json and its docs/results.md section, and its
+    key line is the last line on stdout and stderr together (the evaluation itself is
+    replaced by a canned result)."""
+    import os
+    import subprocess
+    import sys
+    from dataclasses import asdict
+
+    from vhr.relight.config import fast_config
+    from vhr.relight.evaluate import METHODS
+
+    cfg = asdict(fast_config())
+    rows = {m: {"olat": {"psnr": 20.0 + i, "ssim": 0.5}, "relit": {h: {"psnr": 21.0 + i, "ssim": 0.6, "feat": 1.0}
+                                                                  for h in cfg["hdris"]},
+                "relit_mean": {"psnr": 21.0 + i, "ssim": 0.6, "feat": 1.0}} for i, m in enumerate(METHODS)}
+    res = {"rows": rows, "times": {"total": 1.0}, "config": cfg, "dataset": str(tmp_path)}
+    (tmp_path / "res.json").write_text(json.dumps(res))
+    script = (
+        "import json, sys\n"
+        "import vhr.relight.evaluate as ev\n"
+        f"res = json.load(open({str(tmp_path / 'res.json')!r}))\n"
+        "ev.evaluate = lambda cfg, root=None, show_progress=True: res\n"
+        "from vhr.cli import main\n"
+        f"sys.exit(main(['relight', 'evaluate', '--fast', '--epochs', '3', '--out', {str(tmp_path / 'out')!r}]))\n")
+    env = {**os.environ, "VHR_RESULTS_MD": str(tmp_path / "results.md")}
+    p = subprocess.run([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                       env=env, timeout=300)
+    assert p.returncode == 0, p.stdout
+    line = "psnr_olat=20.00 psnr_relit=21.00 psnr_sh=25.00 psnr_nearest=24.00"
+    assert p.stdout.strip().splitlines()[-1] == line
+    rec = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert rec["name"] == "relight-fast-epochs3" and rec["key_line"] == line
+    assert rec["command"] == "vhr relight evaluate --fast --epochs 3" and len(rec["table"]) == len(METHODS)
+    assert "<!-- vhr-results:relight-fast-epochs3 begin -->" in (tmp_path / "results.md").read_text()

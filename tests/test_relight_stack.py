@@ -1,4 +1,4 @@
-"""vhr.render.relight.relight: the weighted sum of an OLAT stack (seed 5.2.1, eq 5.3)."""
+"""vhr.render.relighting.relight: the weighted sum of an OLAT stack (seed 5.2.1, eq 5.3)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vhr.errors import InputError
-from vhr.render.relight import relight
+from vhr.render.relighting import relight
 
 
 def _stack(C=7, H=5, W=6, seed=0):

@@ -145,7 +145,7 @@ def test_background_is_black_and_seeds_differ(olat_pair):
 # -- linearity -----------------------------------------------------------------------------
 def test_linearity_random_pattern(mi, parts, cam):
     from vhr.render.olat import render_olat, render_patterns
-    from vhr.render.relight import relight
+    from vhr.render.relighting import relight
     from vhr.render.validate import rel_l1
     from vhr.stage.dome import Dome
     from vhr.stage.patterns import from_weights

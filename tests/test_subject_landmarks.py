@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import vhr.subject as vs
+from vhr.render import landmark_ids
 from vhr.subject import landmarks as L
 from vhr.subject.template import load_template
 
@@ -31,8 +32,7 @@ def test_inner_lips_separate_when_the_jaw_opens():
 @pytest.mark.skipif(importlib.util.find_spec("dlib") is None or importlib.util.find_spec("face_recognition_models") is None,
                     reason="needs dlib-bin and face-recognition-models (vhr[landmarks])")
 def test_dlib_finds_the_face():
-    pytest.importorskip("vhr.render.olat")
-    r = L.evaluate_detector(vs.make(0, "neutral", 256), res=320, spp=8)
+    r = landmark_ids.evaluate_detector(vs.make(0, "neutral", 256), res=320, spp=8)
     assert r["found"]
     assert r["inner"] < 0.06, r["inner"]
 
@@ -43,9 +43,8 @@ def test_dlib_finds_the_face():
 def test_dlib_five_identities():
     """The issue's check: 5 identities, face found, 51 inner points within 5 % of the
     interocular distance on average (jaw reported, not asserted tightly)."""
-    pytest.importorskip("vhr.render.olat")
     for seed in range(5):
-        r = L.evaluate_detector(vs.make(seed, "neutral", 512), res=512, spp=32)
+        r = landmark_ids.evaluate_detector(vs.make(seed, "neutral", 512), res=512, spp=32)
         assert r["found"], seed
         assert r["inner"] < 0.05, (seed, r["inner"])
         assert r["jaw"] < 0.10, (seed, r["jaw"])

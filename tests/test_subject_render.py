@@ -11,7 +11,7 @@ from vhr.mesh import RenderPart
 
 @pytest.mark.slow
 def test_normal_map_matches_embossed_detail():
-    render = pytest.importorskip("vhr.render.olat")
+    from vhr.render import olat as render
     from vhr.stage import patterns
     from vhr.stage.presets import load_stage
     from vhr.subject.landmarks import frontal_camera

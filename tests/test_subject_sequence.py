@@ -12,7 +12,7 @@ from vhr.subject.io import read_obj_vertices
 
 
 def test_sequence_smooth_and_bounded():
-    fr = vs.sequence(3, 96, 24)
+    fr = vs.make_sequence(3, 96, 24)
     assert len(fr) == 96 and fr[1].time == pytest.approx(1 / 24)
     ang = np.array([f.angles_deg for f in fr])
     assert np.abs(ang).max() <= 30.0 and np.abs(ang[:, 0]).max() > 5
@@ -22,18 +22,18 @@ def test_sequence_smooth_and_bounded():
         assert all(0 <= w <= 1 for w in f.expression.values())
     w = np.array([f.expression.get("jawOpen", 0) for f in fr])
     assert np.abs(np.diff(w)).max() < 0.2 and np.ptp(w) > 0.1
-    assert vs.sequence(3, 5, 24)[4].to_dict() == vs.sequence(3, 5, 24)[4].to_dict()
+    assert vs.make_sequence(3, 5, 24)[4].to_dict() == vs.make_sequence(3, 5, 24)[4].to_dict()
 
 
 def test_sequence_bad_input():
     with pytest.raises(InputError, match="'frames'"):
-        vs.sequence(0, -1, 24)
+        vs.make_sequence(0, -1, 24)
     with pytest.raises(InputError, match="'fps'"):
-        vs.sequence(0, 4, 0)
+        vs.make_sequence(0, 4, 0)
 
 
 def test_frame_subject_keeps_topology():
-    f = vs.sequence(1, 3, 24)[2]
+    f = vs.make_sequence(1, 3, 24)[2]
     s = f.subject(1, 64)
     ref = vs.make(1, "neutral", 64)
     assert s.vertices.shape == ref.vertices.shape
@@ -71,7 +71,7 @@ def test_cli_bad_input(tmp_path, capsys):
 
 
 def test_frame_geometry_matches_subject():
-    f = vs.sequence(2, 4, 24)[3]
+    f = vs.make_sequence(2, 4, 24)[3]
     v, piv, r = f.geometry(2)
     s = f.subject(2, 64)
     assert np.allclose(v, s.vertices) and np.allclose(piv, s.eye_pivots) and np.allclose(r, s.eye_radii)

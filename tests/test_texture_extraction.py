@@ -15,6 +15,7 @@ torch.set_num_threads(1)
 
 from vhr.errors import InputError  # noqa: E402
 from vhr.mesh import Material, RenderPart  # noqa: E402
+from vhr.render import raycast  # noqa: E402
 from vhr.render import texture as tx  # noqa: E402
 
 
@@ -67,8 +68,8 @@ def test_visibility_occluder_blocks():
     floor = RenderPart("p", np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0]], float), np.array([[0, 1, 2]]))
     pts = np.array([[0.1, 0.0, 0.0]])
     nrm = np.array([[0.0, 0.0, 1.0]])
-    assert tx.visible([floor], pts, nrm, cam)[0]
-    assert not tx.visible([floor, wall], pts, nrm, cam)[0]
+    assert raycast.visible([floor], pts, nrm, cam)[0]
+    assert not raycast.visible([floor, wall], pts, nrm, cam)[0]
 
 
 def test_renderer_follows_the_obj_row_convention():

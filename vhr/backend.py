@@ -106,6 +106,6 @@ def init(variant: str | None = None):
 
 
 def _register() -> None:
-    import plugins
+    from vhr.plugins import register
 
-    plugins.register()
+    register()

@@ -1,7 +1,7 @@
 """The ``vhr`` command.
 
-Each command group lives next to the code it drives and registers itself with
-``register(subparsers)``; every leaf sets ``func(args) -> int``. Bad input
+Each command group is a module of the application layer :mod:`vhr.commands` with
+``register(subparsers, groups)``; every leaf sets ``func(args) -> int``. Bad input
 (:class:`vhr.errors.InputError`, argparse errors) prints one line and exits with code 2.
 """
 
@@ -14,17 +14,8 @@ import os
 import sys
 
 from vhr import __version__
+from vhr.commands import GROUPS
 from vhr.errors import BackendError, InputError
-
-# (module, attribute) of each command group's register function, in --help order
-GROUPS = (
-    ("vhr.render.cli", "register"),      # olat, relight, validate, demo
-    ("vhr.subject.cli", "register"),     # subject
-    ("vhr.hardware.cli", "register"),    # dome
-    ("vhr.relight.cli", "register"),     # relight video / evaluate (adds to 'relight')
-    ("vhr.recon.cli", "register"),       # recon
-    ("vhr.meso.cli", "register"),        # meso
-)
 
 log = logging.getLogger("vhr")
 
@@ -34,46 +25,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # noqa: D401
         self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def add_common(p: argparse.ArgumentParser) -> None:
-    """Flags every leaf command takes."""
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-
-
-def positive_int(name: str):
-    """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
-    def conv(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-    return conv
-
-
-def int_list(name: str):
-    """An argparse ``type=`` for comma-separated integers -> tuple; errors name ``name``."""
-    def conv(s):
-        try:
-            return tuple(int(x) for x in s.split(",") if x.strip())
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be comma-separated integers, got {s!r}") from None
-    return conv
-
-
-def add_group(subparsers, groups: dict, name: str, help: str, description: str):
-    """A command group ``vhr <name>``: its parser (description shown verbatim) and the
-    required sub-command action, registered in ``groups`` so later modules can add leaves."""
-    p = subparsers.add_parser(name, help=help, description=description,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest=f"{name}_command", metavar="<leaf>")
-    sub.required = True
-    groups[name] = sub
-    return sub
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,19 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="<command>", parser_class=_Parser)
     sub.required = True
     parser._vhr_groups = {}  # name -> subparsers action of that group, for groups that extend others
-    for mod, attr in GROUPS:
-        try:
-            module = importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name and exc.name.startswith(mod):
-                continue  # that pipeline stage is not part of this build yet
-            raise
-        getattr(module, attr)(sub, parser._vhr_groups)
+    for name in GROUPS:  # a group that fails to import is an error, never a silently missing command
+        importlib.import_module(f"vhr.commands.{name}").register(sub, parser._vhr_groups)
     return parser
-
-
-def progress_enabled(args) -> bool:
-    return not getattr(args, "quiet", False) and os.environ.get("VHR_NO_PROGRESS") != "1"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("vhr: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `vhr stage list | head`: the reader left; exit quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

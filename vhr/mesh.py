@@ -170,15 +170,35 @@ def rasterize_uv(uv_tri: np.ndarray, res: int) -> tuple[np.ndarray, np.ndarray]:
     return face, bary
 
 
-def vertex_normals(v: np.ndarray, f: np.ndarray, default=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (v (V, 3), f (F, 3));
-    vertices in no face (or whose normals cancel) get ``default``."""
+def face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(F, 3) unnormalized triangle normals (counter-clockwise; length = twice the area)."""
     v = np.asarray(v, np.float64)
     f = np.asarray(f, np.int64)
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def vertex_normals(v: np.ndarray, f: np.ndarray, default=(0.0, 0.0, 1.0),
+                   weld_decimals: int | None = None) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) of a triangle mesh (v (V, 3), f (F, 3));
+    vertices in no face (or whose normals cancel) get ``default``. With ``weld_decimals``,
+    vertices at the same position rounded to that many decimals (the copies of a vertex on
+    both sides of a UV seam) are welded first, so they share one normal (no shading cracks).
+
+    Written out rather than taken from ``trimesh.Trimesh.vertex_normals``, which weights by
+    angle, not area, and needs a Trimesh built (and processed) per call.
+    """
+    v = np.asarray(v, np.float64)
+    f = np.asarray(f, np.int64)
+    if weld_decimals is None:
+        inv = np.arange(len(v))
+    else:
+        _, inv = np.unique(np.round(v, weld_decimals), axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+    n = face_normals(v, f)
+    vn = np.zeros((int(inv.max(initial=-1)) + 1, 3))
     for k in range(3):
-        np.add.at(vn, f[:, k], n)
+        np.add.at(vn, inv[f[:, k]], n)
+    vn = vn[inv]
     nn = np.linalg.norm(vn, axis=1, keepdims=True)
     return np.where(nn > 1e-20, vn / np.maximum(nn, 1e-20), np.asarray(default, np.float64))
 

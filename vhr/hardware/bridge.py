@@ -5,8 +5,8 @@ intervals and exposures, integer ns): for each camera frame the slots lit during
 exposure and how much of the exposure each covered. A schedule is *exact* when every
 frame sees exactly one slot over its whole exposure (no exposure straddles a pattern
 change, none is partly dark). :func:`frame_patterns` turns that into the patterns the
-device really holds (read back from its slots), and :func:`render_frames` renders them
-with ``vhr.render.render_patterns`` in one call, identical patterns rendered once.
+device really holds (read back from its slots); :func:`vhr.render.frames.render_frames`
+renders them.
 """
 
 from __future__ import annotations
@@ -152,19 +152,3 @@ def unique_patterns(patterns: Sequence[Pattern | None]) -> tuple[list[Pattern], 
             uniq.append(p)
         index[i] = keys[k]
     return uniq, index
-
-
-def render_frames(parts, dome, camera, patterns: Sequence[Pattern | None], spp: int = 16, seed: int = 0) -> np.ndarray:
-    """(F, H, W, 3) float32: each frame rendered under its pattern (black for None), with one
-    ``vhr.render.render_patterns`` call over the distinct patterns."""
-    from vhr.render import render_patterns
-
-    uniq, index = unique_patterns(patterns)
-    h, w = camera.height, camera.width
-    if not uniq:
-        return np.zeros((len(patterns), h, w, 3), np.float32)
-    imgs = np.asarray(render_patterns(parts, dome, camera, uniq, spp=spp, seed=seed), dtype=np.float32)
-    check(imgs.shape[0] == len(uniq), "render_frames()", "render_patterns", f"{len(uniq)} images", imgs.shape)
-    out = np.zeros((len(patterns),) + imgs.shape[1:], np.float32)
-    out[index >= 0] = imgs[index[index >= 0]]
-    return out

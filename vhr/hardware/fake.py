@@ -187,13 +187,8 @@ class FakeDomeDevice:
             raise Disconnected("dome disconnected: write() returned -1 (fake device unplugged)")
         self.clock.sleep(self.interval_ns / NS)
         data = bytearray(report)
-        if self._draw(self.faults.drop):
-            self.stats.dropped_out += 1
-            return
-        if self._draw(self.faults.corrupt):
-            self.stats.corrupted_out += 1
-            self._flip(data)
-        self._receive(bytes(data))
+        if self._wire(data, "out") is not None:
+            self._receive(bytes(data))
 
     def read(self, timeout_s: float) -> bytes | None:
         """The next reply, waiting up to ``timeout_s``; None on timeout; raises :class:`Disconnected`."""
@@ -332,15 +327,24 @@ class FakeDomeDevice:
 
     def _send(self, reply: P.Message) -> None:
         data = bytearray(P.encode_report(reply))
-        if self._draw(self.faults.drop):
-            self.stats.dropped_in += 1
+        corrupted = self._wire(data, "in")
+        if corrupted is None:
             return
-        if self._draw(self.faults.corrupt):
-            self.stats.corrupted_in += 1
-            self._flip(data)
-        else:
+        if not corrupted:
             self.stats.replies += 1
         self._outbox.append((self.clock.now_ns() + self.interval_ns, bytes(data)))
+
+    def _wire(self, data: bytearray, direction: str) -> bool | None:
+        """The faulty link for one report going ``direction`` ("out": host -> device, "in"):
+        None when it is dropped, else whether it was corrupted (``data`` flipped in place)."""
+        if self._draw(self.faults.drop):
+            setattr(self.stats, f"dropped_{direction}", getattr(self.stats, f"dropped_{direction}") + 1)
+            return None
+        if self._draw(self.faults.corrupt):
+            setattr(self.stats, f"corrupted_{direction}", getattr(self.stats, f"corrupted_{direction}") + 1)
+            self._flip(data)
+            return True
+        return False
 
     def _ack(self, msg: P.Message, code: int = 0, detail: int = 0) -> P.Ack:
         if code and code != P.ErrorCode.OUT_OF_ORDER:

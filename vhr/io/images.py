@@ -1,5 +1,12 @@
-"""Images on disk: linear float EXR/HDR (Mitsuba's ``Bitmap``: OpenCV's pip wheels ship
-without OpenEXR) and 8-bit sRGB PNG (OpenCV); every write is atomic."""
+"""Images as arrays and on disk.
+
+Arrays: the sRGB transfer (colour-science's ``cctf_encoding`` / ``cctf_decoding``, IEC
+61966-2-1) and clamped bilinear lookups, the one home every layer uses. The lookup is
+written out in numpy rather than taken from ``cv2.remap``, which quantizes the sub-pixel
+weights to 1/32 and works in float32; texture extraction and normal sampling need exact
+float64 weights. Files: linear float EXR/HDR (Mitsuba's ``Bitmap``: OpenCV's pip wheels
+ship without OpenEXR) and 8-bit sRGB PNG (OpenCV); every write is atomic.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +15,64 @@ from pathlib import Path
 
 import numpy as np
 
-from vhr.errors import InputError
+from vhr.errors import InputError, check
 from vhr.io.atomic import atomic_path
 
 
+# -- arrays: the sRGB transfer (colour-science) and bilinear lookups -------------------
+def srgb_encode(linear) -> np.ndarray:
+    """sRGB-encoded values (same shape, float64) of linear values, clipped to [0, 1]."""
+    import colour
+
+    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    return np.asarray(colour.cctf_encoding(x, function="sRGB"), dtype=np.float64)
+
+
+def srgb_decode(encoded) -> np.ndarray:
+    """Linear values (same shape, float64) of sRGB-encoded values, clipped to [0, 1]."""
+    import colour
+
+    x = np.clip(np.asarray(encoded, dtype=np.float64), 0.0, 1.0)
+    return np.asarray(colour.cctf_decoding(x, function="sRGB"), dtype=np.float64)
+
+
+def uv_to_px(uv: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(N, 2) OpenCV pixel coordinates (x right, y down, pixel centres at integers) of (N, 2)
+    texture coordinates (bottom-left origin) in a map of ``shape`` (H, W[, C])."""
+    uv = np.asarray(uv, dtype=np.float64)
+    H, W = shape[:2]
+    return np.stack([uv[:, 0] * W - 0.5, (1.0 - uv[:, 1]) * H - 0.5], axis=1)
+
+
+def sample_bilinear(img: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """Bilinear lookup (N[, C], float64) of an (H, W) or (H, W, C) array at (N, 2) OpenCV pixel
+    coordinates, clamped to the border (edge pixels repeat)."""
+    img = np.asarray(img)
+    px = np.asarray(px, dtype=np.float64)
+    check(img.ndim in (2, 3), "sample_bilinear()", "img", "an (H, W) or (H, W, C) array", img.shape)
+    check(px.ndim == 2 and px.shape[1] == 2, "sample_bilinear()", "px", "(N, 2)", px.shape)
+    H, W = img.shape[:2]
+    x = np.clip(px[:, 0], 0.0, W - 1.0)
+    y = np.clip(px[:, 1], 0.0, H - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), max(W - 2, 0))
+    y0 = np.minimum(np.floor(y).astype(np.int64), max(H - 2, 0))
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    fx, fy = x - x0, y - y0
+    if img.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float64)
+
+
+def sample_uv(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup (N[, C], float64) of a texture at (N, 2) UVs (bottom-left origin, clamped)."""
+    uv = np.asarray(uv, dtype=np.float64)
+    check(uv.ndim == 2 and uv.shape[1] == 2, "sample_uv()", "uv", "(N, 2)", uv.shape)
+    return sample_bilinear(img, uv_to_px(uv, np.shape(img)))
+
+
+# -- files ---------------------------------------------------------------------------------
 def _cv2():
     import cv2
 
@@ -53,9 +114,7 @@ def read_exr(path: str | os.PathLike) -> np.ndarray:
 
 def to_srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
     """Linear float -> 8-bit sRGB (IEC 61966-2-1), clipped."""
-    x = np.clip(np.asarray(img, dtype=np.float64) * exposure, 0.0, 1.0)
-    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
-    return np.rint(y * 255.0).astype(np.uint8)
+    return np.rint(srgb_encode(np.asarray(img, dtype=np.float64) * exposure) * 255.0).astype(np.uint8)
 
 
 def write_png(path: str | os.PathLike, img: np.ndarray, exposure: float = 1.0, linear: bool = True) -> Path:
@@ -89,5 +148,5 @@ def read_image(path: str | os.PathLike, linear: bool = True) -> np.ndarray:
     scale = 65535.0 if a.dtype == np.uint16 else 255.0
     x = a.astype(np.float32) / scale
     if linear:
-        x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+        x = srgb_decode(x).astype(np.float32)
     return np.ascontiguousarray(x)

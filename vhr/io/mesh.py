@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import InputError
+from vhr.io.images import srgb_decode
 from vhr.mesh import Material, RenderPart
 
 
@@ -41,7 +42,6 @@ def load_render_part(path: str | os.PathLike, albedo: str | os.PathLike | None =
         img = getattr(getattr(mesh.visual, "material", None), "image", None)
         if img is None:
             raise InputError(f"subject: mesh {str(p)!r} has no texture image; give one with --albedo")
-        tex = np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0
-        tex = np.where(tex <= 0.04045, tex / 12.92, ((tex + 0.055) / 1.055) ** 2.4).astype(np.float32)
+        tex = srgb_decode(np.asarray(img.convert("RGB"), dtype=np.float32) / 255.0).astype(np.float32)
     return RenderPart(name, np.asarray(mesh.vertices) * scale, np.asarray(mesh.faces), np.asarray(uv),
                       None, Material(kind=kind, albedo=tex))

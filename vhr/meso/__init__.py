@@ -5,11 +5,17 @@ Pipeline (Fig. 4.1): a 1K texture -> :mod:`~vhr.meso.texture2disp` (two pix2pix 
 D_H by the patch super-resolution network (:mod:`~vhr.meso.superres`) stitched by image
 quilting (:mod:`~vhr.meso.quilting`) -> summed (:func:`infer`) -> embossed onto the base
 mesh (:mod:`~vhr.meso.emboss`). Training data come from the frequency split of
-:mod:`~vhr.meso.separation`; :mod:`~vhr.meso.darkdeep` holds the "dark is deep" and
-"darker is deeper" baselines; :mod:`~vhr.meso.train` the training loops.
+:mod:`~vhr.meso.separation` on the rendered samples of :mod:`~vhr.meso.dataset`;
+:mod:`~vhr.meso.darkdeep` holds the "dark is deep" and "darker is deeper" baselines;
+:mod:`~vhr.meso.settings` the model and training settings, :mod:`~vhr.meso.train` the
+training loops and the model bundle, :mod:`~vhr.meso.model` the trained model;
+:mod:`~vhr.meso.metrics`, :mod:`~vhr.meso.report` and :mod:`~vhr.meso.ceiling` (the
+ground-truth oracles) serve :mod:`~vhr.meso.evaluate`; :mod:`~vhr.meso.refine` refines a
+prediction in Mitsuba; :mod:`~vhr.meso.resample` resizes maps.
 
-Only numpy/OpenCV/trimesh are imported here; the network modules import torch when a
-network is built or run (a missing torch raises an ImportError naming ``vhr[torch]``).
+Only numpy is imported with the package; OpenCV, trimesh and torch are imported when first
+needed (a missing torch raises an ImportError naming ``vhr[torch]``). The evaluation on
+rendered digital humans is :mod:`~vhr.meso.evaluate` (``vhr meso evaluate``).
 """
 
 from __future__ import annotations
@@ -19,19 +25,10 @@ import time
 import numpy as np
 
 from vhr.errors import check
+from vhr.meso import superres, texture2disp
+from vhr.meso.resample import resize
 
 __all__ = ["infer", "resize"]
-
-
-def resize(img: np.ndarray, size: int) -> np.ndarray:
-    """Resize a square (n, n) map to (size, size): bicubic up, area down (OpenCV)."""
-    import cv2
-
-    img = np.asarray(img, dtype=np.float32)
-    if img.shape[0] == size and img.shape[1] == size:
-        return img.copy()
-    interp = cv2.INTER_CUBIC if size > img.shape[0] else cv2.INTER_AREA
-    return cv2.resize(img, (size, size), interpolation=interp)
 
 
 def _pow2(n: int) -> bool:
@@ -58,8 +55,6 @@ def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: di
     and quilting (x ``scale``), then is resampled to ``out_size`` if that differs
     (area down, bicubic up).
     """
-    from vhr.meso import superres, texture2disp
-
     t_start, c_start = time.perf_counter(), time.process_time()
     tex = np.asarray(texture, dtype=np.float32)
     check(tex.ndim == 3 and tex.shape[0] == tex.shape[1] and _pow2(tex.shape[0]), "infer()", "texture",

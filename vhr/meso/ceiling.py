@@ -7,14 +7,18 @@ creases: :func:`vhr.subject.skin.make_skin`) whose phase the coarse map does not
 L1-optimal upsampling is close to a smooth interpolation, so the exact map box-downsampled
 to the input grid and bicubic back up (the evaluation's ``oracle_input_res`` row) bounds
 what the whole method can reach. :func:`texel_ceiling` scores that oracle for any atlas
-resolution and SR factor from the subject generator alone (seconds per map at 1K, about a
-minute at 4K), as a share of the zero map's L1: a goal "at most 1/k of the zero map" is out
+resolution and SR factor from the subject generator alone, as a share of the zero map's L1: a goal "at most 1/k of the zero map" is out
 of reach for any method where the ratio is above 1/k. At coarse inputs (several mm) the
 ratio can exceed 1: bicubic interpolation of the box means of sparse pits overshoots, and the
 zero map is then the better answer (the bound is min(ratio, 1)).
 
 The mask is the skin of the face region (the evaluation also drops texels no camera sees
 well, which needs renders), and pigment-only texels are :func:`vhr.meso.dataset.pigment_mask`.
+
+The evaluation's ground-truth references (:data:`ORACLES`, :func:`oracle_predictions`: what
+a perfect prediction of some of the subject's detail components would score, not methods):
+``oracle_wrinkles`` knows the wrinkles and raised moles exactly and nothing of the pores and
+creases; ``oracle_input_res`` is the input-texel oracle above (:func:`input_res_oracle`).
 """
 
 from __future__ import annotations
@@ -24,7 +28,14 @@ from typing import Sequence
 
 import numpy as np
 
+import vhr.subject as vs
 from vhr.errors import check
+from vhr.meso.dataset import EXPRESSIONS, face_mm_per_texel, face_window, pigment_mask, skin_mask
+from vhr.meso.resample import area_down, resize
+from vhr.progress import progress
+from vhr.subject.skin import make_skin, surface_maps
+
+ORACLES = ("oracle_wrinkles", "oracle_input_res")
 
 
 @dataclass(frozen=True)
@@ -61,13 +72,7 @@ class Ceiling:
 def texel_ceiling(seeds: Sequence[int], expressions: Sequence[str], res: int,
                   factors: Sequence[int] = (2, 4, 8), show_progress: bool = False) -> Ceiling:
     """Score the input-texel oracle (module docstring) on the subjects ``seeds`` x ``expressions``
-    at a ``res`` atlas, in the evaluation's face window (:func:`vhr.meso.evaluate.face_window`)."""
-    import vhr.subject as vs
-    from vhr.meso.dataset import EXPRESSIONS, face_mm_per_texel, pigment_mask, skin_mask
-    from vhr.meso.evaluate import face_window, input_res_oracle
-    from vhr.progress import progress
-    from vhr.subject.skin import surface_maps
-
+    at a ``res`` atlas, in the evaluation's face window (:func:`vhr.meso.dataset.face_window`)."""
     w = "texel_ceiling()"
     check(len(seeds) > 0, w, "seeds", "at least one identity seed", list(seeds))
     check(len(expressions) > 0 and all(e in EXPRESSIONS for e in expressions), w, "expressions",
@@ -103,4 +108,30 @@ def texel_ceiling(seeds: Sequence[int], expressions: Sequence[str], res: int,
                    rows=rows, samples=tuple(samples))
 
 
-__all__ = ["Ceiling", "CeilingRow", "texel_ceiling"]
+def input_res_oracle(disp: np.ndarray, scale: int) -> np.ndarray:
+    """The exact (side, side) map at the network's input grid: box-downsampled by ``scale``
+    and bicubic back up, as ``no_sr`` upsamples (``scale`` 1: the map itself)."""
+    return resize(area_down(disp, scale), disp.shape[0]) if scale > 1 else disp
+
+
+def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]] | None:
+    """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each.
+
+    The components come from :func:`vhr.subject.skin.make_skin` (``parts=True``) of each
+    sample's seed and expression; None when they do not reproduce the dataset's displacement
+    (a dataset written by another version of the subject generator)."""
+    r0, c0, side = split_d["window"]
+    win = (slice(r0, r0 + side), slice(c0, c0 + side))
+    out = {k: [] for k in ORACLES}
+    for i, (seed, expr) in enumerate(zip(split_d["seed"], split_d["expression"])):
+        subj = vs.make(int(seed), expr, 64)
+        sk, parts = make_skin(int(seed), subj.identity, subj.expression, int(split_d["atlas_res"]), parts=True)
+        if not np.allclose(sk.displacement_mm[win], split_d["total"][i], atol=1e-5):
+            return None
+        wr = parts["forehead"] + parts["crows_feet"] + parts["nasolabial"] + parts["raised_moles"]
+        out["oracle_wrinkles"].append(wr[win].astype(np.float32))
+        out["oracle_input_res"].append(input_res_oracle(split_d["total"][i], scale))
+    return out
+
+
+__all__ = ["ORACLES", "Ceiling", "CeilingRow", "input_res_oracle", "oracle_predictions", "texel_ceiling"]

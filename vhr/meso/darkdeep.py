@@ -20,6 +20,13 @@ magnitude is kept. A wrinkle (a dark line, long compared with ``sigma_along``, a
 a pore (a dark dot much smaller than ``sigma_along``) is averaged with its surroundings
 by every kernel and drops to about ``r / sigma_along`` of its contrast, so the filter
 removes pores and keeps wrinkles, with the sign (darker = negative) preserved.
+
+Fitted on a training split (:func:`vhr.meso.dataset.load_split`) as the evaluation's
+baselines, given the method's advantages: :func:`fit_dark_is_deep` picks the high-pass size
+and fits the scale exactly for the evaluation's own metric (the L1 at the output resolution
+after the same bicubic upsampling; the L1-optimal scale is the :func:`weighted_median` of
+``D / h`` with weights ``|h|``); :func:`fit_darker_is_deeper` fits both scales by least
+squares against the identity's neutral texture.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
+from vhr.meso.resample import area_down, resize
 from vhr.meso.separation import gaussian
 
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -123,7 +131,7 @@ def orientation_filter(img: np.ndarray, n_orient: int = 12, sigma_along: float =
 
     Returns (response (H, W), orientation index (H, W)).
     """
-    import cv2
+    import cv2  # lazy, as everywhere in vhr.meso: keeps the package import light
 
     img = np.asarray(img, dtype=np.float64)
     check(img.ndim == 2, "orientation_filter()", "img", "an (H, W) map", img.shape)
@@ -165,3 +173,75 @@ def darker_is_deeper(texture: np.ndarray, neutral: np.ndarray, p: DarkerIsDeeper
     high = p.scale_high * highpass(y, p.highpass_size)
     return {"medium": medium.astype(np.float32), "high": high.astype(np.float32),
             "total": (medium + high).astype(np.float32), "wrinkle_map": wrinkle.astype(np.float32)}
+
+
+# ----------------------------------------------------------------------------- fitted on a training split
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The weighted median: argmin_s sum_i w_i |s - v_i| (w >= 0, not all 0)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    check(v.shape == w.shape and v.size > 0 and bool((w >= 0).all()) and w.sum() > 0, "weighted_median()",
+          "values/weights", "equal-length, non-empty, weights >= 0 and not all 0", (v.shape, w.shape))
+    o = np.argsort(v)
+    c = np.cumsum(w[o])
+    return float(v[o][np.searchsorted(c, 0.5 * c[-1])])
+
+
+def _at_input(data: dict, sc: int) -> tuple[np.ndarray, np.ndarray]:
+    """(displacement, ``eval`` mask) of a split box-downsampled to the input grid (a texel
+    counts where all of its ``sc`` x ``sc`` window texels do)."""
+    d_in = area_down(data["total"].transpose(1, 2, 0), sc).transpose(2, 0, 1)
+    m_in = area_down(data["eval"].astype(np.float32).transpose(1, 2, 0), sc).transpose(2, 0, 1) > 0.99
+    return d_in, m_in
+
+
+def fit_dark_is_deep(data: dict, sizes=(3, 5, 7, 9, 11, 15), criterion: str = "l1") -> DarkIsDeepFit:
+    """Beeler's dark-is-deep on the input textures of a training split (module docstring).
+
+    For each high-pass size the scale is fitted exactly for the evaluation's own metric
+    (``criterion="l1"``: the L1 over the training windows' ``eval`` texels at the output
+    resolution, after the same bicubic upsampling as at test time), and the size with the
+    lowest training L1 is kept. ``criterion="ls"``: least squares at the input resolution
+    (:func:`fit_scale`). Returns a :class:`DarkIsDeepFit` (``rms_mm``: its training residual:
+    RMS for "ls", mean absolute for "l1")."""
+    check(criterion in ("l1", "ls"), "fit_dark_is_deep()", "criterion", "'l1' or 'ls'", criterion)
+    side = data["total"].shape[1]
+    sc = int(round(side / data["tex_in"].shape[1]))
+    best = None
+    if criterion == "ls":
+        d_in, m_in = _at_input(data, sc)
+        for s in sizes:
+            fit = fit_scale(list(data["tex_in"]), list(d_in), s, masks=list(m_in))
+            if best is None or fit.rms_mm < best.rms_mm:
+                best = fit
+        return best
+    for s in sizes:
+        h = np.concatenate([resize(dark_is_deep(x, 1.0, s), side)[m]
+                            for x, m in zip(data["tex_in"], data["eval"])]).astype(np.float64)
+        d = np.concatenate([t[m] for t, m in zip(data["total"], data["eval"])]).astype(np.float64)
+        ok = np.abs(h) > 1e-12
+        if not ok.any():
+            continue
+        scale = weighted_median(d[ok] / h[ok], np.abs(h[ok]))
+        l1 = float(np.mean(np.abs(scale * h - d)))
+        if best is None or l1 < best.rms_mm:
+            best = DarkIsDeepFit(scale=scale, size=int(s), rms_mm=l1)
+    check(best is not None, "fit_dark_is_deep()", "data", "textures that are not constant", "constant")
+    return best
+
+
+def fit_darker_is_deeper(data: dict, neutral_of, highpass_size: int) -> DarkerIsDeeper:
+    """Seed 3.3.6 with both scales fitted by least squares on a training split, at the input
+    resolution. neutral_of: seed -> that identity's neutral input texture."""
+    sc = int(round(data["total"].shape[1] / data["tex_in"].shape[1]))
+    d_in, m_in = _at_input(data, sc)
+    A, b = [], []
+    unit = DarkerIsDeeper(scale_medium=1.0, scale_high=1.0, highpass_size=highpass_size)
+    for tex, d, m, seed in zip(data["tex_in"], d_in, m_in, data["seed"]):
+        r = darker_is_deeper(tex, neutral_of(seed), unit)
+        A.append(np.stack([r["wrinkle_map"][m], r["high"][m]], 1))
+        b.append(d[m])
+    A = np.concatenate(A).astype(np.float64)
+    b = np.concatenate(b).astype(np.float64)
+    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return DarkerIsDeeper(scale_medium=float(coef[0]), scale_high=float(coef[1]), highpass_size=highpass_size)

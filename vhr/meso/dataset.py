@@ -25,13 +25,8 @@ that makes the irradiance depend on the normal (E ~ 1 + c n_y), and the texture 
 displacement's slopes. ``light="uniform"`` is a constant white environment over the full
 sphere, the ideal limit: a Lambertian surface's irradiance does not depend on its normal
 there, only occlusion darkens it, so a normal-mapped texture carries almost no detail.
-Measured on the --fast data of dataset format 2 (the low relief still in the map, no
-micro-occlusion; 512 atlas, 128 x 128 network input, 2.6 mm per texel): the
-high-passed luminance correlates with the displacement's vertical slope at +0.14 under
-"stage" and 0.00 under "uniform" (the previous default); the shading the normal map adds
-(a render with minus one without it, 512 atlas, 512 px cameras) correlates at +0.87 with
-the slope under "stage", with 4x the amplitude it has under "uniform". Dark-is-deep's cue (luminance vs displacement,
-both high-passed) stays near 0 under both: the stage light shows slopes, not depths.
+The stage light shows slopes more than depths, so dark-is-deep's cue (luminance against
+displacement, both high-passed) stays weak under both.
 ``light="dome"`` drives the ``capture-sphere`` LEDs with ``flat(dome, "white")`` (346 small
 emitters: very noisy at low spp; 64+ spp needed). ``sampler``: Mitsuba's sampler
 (``multijitter``, stratified, halves the noise of ``independent`` at the same spp).
@@ -40,14 +35,19 @@ Micro-occlusion (``occlusion=True``, default): a normal map tilts the shading no
 never shadows, so a normal-mapped fold would receive the light of a flat patch. The skin is
 rendered with :func:`occluded_skin_albedo`, its albedo darkened by the relief's horizon-based
 visibility (:func:`vhr.subject.skin.micro_occlusion`) with the walls' bounce light, as the
-cavities of a real flat-lit capture are. At a 512 atlas the effect is small: about 1.4 %
-darker along a smile's nasolabial fold (seed 2); at a 1K atlas the bottoms of a brow
-raise's forehead lines see 0.96-0.98 of the sky (seed 4); the flat skin is unchanged.
+cavities of a real flat-lit capture are. The effect is a few per cent along the deepest folds; the flat skin is unchanged.
 The stored ``albedo`` stays the pigment albedo.
 
 Identities are split by seed: the last ``held_out`` identities are never trained on.
 Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an
 existing sample with the same settings is reused, so an interrupted build resumes.
+
+Reading a split for training and evaluation (seed 4.7; the protocol's choices): every map is
+cropped to one square window around the face (:func:`face_window`: MakeHuman's face region of
+the shared UV atlas, ``res / 2`` texels a side); the network input is the window's texture
+box-downsampled by the SR factor (:func:`vhr.meso.resample.area_down`); the ``eval`` mask keeps the texels of
+the window that are skin, in the face region and seen by the rig with a best cosine of at
+least 0.5, ``pigment`` the pigment-only texels among them (:func:`load_split`).
 """
 
 from __future__ import annotations
@@ -58,8 +58,20 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr import __version__
+from vhr import subject as _subject
 from vhr.errors import InputError, check
+from vhr.io.atomic import atomic_path, write_text
+from vhr.meso.darkdeep import luminance
+from vhr.meso.resample import area_down
 from vhr.progress import progress
+from vhr.render.envmap import latlong_directions
+from vhr.render.olat import render_envmap, render_patterns
+from vhr.render.texture import extract_texture
+from vhr.stage.patterns import flat
+from vhr.stage.presets import load_rig, load_stage
+from vhr.subject.skin import micro_occlusion, occluded_albedo, surface_maps
+from vhr.subject.template import PARTS
 
 EXPRESSIONS = ("neutral", "smile", "brow-raise", "squint", "frown", "surprise", "jaw-open", "pucker")
 FORMAT = 3  # 2: the stage light (light/sampler settings); 3: the low relief in the base mesh, micro-occlusion
@@ -162,10 +174,7 @@ def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     eyelids, ears, the mouth interior (regions where tone changes are anatomy, not spots),
     and the raised moles of the ground truth (they are geometry too), with a 1.3x radius.
     """
-    import cv2
-
-    from vhr.meso.darkdeep import luminance
-    from vhr.subject.skin import surface_maps
+    import cv2  # lazy, as everywhere in vhr.meso: keeps the package import light
 
     sk = subject.skin
     res = sk.res
@@ -198,7 +207,6 @@ def stage_environment(height: int = 64, full_deg: float = 30.0, zero_deg: float 
     environment (pi): there the texture is the albedo, as under ``light="uniform"``; surfaces
     facing up are brighter, facing down darker. See the module docstring for why the light
     from below is missing."""
-    from vhr.render.envmap import latlong_directions
 
     check(int(height) >= 4, "stage_environment()", "height", ">= 4", height)
     check(-90.0 <= zero_deg < full_deg <= 90.0, "stage_environment()", "zero_deg/full_deg",
@@ -217,19 +225,15 @@ def occluded_skin_albedo(subject) -> np.ndarray:
     cavities (:func:`vhr.subject.skin.micro_occlusion` of the subject's displacement map,
     :func:`~vhr.subject.skin.occluded_albedo`). At the map's own resolution: the skin's
     noise fields are drawn per resolution, so a finer map would be another skin's relief."""
-    from vhr.subject.skin import micro_occlusion, occluded_albedo
 
     return occluded_albedo(subject.skin.albedo, micro_occlusion(subject.skin.displacement_mm))
 
 
 def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndarray]:
-    from vhr.render.olat import render_envmap, render_patterns
 
     if cfg.light in ("uniform", "stage"):
         hdri = np.ones((16, 32, 3), np.float32) if cfg.light == "uniform" else stage_environment()
         return [render_envmap(parts, cam, hdri, spp=cfg.spp, seed=seed, sampler=cfg.sampler) for cam in cameras]
-    from vhr.stage.patterns import flat
-    from vhr.stage.presets import load_stage
 
     dome = load_stage("capture-sphere")
     return [render_patterns(parts, dome, cam, [flat(dome, "white")], spp=cfg.spp, seed=seed,
@@ -239,7 +243,6 @@ def _render_views(parts, cameras, cfg: DatasetConfig, seed: int) -> list[np.ndar
 def skin_mask(skin, maps) -> np.ndarray:
     """(H, W) bool: the skin texels the evaluation scores (``skin.mask`` without the mouth part
     and the mouth's interior); ``maps``: :func:`vhr.subject.skin.surface_maps` of the same res."""
-    from vhr.subject.template import PARTS
 
     return skin.mask & (maps.part != PARTS.index("mouth")) & (maps.regions["inside-mouth"] < 0.1)
 
@@ -252,10 +255,6 @@ def face_mm_per_texel(maps, mask: np.ndarray) -> float:
 
 def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     """Render and extract one sample (see the module docstring); a dict of arrays."""
-    from vhr import subject as _subject
-    from vhr.render.texture import extract_texture
-    from vhr.stage.presets import load_rig
-    from vhr.subject.skin import surface_maps
 
     subj = _subject.make(int(seed), expression, texture_res=cfg.res)
     alb = occluded_skin_albedo(subj) if cfg.occlusion and cfg.shading == "normalmap" else None
@@ -286,8 +285,6 @@ def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
 
 
 def _write_npz(path: Path, arrays: dict, meta: dict) -> None:
-    from vhr.io.atomic import atomic_path
-
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
@@ -355,9 +352,6 @@ class Dataset:
 
 def build(out, cfg: DatasetConfig, show_progress: bool = True) -> Dataset:
     """Build (or complete) a dataset in ``out``; returns it. Cached samples are reused."""
-    from vhr import __version__
-    from vhr.io.atomic import write_text
-
     root = Path(out)
     (root / "samples").mkdir(parents=True, exist_ok=True)
     key = cfg.sample_key()
@@ -378,3 +372,60 @@ def build(out, cfg: DatasetConfig, show_progress: bool = True) -> Dataset:
                 "samples": entries}
     write_text(root / "manifest.json", json.dumps(manifest, indent=1))
     return Dataset(root, manifest)
+
+
+def face_window(face: np.ndarray, side: int | None = None) -> tuple[int, int, int]:
+    """(row0, col0, side) of a square window centred on the face region's bounding box."""
+    res = face.shape[0]
+    side = res // 2 if side is None else int(side)
+    r, c = np.nonzero(face)
+    check(len(r) > 0, "face_window()", "face", "a non-empty face mask", 0)
+    cr, cc = (r.min() + r.max() + 1) // 2, (c.min() + c.max() + 1) // 2
+    r0 = int(np.clip(cr - side // 2, 0, res - side))
+    c0 = int(np.clip(cc - side // 2, 0, res - side))
+    return r0, c0, side
+
+
+def normalize_texture(tex: np.ndarray) -> np.ndarray:
+    """Textures are radiance under a unit flat light (about the albedo): clip to [0, 1]."""
+    return np.clip(np.asarray(tex, dtype=np.float32), 0.0, 1.0)
+
+
+_SPLIT_STACKED = ("tex_in", "tex", "total", "medium", "high", "eval", "pigment")
+
+
+def load_split(ds: Dataset, split: str, scale: int, window=None) -> dict:
+    """Arrays of one split, cropped to the face window (module docstring): ``tex_in`` (N, n, n, 3)
+    at window / ``scale``; ``tex``, ``total``, ``medium``, ``high``, ``eval``, ``pigment`` at the
+    window; per-sample ``seed``, ``expression``, ``name`` lists; ``window`` (row0, col0, side),
+    ``mm_per_texel`` (median over the samples) and ``atlas_res``. ``window`` None: the first
+    sample's :func:`face_window`."""
+    names = ds.names(split)
+    check(len(names) > 0, "load_split()", "split", f"a split with samples ('{split}' is empty)", split)
+    out = {k: [] for k in _SPLIT_STACKED + ("seed", "expression", "name")}
+    mm = []
+    for e in ds.entries(split):
+        s = ds.load(e["name"])
+        if window is None:
+            window = face_window(s["face"])
+        r0, c0, side = window
+        win = (slice(r0, r0 + side), slice(c0, c0 + side))
+        tex = normalize_texture(s["texture"][win])
+        ev = s["skin"] & s["face"] & s["seen"] & (s["best_cos"].astype(np.float32) >= 0.5)
+        out["tex"].append(tex)
+        out["tex_in"].append(area_down(tex, scale))
+        out["total"].append(s["disp_total"][win])
+        out["medium"].append(s["disp_medium"][win])
+        out["high"].append(s["disp_high"][win])
+        out["eval"].append(ev[win])
+        out["pigment"].append((ev & s["pigment"])[win])
+        out["seed"].append(e["seed"])
+        out["expression"].append(e["expression"])
+        out["name"].append(e["name"])
+        mm.append(float(s["mm_per_texel"]))
+    for k in _SPLIT_STACKED:
+        out[k] = np.stack(out[k])
+    out["window"] = window
+    out["mm_per_texel"] = float(np.median(mm))
+    out["atlas_res"] = ds.res
+    return out

@@ -9,6 +9,9 @@ Conventions: UVs in [0, 1]^2 with the origin at the bottom-left (OBJ), so texel 
 normal, mesh positions in metres (``units_per_mm = 1e-3``). Tangent-space normal maps are
 OpenGL style (+X = +u, +Y = +v, +Z out of the surface), stored as ``(n + 1) / 2``.
 
+Vertex normals are :func:`vhr.mesh.vertex_normals` (area-weighted, UV-seam copies welded,
+zero for a vertex in no face) and the map lookup :func:`vhr.io.images.sample_uv`.
+
 The normal from a height map D (mm) on texels of ``texel_mm``:
 ``n ~ (-dD/du, -dD/dv, 1)`` with ``dD/du = dD/dcol / texel_mm`` and ``dD/dv = -dD/drow /
 texel_mm`` (rows go down, v goes up), derivatives by central differences, one-sided at the
@@ -24,46 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vhr import backend
 from vhr.errors import check
-
-
-def sample_bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of an (H, W) or (H, W, C) map at (N, 2) UVs (bottom-left origin, clamped)."""
-    img = np.asarray(img)
-    uv = np.asarray(uv, dtype=np.float64)
-    check(img.ndim in (2, 3), "sample_bilinear()", "img", "an (H, W) or (H, W, C) map", img.shape)
-    check(uv.ndim == 2 and uv.shape[1] == 2, "sample_bilinear()", "uv", "(N, 2)", uv.shape)
-    H, W = img.shape[:2]
-    c = np.clip(uv[:, 0] * W - 0.5, 0.0, W - 1.0)
-    r = np.clip((1.0 - uv[:, 1]) * H - 0.5, 0.0, H - 1.0)
-    c0 = np.minimum(np.floor(c).astype(np.int64), W - 2) if W > 1 else np.zeros(len(c), np.int64)
-    r0 = np.minimum(np.floor(r).astype(np.int64), H - 2) if H > 1 else np.zeros(len(r), np.int64)
-    c1 = np.minimum(c0 + 1, W - 1)
-    r1 = np.minimum(r0 + 1, H - 1)
-    fc = c - c0
-    fr = r - r0
-    if img.ndim == 3:
-        fc = fc[:, None]
-        fr = fr[:, None]
-    a = img[r0, c0] * (1 - fc) + img[r0, c1] * fc
-    b = img[r1, c0] * (1 - fc) + img[r1, c1] * fc
-    return (a * (1 - fr) + b * fr).astype(np.float64)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray, weld_decimals: int = 9) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3); vertices at the same position (UV seams) are
-    welded first so that copies on both sides of a seam get the same normal (no cracks)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    _, inv = np.unique(np.round(v, weld_decimals), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |fn| = 2 area
-    acc = np.zeros((inv.max() + 1, 3))
-    for k in range(3):
-        np.add.at(acc, inv[f[:, k]], fn)
-    n = acc[inv]
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return n / np.maximum(length, 1e-30)
+from vhr.io.images import sample_uv
+from vhr.mesh import vertex_normals
+from vhr.meso.texture2disp import _torch
 
 
 def uv_texel_edge(faces: np.ndarray, uvs: np.ndarray, res: int) -> float:
@@ -82,7 +50,7 @@ def subdivide(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, res: int
     texel of a ``res`` x ``res`` map (the dense tessellation of 4.2). Refuses to go beyond
     ``max_faces``. Returns (vertices (V', 3), faces (F', 3), uvs (V', 2), levels used).
     """
-    import trimesh.remesh
+    import trimesh.remesh  # lazy, as everywhere in vhr.meso: keeps the package import light
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -132,15 +100,16 @@ def emboss(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, disp_mm: np
 
     The mesh is subdivided first: ``levels`` times, or by default until every UV edge is at
     most one texel of the map (so every texel is sampled). The map is sampled bilinearly at
-    the vertex UVs; normals are those of the subdivided, undisplaced mesh.
+    the vertex UVs; normals are those of the subdivided, undisplaced mesh, welded across UV
+    seams (no cracks).
     """
     d = np.asarray(disp_mm, dtype=np.float64)
     check(d.ndim == 2, "emboss()", "disp_mm", "an (H, W) map", d.shape)
     check(bool(np.isfinite(d).all()), "emboss()", "disp_mm", "finite", "NaN/Inf")
     res = None if levels is not None else max(d.shape)
     v, f, uv, done = subdivide(vertices, faces, uvs, res=res, levels=levels, max_faces=max_faces)
-    n = vertex_normals(v, f)
-    h = sample_bilinear(d, uv)
+    n = vertex_normals(v, f, default=(0.0, 0.0, 0.0), weld_decimals=9)  # UV-seam copies welded
+    h = sample_uv(d, uv)
     return EmbossedMesh(vertices=v + n * (h * units_per_mm)[:, None], faces=f, uvs=uv,
                         displacement_mm=h, levels=done)
 
@@ -197,8 +166,6 @@ def _neighbours(n: int):
 
 def normal_map_torch(disp, texel_mm: float):
     """Torch version of :func:`normal_map` (unit vectors, not encoded): (H, W) -> (H, W, 3)."""
-    from vhr.meso.texture2disp import _torch
-
     torch = _torch()
     check(disp.ndim == 2, "normal_map_torch()", "disp", "an (H, W) tensor", tuple(disp.shape))
     H, W = disp.shape
@@ -217,12 +184,8 @@ def normal_map_drjit(disp, texel_mm: float):
 
     Calls :func:`vhr.backend.init` (the Mitsuba variant picks the Dr.Jit backend).
     """
-    from vhr import backend
-
     backend.init()
-    import drjit as dr
-
-    from vhr.meso.texture2disp import _torch
+    import drjit as dr  # lazy: after backend.init() has picked the Mitsuba variant
 
     _torch()
     check(disp.ndim == 2, "normal_map_drjit()", "disp", "an (H, W) tensor", tuple(disp.shape))

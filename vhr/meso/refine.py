@@ -15,22 +15,11 @@ Known: the subject's base mesh, albedo, roughness and the light (the refinement 
 whether multi-view shading can correct the inferred geometry, not whether it can also
 separate albedo from shading). Unknown: the displacement.
 
-Measured: it does not lower the error. ``vhr meso evaluate --fast`` (its model and data in
-``meso-eval-fast/``), then ``vhr meso refine --data meso-eval-fast/data --model
-meso-eval-fast/model.pt --sample id004_smile --out r.npz`` (held-out identity, the four
-frontal views at 256 px, targets at the dataset's 16 spp; L1 in mm on the evaluation's
-texels, zero map 0.0374, the network's 0.0367):
-
-- defaults (20 steps, lr 0.005 mm, 4 spp): 0.0367 -> 0.0448, high band 0.0048 -> 0.0118;
-- ``--spp 16 --lr 0.002``: -> 0.0395; with ``--coarse 8``: -> 0.0378; ``--coarse 16
-  --lr 0.001``: -> 0.0376; ``--prior 1 --lr 0.001 --spp 16``: unchanged (0.0367).
-
-Why: the loss barely sees the displacement. Over every view with the same samples, the
-exact map's loss is 0.065953 against the prediction's 0.067404 at 16 spp (2.2 % lower)
-and 0.204797 against 0.206206 at 4 spp (the same 0.0014 difference under four times the
-noise), so Adam's steps follow the Monte Carlo noise. The shading the stage light gives
-the displacement's slopes is below the albedo's and the renders' noise at these
-resolutions (:mod:`vhr.meso.dataset`, the ``oracle_*`` rows of the evaluation).
+Known to fall short: on the rendered subjects the loss barely separates the exact map from
+the network's (the shading the stage light gives the displacement's slopes is below the
+albedo's and the renders' Monte Carlo noise), so Adam's steps follow the noise and the
+refinement does not lower the error; :func:`measure` (``vhr meso refine``) scores it before
+and after. ``reference`` reports the exact map's loss with the same samples for that reason.
 """
 
 from __future__ import annotations
@@ -41,7 +30,20 @@ from typing import Sequence
 
 import numpy as np
 
+import vhr.subject as vs
+from vhr import backend
 from vhr.errors import check
+from vhr.meso.dataset import load_split, stage_environment
+from vhr.meso.emboss import _neighbours
+from vhr.meso.metrics import metrics, pool
+from vhr.meso.model import load_model
+from vhr.meso.texture2disp import _torch
+from vhr.progress import progress
+from vhr.render.envmap import mitsuba_envmap
+from vhr.render.olat import render_envmap
+from vhr.render.scene import build_scene
+from vhr.stage.presets import load_rig
+from vhr.subject.skin import skin_raster, surface_maps, tangent_frame
 
 
 @dataclass(frozen=True)
@@ -93,8 +95,6 @@ class _AtlasFrame:
     """The constants of :func:`vhr.subject.skin.normal_map` at one atlas resolution."""
 
     def __init__(self, res: int):
-        from vhr.subject.skin import skin_raster, surface_maps, tangent_frame
-
         self.lu, self.lv, self.hand = tangent_frame(res)
         self.mask = surface_maps(res).mask
         near = skin_raster(res).nearest
@@ -105,9 +105,6 @@ class _AtlasFrame:
 def normal_map_torch(disp, frame: _AtlasFrame):
     """(H, W) torch displacement (mm) -> (H, W, 3) encoded normal map in [0, 1], the torch
     twin of :func:`vhr.subject.skin.normal_map` (differentiable)."""
-    from vhr.meso.emboss import _neighbours
-    from vhr.meso.texture2disp import _torch
-
     torch = _torch()
     H, W = disp.shape
     check((H, W) == (frame.res, frame.res), "normal_map_torch()", "disp", f"a ({frame.res}, {frame.res}) map",
@@ -141,14 +138,8 @@ def refine_displacement(subject, disp0_mm: np.ndarray, cameras: Sequence, images
     change (None: all). ``reference``: a map whose loss is reported next to the initial
     one's, with the same Monte Carlo samples (how far the loss can see the difference).
     See the module docstring."""
-    import drjit as dr
+    import drjit as dr  # lazy with Mitsuba: vhr.backend picks the variant first
 
-    from vhr import backend
-    from vhr.meso.dataset import stage_environment
-    from vhr.meso.texture2disp import _torch
-    from vhr.progress import progress
-    from vhr.render.envmap import mitsuba_envmap
-    from vhr.render.scene import build_scene
 
     torch = _torch()
     mi = backend.init()
@@ -230,9 +221,6 @@ def refine_displacement(subject, disp0_mm: np.ndarray, cameras: Sequence, images
 def render_targets(subject, cameras: Sequence, spp: int = 16, seed: int = 1000) -> list[np.ndarray]:
     """(H, W, 3) renders of ``subject`` (its exact normal-mapped detail) under the stage light:
     the multi-view images a refinement is scored against (the dataset's own renders)."""
-    from vhr.meso.dataset import stage_environment
-    from vhr.render.olat import render_envmap
-
     parts, env = subject.render_parts(), stage_environment()
     return [render_envmap(parts, c, env, spp=spp, seed=seed + k, sampler="multijitter")
             for k, c in enumerate(cameras)]
@@ -241,16 +229,12 @@ def render_targets(subject, cameras: Sequence, spp: int = 16, seed: int = 1000) 
 def measure(ds, model_path, sample: str, *, views: Sequence[int] | None = None, width: int | None = None,
             target_spp: int | None = None, config: RefineConfig = RefineConfig(), show_progress: bool = True) -> dict:
     """Refine a trained model's prediction of one dataset sample and score both against the
-    exact displacement (the evaluation window and metrics of :func:`vhr.meso.evaluate.evaluate`).
+    exact displacement (the evaluation's window and :mod:`vhr.meso.metrics`).
 
     views, width, target_spp: the rig's cameras, image width and the targets' samples per
     pixel (default: the dataset's own settings). Returns ``{"before": pooled metrics,
     "after": ..., "zero": ..., "refined": (side, side) map, "losses": (N,), "seconds": s,
     "loss_start", "loss_exact": the loss of the prediction and of the exact map}``."""
-    import vhr.subject as vs
-    from vhr.meso.evaluate import _pool, load_model, load_split, metrics
-    from vhr.stage.presets import load_rig
-
     where = "meso refine"
     entries = {e["name"]: e for e in ds.entries("train") + ds.entries("test")}
     check(sample in entries, where, "--sample", f"one of {sorted(entries)}", sample)
@@ -276,8 +260,8 @@ def measure(ds, model_path, sample: str, *, views: Sequence[int] | None = None, 
                               reference=subj.skin.displacement_mm, show_progress=show_progress)
     after = res.displacement_mm[r0:r0 + side, c0:c0 + side]
     tm, ares = data["mm_per_texel"], data["atlas_res"]
-    return {"before": _pool([metrics(pred, data, i, ares, tm)]),
-            "after": _pool([metrics(after, data, i, ares, tm)]),
-            "zero": _pool([metrics(np.zeros_like(pred), data, i, ares, tm)]),
+    return {"before": pool([metrics(pred, data, i, ares, tm)]),
+            "after": pool([metrics(after, data, i, ares, tm)]),
+            "zero": pool([metrics(np.zeros_like(pred), data, i, ares, tm)]),
             "refined": after, "losses": res.losses, "seconds": res.seconds, "loss_start": res.loss_start,
             "loss_exact": res.loss_reference}

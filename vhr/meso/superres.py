@@ -23,18 +23,15 @@ overlap by ``scale * overlap`` and the quilting cuts have room.
 from __future__ import annotations
 
 import functools
-from dataclasses import asdict, dataclass
+import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from vhr.errors import check
-from vhr.meso.texture2disp import (
-    _config_from_dict,
-    _torch,
-    check_config,
-    load_state,
-    read_checkpoint,
-)
+from vhr.meso import quilting
+from vhr.meso.resample import area_down
+from vhr.meso.texture2disp import _torch, load_network, save_network
 
 
 @dataclass(frozen=True)
@@ -127,8 +124,7 @@ def downsample(hr: np.ndarray, scale: int = 4) -> np.ndarray:
     hr = np.asarray(hr, dtype=np.float32)
     check(hr.ndim == 2 and hr.shape[0] % scale == 0 and hr.shape[1] % scale == 0, "downsample()", "hr",
           f"an (H, W) map with H, W multiples of {scale}", hr.shape)
-    H, W = hr.shape
-    return hr.reshape(H // scale, scale, W // scale, scale).mean(axis=(1, 3), dtype=np.float64).astype(np.float32)
+    return area_down(hr, scale)
 
 
 def sample_pairs(hr: np.ndarray, n: int, cfg: SRConfig, generator=None):
@@ -175,9 +171,6 @@ def upscale(net, lr: np.ndarray, batch: int = 64, stitch: str = "quilt") -> Upsc
     ``stitch="quilt"`` cuts the overlaps by minimum-error seams (:mod:`vhr.meso.quilting`);
     ``"average"`` blends them with equal weights (for comparison).
     """
-    import time
-
-    from vhr.meso import quilting
 
     torch = _torch()
     cfg: SRConfig = net.cfg
@@ -222,18 +215,9 @@ KIND = "vhr.meso.SuperRes"
 
 def save(net, path) -> None:
     """Write the weights with the config inside (atomically)."""
-    torch = _torch()
-    from vhr.io.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        torch.save({"kind": KIND, "config": asdict(net.cfg), "state": net.state_dict()}, tmp)
+    save_network(net, path, KIND)
 
 
 def load(path, config: SRConfig | None = None):
     """Load a :func:`save` checkpoint; InputError for another kind or architecture."""
-    ck = read_checkpoint(path, KIND, "superres.load()")
-    cfg = _config_from_dict(SRConfig, ck["config"], "superres.load()")
-    check_config(cfg, config, "superres.load()")
-    net = build(cfg)
-    load_state(net, ck["state"], "superres.load()")
-    return net
+    return load_network(path, KIND, SRConfig, build, config, "superres.load()")

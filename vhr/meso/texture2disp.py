@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.io.atomic import atomic_path
 from vhr.meso.separation import Encoding
 
 TORCH_HINT = "vhr.meso needs PyTorch for its networks: pip install 'vhr[torch]'"
@@ -73,18 +74,18 @@ class T2DConfig:
     encoding_high_gain, encoding_low_scale_mm: the band encoding (4.6).
     """
 
-    in_channels: int = 3
-    depth: int = 8
-    ngf: int = 64
-    max_width: int = 512
-    ndf: int = 64
-    n_disc_layers: int = 3
-    norm: str = "instance"
-    dropout: float = 0.5
-    n_dropout: int = 3
-    lambda_l1: float = 100.0
-    encoding_high_gain: float = 64.0
-    encoding_low_scale_mm: float = 1.0
+    in_channels: int = 3  # texture channels
+    depth: int = 8  # U-Net levels
+    ngf: int = 64  # generator width, first level
+    max_width: int = 512  # generator width cap (pix2pix 512)
+    ndf: int = 64  # discriminator width, first layer
+    n_disc_layers: int = 3  # PatchGAN stride-2 layers (3: 70x70)
+    norm: str = "instance"  # "batch" (pix2pix), "instance" or "none"
+    dropout: float = 0.5  # in the innermost n_dropout up blocks
+    n_dropout: int = 3  # up blocks with dropout
+    lambda_l1: float = 100.0  # L1 weight (pix2pix 100)
+    encoding_high_gain: float = 64.0  # band encoding, seed 4.6
+    encoding_low_scale_mm: float = 1.0  # band encoding, seed 4.6
 
     def __post_init__(self) -> None:
         w = "T2DConfig()"
@@ -114,7 +115,9 @@ class T2DConfig:
         return T2DConfig(depth=4, ngf=8, max_width=64, ndf=8, n_disc_layers=2, dropout=0.0)
 
 
-def _config_from_dict(cls, d: dict, where: str):
+def config_from_dict(cls, d: dict, where: str):
+    """``cls(**d)`` for a config stored in a checkpoint (lists back to tuples); InputError for
+    fields ``cls`` does not have."""
     names = {f.name for f in fields(cls)}
     unknown = set(d) - names
     if unknown:
@@ -320,13 +323,29 @@ def predict(net, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 KIND = "vhr.meso.Texture2Disp"
 
 
-def save(net, path) -> None:
-    """Write the weights with the config inside (atomically)."""
+def save_network(net, path, kind: str) -> None:
+    """Write a network's weights with its config (``net.cfg``) inside, tagged ``kind`` (atomically)."""
     torch = _torch()
-    from vhr.io.atomic import atomic_path
 
     with atomic_path(path) as tmp:
-        torch.save({"kind": KIND, "config": asdict(net.cfg), "state": net.state_dict()}, tmp)
+        torch.save({"kind": kind, "config": asdict(net.cfg), "state": net.state_dict()}, tmp)
+
+
+def load_network(path, kind: str, config_cls, build_fn, config, where: str):
+    """Load a :func:`save_network` checkpoint of ``kind``: the network ``build_fn(cfg)`` with the
+    stored ``config_cls`` config and weights; InputError for another kind, or for an
+    architecture that is not ``config`` when that is given."""
+    ck = read_checkpoint(path, kind, where)
+    cfg = config_from_dict(config_cls, ck["config"], where)
+    check_config(cfg, config, where)
+    net = build_fn(cfg)
+    load_state(net, ck["state"], where)
+    return net
+
+
+def save(net, path) -> None:
+    """Write the weights with the config inside (atomically)."""
+    save_network(net, path, KIND)
 
 
 def read_checkpoint(path, kind: str, where: str) -> dict:
@@ -359,12 +378,7 @@ def load(path, config: T2DConfig | None = None):
     Raises InputError when the file is not a Texture2Disp checkpoint or when ``config``
     is given and is not the stored architecture.
     """
-    ck = read_checkpoint(path, KIND, "texture2disp.load()")
-    cfg = _config_from_dict(T2DConfig, ck["config"], "texture2disp.load()")
-    check_config(cfg, config, "texture2disp.load()")
-    net = build(cfg)
-    load_state(net, ck["state"], "texture2disp.load()")
-    return net
+    return load_network(path, KIND, T2DConfig, build, config, "texture2disp.load()")
 
 
 def load_state(module, state: dict, where: str) -> None:

@@ -15,18 +15,37 @@ lr 2e-4, betas (0.5, 0.999) as in pix2pix; the seed gives no optimizer settings)
 Super-resolution (4.5): HR maps (the encoded D_H at the output resolution) are box-
 downsampled by 4 and random 64x64 / 256x256 pairs drawn each step; MSE loss (ESPCN),
 Adam lr 1e-3.
+
+The model bundle (:func:`train_model`, with :class:`vhr.meso.settings.Settings`): both
+networks trained on a :func:`vhr.meso.dataset.load_split` window, the targets being the
+displacement minus the atlas prior (the training mean's D_L at about three input texels,
+:func:`hr_split_size`); Texture2Disp at the input resolution (the targets box-downsampled),
+the SR network on the encoded D_H at the window's; saved for :func:`vhr.meso.model.load_model`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vhr.errors import InputError, check
-from vhr.meso import separation
-from vhr.meso.texture2disp import _torch, discriminator_loss, generator_loss, read_checkpoint
+from vhr.io.atomic import atomic_path
+from vhr.meso import separation, superres, texture2disp
+from vhr.meso.model import MODEL_KIND
+from vhr.meso.resample import area_down
+from vhr.meso.settings import Settings
+from vhr.meso.superres import sample_pairs
+from vhr.meso.texture2disp import (
+    _torch,
+    discriminator_loss,
+    generator_loss,
+    read_checkpoint,
+    texture_to_tensor,
+)
 from vhr.progress import progress
 
 
@@ -112,10 +131,38 @@ def _resume(path, kind: str, net, train_cfg, where: str):
     return ck
 
 
-def _save(path, payload: dict) -> None:
-    torch = _torch()
-    from vhr.io.atomic import atomic_path
+def _restore(checkpoint, kind: str, net, cfg, optimizers: dict, order, where: str):
+    """(checkpoint dict or None, start epoch, history): the run so far, restored into ``net``,
+    the ``optimizers`` (checkpoint key -> optimizer) and the data-order generator ``order``
+    when ``checkpoint`` exists; a fresh start otherwise."""
+    if checkpoint is None or not Path(checkpoint).exists():
+        return None, 0, []
+    ck = _resume(checkpoint, kind, net, cfg, where)
+    net.load_state_dict(ck["model"])
+    for key, opt in optimizers.items():
+        opt.load_state_dict(ck[key])
+    order.set_state(ck["rng_order"])
+    return ck, int(ck["epoch"]), list(ck["history"])
 
+
+@contextlib.contextmanager
+def _global_rng(ck: dict | None, seed: int):
+    """The global torch RNG inside ``fork_rng``: restored from ``ck`` or seeded with ``seed``."""
+    torch = _torch()
+    with torch.random.fork_rng(devices=[]):
+        if ck is not None:
+            torch.set_rng_state(ck["rng_torch"])
+        else:
+            torch.manual_seed(seed)
+        yield
+
+
+def _save(path, kind: str, net, cfg, optimizers: dict, order, epoch: int, history: list) -> None:
+    """Checkpoint a run after ``epoch`` epochs (atomically): everything :func:`_restore` reads."""
+    torch = _torch()
+    payload = {"kind": kind, "model_config": asdict(net.cfg), "train_config": asdict(cfg), "model": net.state_dict(),
+               **{k: o.state_dict() for k, o in optimizers.items()}, "rng_torch": torch.get_rng_state(),
+               "rng_order": order.get_state(), "epoch": epoch, "history": history}
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
 
@@ -125,8 +172,6 @@ def prepare_texture2disp(textures: np.ndarray, disps_mm: np.ndarray, enc: separa
     """Tensors (x (N, 3, H, W) in [-1, 1], e_L (N, 1, H, W), e_H (N, 1, H, W)) from textures
     (N, H, W, 3) in [0, 1] and displacement maps (N, H, W) in mm."""
     torch = _torch()
-    from vhr.meso.texture2disp import texture_to_tensor
-
     tex = np.asarray(textures, dtype=np.float32)
     d = np.asarray(disps_mm, dtype=np.float32)
     check(tex.ndim == 4 and d.shape == tex.shape[:3], "prepare_texture2disp()", "textures/disps_mm",
@@ -164,22 +209,11 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
     opt_g = torch.optim.Adam(net.generators(), lr=cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(net.discriminators(), lr=cfg.lr, betas=cfg.betas)
     order = torch.Generator().manual_seed(cfg.seed)
-    start, history = 0, []
-    ck = None
-    if checkpoint is not None and Path(checkpoint).exists():
-        ck = _resume(checkpoint, T2D_KIND, net, cfg, "train_texture2disp()")
-        net.load_state_dict(ck["model"])
-        opt_g.load_state_dict(ck["opt_g"])
-        opt_d.load_state_dict(ck["opt_d"])
-        order.set_state(ck["rng_order"])
-        start, history = int(ck["epoch"]), list(ck["history"])
+    opts = {"opt_g": opt_g, "opt_d": opt_d}
+    ck, start, history = _restore(checkpoint, T2D_KIND, net, cfg, opts, order, "train_texture2disp()")
     end = cfg.epochs if stop_after is None else min(cfg.epochs, int(stop_after))
     net.train()
-    with torch.random.fork_rng(devices=[]):
-        if ck is not None:
-            torch.set_rng_state(ck["rng_torch"])
-        else:
-            torch.manual_seed(cfg.seed)
+    with _global_rng(ck, cfg.seed):
         for epoch in progress(range(start, end), desc="texture2disp", total=max(0, end - start)):
             perm = torch.randperm(n, generator=order)
             sums: dict[str, float] = {}
@@ -216,11 +250,7 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
                 p.requires_grad_(True)
             history.append({"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()}})
             if checkpoint is not None:
-                _save(checkpoint, {
-                    "kind": T2D_KIND, "model_config": asdict(net.cfg), "train_config": asdict(cfg),
-                    "model": net.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
-                    "rng_torch": torch.get_rng_state(), "rng_order": order.get_state(),
-                    "epoch": epoch + 1, "history": history})
+                _save(checkpoint, T2D_KIND, net, cfg, opts, order, epoch + 1, history)
     return history
 
 
@@ -234,27 +264,14 @@ def train_superres(net, hr_maps, cfg: SRTrainConfig = SRTrainConfig(), checkpoin
     Returns the per-epoch mean MSE.
     """
     torch = _torch()
-    from vhr.meso.superres import sample_pairs
-
     maps = [np.asarray(m, dtype=np.float32) for m in hr_maps]
     check(len(maps) >= 1, "train_superres()", "hr_maps", "at least one map", len(maps))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
-    start, history = 0, []
-    ck = None
-    if checkpoint is not None and Path(checkpoint).exists():
-        ck = _resume(checkpoint, SR_KIND, net, cfg, "train_superres()")
-        net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        gen.set_state(ck["rng_order"])
-        start, history = int(ck["epoch"]), list(ck["history"])
+    ck, start, history = _restore(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, "train_superres()")
     end = cfg.epochs if stop_after is None else min(cfg.epochs, int(stop_after))
     net.train()
-    with torch.random.fork_rng(devices=[]):
-        if ck is not None:
-            torch.set_rng_state(ck["rng_torch"])
-        else:
-            torch.manual_seed(cfg.seed)
+    with _global_rng(ck, cfg.seed):
         for epoch in progress(range(start, end), desc="superres", total=max(0, end - start)):
             total = 0.0
             for _ in range(cfg.steps_per_epoch):
@@ -267,8 +284,68 @@ def train_superres(net, hr_maps, cfg: SRTrainConfig = SRTrainConfig(), checkpoin
                 total += float(loss.detach())
             history.append({"epoch": epoch + 1, "mse": total / cfg.steps_per_epoch})
             if checkpoint is not None:
-                _save(checkpoint, {
-                    "kind": SR_KIND, "model_config": asdict(net.cfg), "train_config": asdict(cfg),
-                    "model": net.state_dict(), "opt": opt.state_dict(), "rng_torch": torch.get_rng_state(),
-                    "rng_order": gen.get_state(), "epoch": epoch + 1, "history": history})
+                _save(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, epoch + 1, history)
     return history
+
+
+# ----------------------------------------------------------------------------- the model bundle
+def _sr_config(st: Settings, n_in: int) -> superres.SRConfig:
+    patch = min(st.sr_patch, n_in)
+    return superres.SRConfig(scale=st.scale, widths=(32, 16), patch=patch, overlap=min(st.sr_overlap, patch // 4))
+
+
+def _t2d_config(st: Settings) -> texture2disp.T2DConfig:
+    return texture2disp.T2DConfig(depth=4, ngf=st.t2d_width, max_width=8 * st.t2d_width, ndf=8, n_disc_layers=2,
+                                  dropout=0.0, encoding_low_scale_mm=st.t2d_low_scale_mm,
+                                  lambda_l1=st.t2d_lambda_l1)
+
+
+def hr_split_size(scale: int) -> int:
+    """The D_L / D_H split width of the training targets: an odd width of about three SR input texels."""
+    k = 3 * scale
+    return k + 1 if k % 2 == 0 else k
+
+
+def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
+    """Train Texture2Disp (+ SR unless ``single``) on a :func:`vhr.meso.dataset.load_split`
+    dict; save a bundle (:func:`vhr.meso.model.load_model` reads it).
+
+    Resumable: the loops checkpoint every epoch beside ``out`` (``<out>.t2d.train``,
+    ``<out>.sr.train``); a rerun continues them. ``single``: the ablation, one branch on
+    the unseparated displacement (split size 1: D_L = D, D_H = 0), no SR network.
+    Returns the bundle's metadata.
+    """
+    torch = _torch()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n_in = data["tex_in"].shape[1]
+    prior = np.zeros(data["total"].shape[1:], np.float32)
+    if st.prior:   # the mean's detail finer than an input texel is the training identities' pores: left out
+        prior = separation.split(data["total"].mean(0).astype(np.float32), hr_split_size(st.scale)).low
+    target = data["total"] - prior
+    disp_in = area_down(target.transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
+    cfg = _t2d_config(st)
+    net = texture2disp.build(cfg, seed=st.seed)
+    tcfg = T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3,
+                          batch_size=st.t2d_batch, crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr)
+    t0 = time.perf_counter()
+    hist = train_texture2disp(net, data["tex_in"], disp_in, tcfg, checkpoint=f"{out}.t2d.train")
+    payload = {"kind": MODEL_KIND, "format": 1, "single": bool(single), "settings": asdict(st),
+               "input_size": int(n_in), "output_size": int(n_in * st.scale), "window": list(data["window"]),
+               "atlas_res": int(data["atlas_res"]), "mm_per_texel": data["mm_per_texel"],
+               "prior_mm": torch.from_numpy(prior),
+               "t2d": {"config": asdict(cfg), "state": net.state_dict()}, "t2d_history": hist[-1:] if hist else []}
+    if not single:
+        scfg = _sr_config(st, n_in)
+        sr = superres.build(scfg, seed=st.seed)
+        size = hr_split_size(st.scale)
+        maps = [cfg.encoding.encode_high(separation.split(d, size).high) for d in target]
+        scfg_t = SRTrainConfig(epochs=st.sr_epochs, steps_per_epoch=st.sr_steps, batch_size=st.sr_batch,
+                               seed=st.seed)
+        shist = train_superres(sr, maps, scfg_t, checkpoint=f"{out}.sr.train")
+        payload["sr"] = {"config": asdict(scfg), "state": sr.state_dict()}
+        payload["sr_history"] = shist[-1:] if shist else []
+    payload["train_s"] = time.perf_counter() - t0
+    with atomic_path(out) as tmp:
+        torch.save(payload, tmp)
+    return {k: v for k, v in payload.items() if k not in ("t2d", "sr", "prior_mm")}

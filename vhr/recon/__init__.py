@@ -28,7 +28,13 @@ The pipeline built on them (one file per step):
 - :mod:`vhr.recon.regularize` (3.4.4): eq 3.3 on the head with its tetrahedra.
 - :mod:`vhr.recon.eyefit` (3.4.5): the eyeball step.
 - :mod:`vhr.recon.pipeline` (3.3.1 + 3.4): landmarks -> registration -> Laplacian fit ->
-  5 warping iterations; :mod:`vhr.recon.evaluate` and :mod:`vhr.recon.cli` (``vhr recon``).
+  5 warping iterations.
+- :mod:`vhr.recon.inverse` (after 3.4, on the capture of 3.6): inverse-rendering refinement
+  of the warped mesh with Mitsuba LargeSteps, one job per submodule.
+- :mod:`vhr.recon.flow_pairs` (3.4.1): image pairs with a known flow, to validate flows.
+- :mod:`vhr.recon.metrics`, :mod:`vhr.recon.evaluate`, :mod:`vhr.recon.report`: errors
+  against exact geometry, ``vhr recon evaluate`` and its HTML page; :mod:`vhr.commands.recon`
+  (``vhr recon``). Method notes: docs/recon.md; numbers: docs/results.md.
 
 Length units. Geometry is in metres (docs/CONTRACTS.md). The seed states three constants
 whose length unit it does not give: the epipolar strictness lambda = 500 (applied to a

@@ -4,7 +4,7 @@ A capture folder holds one frame seen by a calibrated rig::
 
     DIR/
       calibration.yaml | calibration.yml | calibration.xml | calibration.json | colmap/
-                                   the rig (vhr.io.calibration: OpenCV, JSON or COLMAP text)
+                                   the rig (vhr.stage.calibration: OpenCV, JSON or COLMAP text)
       images/<camera name>.exr     linear float, (H, W) monochrome or (H, W, 3) RGB
       images/<camera name>.png     (or PNG / JPEG, sRGB-decoded to linear)
       landmarks.json               optional: {camera name: [[x, y] x 68] or null}, 2D dlib-order
@@ -102,8 +102,8 @@ def to_mono(image: np.ndarray, channel: str = "mean") -> np.ndarray:
 
 def read_captures(folder: str | os.PathLike) -> Captures:
     """Read a capture folder (module docstring); errors are one-line InputErrors."""
-    from vhr.io.calibration import read_rig
     from vhr.io.images import read_image
+    from vhr.stage.calibration import read_rig
 
     where = "read_captures()"
     d = Path(folder)
@@ -203,9 +203,8 @@ def render_views(subject, cameras: Sequence[Camera], *, stage: str = DEFAULT_STA
     through :func:`vhr.render.render_patterns`; "uniform" renders the continuous limit of
     that flat sphere, a constant blue environment of radiance 1 (the capture sphere's LEDs
     are normalised to light the centre like it), with :func:`vhr.render.render_envmap`:
-    the same irradiance with about 4x less Monte Carlo noise at equal time, because 346
-    small LEDs are hard to sample (measured at 256 px: 14 % relative pixel noise at 64 spp
-    with the LEDs, 3.4 % with the environment).
+    the same irradiance with much less Monte Carlo noise at equal time, because 346 small
+    LEDs are hard to sample.
     """
     import vhr.render as R
     from vhr.progress import progress
@@ -253,8 +252,8 @@ def write_captures(folder: str | os.PathLike, subject, *, rig: str = DEFAULT_RIG
     the subject's vertices; template: also write template.npz (the reference subject).
     Every file is written atomically.
     """
-    from vhr.io.calibration import write_rig
     from vhr.io.images import write_exr
+    from vhr.stage.calibration import write_rig
     from vhr.stage.presets import load_rig
 
     where = "write_captures()"

@@ -40,10 +40,14 @@ def _flow(flow: np.ndarray, where: str, param: str) -> np.ndarray:
 
 
 def sample_field(field: np.ndarray, points: np.ndarray, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
-    """Bilinear lookup of an (H, W, C) field at (N, 2) continuous pixel coordinates -> (N, C).
+    """Bilinear lookup (float32) of an (H, W, C) field at (N, 2) continuous pixel coordinates -> (N, C).
 
     Uses ``cv2.remap`` with the points as a map of rows of at most 4096 (pixel centres at
-    integers, OpenCV; remap's maps must be under 32767 a side).
+    integers, OpenCV; remap's maps must be under 32767 a side). Kept rather than
+    :func:`vhr.io.images.sample_bilinear` (exact float64 weights): remap works in float32 with
+    sub-pixel weights quantized to 1/32, the same lookup as the flows' own warps
+    (:func:`vhr.recon.warp.warp_image`, :func:`round_trip_error`); switching changes every
+    confidence and cue position and with them the reconstruction's scores.
     """
     f = np.asarray(field, dtype=np.float32)
     squeeze = f.ndim == 2
@@ -139,7 +143,10 @@ def visibility_from_depth(cam: Camera, points: np.ndarray, depth: np.ndarray, *,
 
     depth: (H, W) camera-space z of the nearest surface per pixel (the renderer's z-buffer,
     inf where empty); a point is visible when its z is within ``tol_m`` of the buffer at its
-    nearest pixel.
+    nearest pixel. The z-buffer is :func:`vhr.recon.correspond.rasterize`'s, which the warp
+    fields need anyway; Mitsuba ray casts (:func:`vhr.render.texture.visible`) test the
+    segment to the camera instead of the nearest pixel's depth and decide silhouette
+    vertices differently, which would change the cues' weights.
     """
     D = np.asarray(depth, dtype=np.float64)
     check(D.shape == (cam.height, cam.width), "visibility_from_depth()", "depth",
@@ -238,16 +245,10 @@ def stereo_confidence(cam_k: Camera, cam_l: Camera, p_k: np.ndarray, flow_kl: np
     facing_k * facing_l, where matching is an (H, W) map (e.g. :func:`matching_confidence`)
     and facing_* are (N,) factors from :func:`facing_factor` (1 when omitted).
     """
-    p_k = np.asarray(p_k, dtype=np.float64).reshape(-1, 2)
-    p_l = p_k + sample_field(flow_kl, p_k)
-    s = sample_field(round_trip_confidence(flow_kl, flow_lk, kappa, unit_px=unit_px), p_k).astype(np.float64)
-    s *= epipolar_confidence(epipolar_distance(cam_k, cam_l, p_k, p_l), lam, unit_m=unit_m)
-    if matching is not None:
-        s *= sample_field(matching, p_k)
-    for fct in (facing_k, facing_l):
-        if fct is not None:
-            s *= np.asarray(fct, dtype=np.float64).reshape(-1)
-    return p_l, s
+    def epipolar(p_k, p_l):
+        return epipolar_confidence(epipolar_distance(cam_k, cam_l, p_k, p_l), lam, unit_m=unit_m)
+
+    return _cue_confidence(p_k, flow_kl, flow_lk, kappa, unit_px, epipolar, matching, (facing_k, facing_l))
 
 
 def reference_confidence(q_j: np.ndarray, flow_jk: np.ndarray, flow_kj: np.ndarray, *,
@@ -260,12 +261,20 @@ def reference_confidence(q_j: np.ndarray, flow_jk: np.ndarray, flow_kj: np.ndarr
     * facing_j (view j of Y) * facing_k (view k of X). No epipolar factor: the two images
     show different poses or subjects.
     """
-    q = np.asarray(q_j, dtype=np.float64).reshape(-1, 2)
-    p_k = q + sample_field(flow_jk, q)
-    r = sample_field(round_trip_confidence(flow_jk, flow_kj, kappa, unit_px=unit_px), q).astype(np.float64)
+    return _cue_confidence(q_j, flow_jk, flow_kj, kappa, unit_px, None, matching, (facing_j, facing_k))
+
+
+def _cue_confidence(p, flow_ab, flow_ba, kappa, unit_px, extra, matching, facings):
+    """(p_b, c): the pixels ``p`` (N, 2) carried by ``flow_ab`` and the product, in this
+    order, of the round trip, ``extra(p, p_b)`` (if given), the matching map and the facings."""
+    p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+    p_b = p + sample_field(flow_ab, p)
+    c = sample_field(round_trip_confidence(flow_ab, flow_ba, kappa, unit_px=unit_px), p).astype(np.float64)
+    if extra is not None:
+        c *= extra(p, p_b)
     if matching is not None:
-        r *= sample_field(matching, q)
-    for fct in (facing_j, facing_k):
+        c *= sample_field(matching, p)
+    for fct in facings:
         if fct is not None:
-            r *= np.asarray(fct, dtype=np.float64).reshape(-1)
-    return p_k, r
+            c *= np.asarray(fct, dtype=np.float64).reshape(-1)
+    return p_b, c

@@ -9,7 +9,11 @@ with the flow.
 
 - :func:`rasterize`: a vectorised numpy z-buffer rasteriser (perspective-correct
   barycentrics), the CPU stand-in for the seed's GPU pass; triangles are processed in
-  groups of similar bounding-box size like :func:`vhr.mesh.rasterize_uv`.
+  groups of similar bounding-box size like :func:`vhr.mesh.rasterize_uv`. Written here
+  rather than cast as Mitsuba primary rays because the warp fields need float64
+  barycentrics, depths and OpenCV pixel-centre coverage at every pixel; Mitsuba's float32
+  ray-triangle tests decide edge and silhouette pixels differently, which would change
+  every warp field, flow and score after them.
 - :func:`coordinate_image`: view-l (or template view-j) coordinates rasterised into view k
   with both-view visibility (z-buffer and back faces).
 - :func:`correspondence_field`: the complete field k -> l (warp, flow, concatenation, the
@@ -26,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import covered_pixels
+from vhr.mesh import covered_pixels, face_normals
 from vhr.recon import warp as W
-from vhr.recon.confidence import matching_confidence
+from vhr.recon.confidence import matching_confidence, visibility_from_depth
 from vhr.stage.camera import Camera
 
 
@@ -57,13 +61,6 @@ class Raster:
         f = np.where(self.face >= 0, self.face, 0)
         out = np.einsum("hwk,hwkc->hwc", self.bary, vals[np.asarray(faces)[f]])
         return np.where(self.mask[..., None], out, 0.0)
-
-
-def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F, 3) unnormalised triangle normals (counter-clockwise)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
-    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
 
 
 def rasterize(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *, near: float = 1e-3,
@@ -131,8 +128,6 @@ def rasterize(camera: Camera, vertices: np.ndarray, faces: np.ndarray, *, near: 
 
 def vertex_visibility(camera: Camera, vertices: np.ndarray, raster: Raster, *, tol_m: float = 2e-3) -> np.ndarray:
     """(V,) bool: vertex in front of the camera, inside the image and not behind the z-buffer."""
-    from vhr.recon.confidence import visibility_from_depth
-
     return visibility_from_depth(camera, vertices, raster.depth, tol_m=tol_m)
 
 

@@ -4,15 +4,15 @@ The template is the base identity (seed 0, neutral) with its own multi-view imag
 targets are other identities (seeds 1, 2, 3 ...) with the expressions neutral, smile and
 jaw-open (:data:`vhr.subject.PRESETS`), rendered by :func:`vhr.recon.captures.write_captures`
 (the ``mvs-12`` rig, flat blue light in its uniform-environment limit for low Monte Carlo
-noise, see :func:`vhr.recon.captures.render_views`; monochrome). Scores, in millimetres, per stage (after
-the landmarks only, after coarse warping, after the inverse-rendering refinement when
-:mod:`vhr.recon.inverse` is importable):
+noise, see :func:`vhr.recon.captures.render_views`; monochrome). Scores, in millimetres
+(:mod:`vhr.recon.metrics`), per stage: after the landmarks only, after coarse warping
+(seed 3.3.1 and 3.4), after the inverse-rendering refinement (:mod:`vhr.recon.inverse`):
 
 - geometric error: distance from each reconstructed skin vertex to the ground-truth skin
   surface (exact point-triangle distance), median and 90th percentile;
 - correspondence error: ``|x_i - x_i^gt|`` for the same vertex i (one topology);
 - a baseline: Mitsuba inverse rendering with LargeSteps alone from the landmark fit for the
-  same wall time (``vhr.recon.inverse.largesteps_baseline``, stage "baseline-ls");
+  same wall time (:func:`vhr.recon.inverse.largesteps_baseline`, stage "baseline-ls");
 - both on the visible face (skin vertices seen by >= 2 cameras in the ground truth and in
   front of the ears, ``z > 0``) and on the back of the head (skin vertices seen by no
   camera).
@@ -21,14 +21,17 @@ The last printed line is ``median_err_mm=<x> p90_err_mm=<y> corr_err_mm=<z>
 landmark_only_mm=<w> seconds=<s>``: the visible-face numbers of the final stage (median
 over all vertices of all frames; corr is the median correspondence error), the median
 visible-face geometric error after the landmarks only, and the mean reconstruction time
-per frame. Landmarks come from dlib when it is installed; frames where dlib finds no face
-in two views use the ground-truth landmark vertices projected with 1 px (at 512 px) of
-seeded Gaussian noise, written to the capture's landmarks.json (reported per frame).
+per frame. Before it the run writes ``results.json``, its section of ``docs/results.md``
+(:func:`vhr.io.results.write_results`; ``recon``, ``recon-fast``, with a suffix per
+changed setting) and ``report.html`` (:mod:`vhr.recon.report`). Landmarks come from dlib
+when it is installed; frames where dlib finds no face in two views use the ground-truth
+landmark vertices projected with 1 px (at 512 px) of seeded Gaussian noise, written to
+the capture's landmarks.json (reported per frame).
 """
 
 from __future__ import annotations
 
-import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +40,9 @@ from typing import Sequence
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import point_triangle_distance, surface_distance  # noqa: F401  (re-exported)
+from vhr.io.results import write_results
+from vhr.recon.inverse import RefineConfig, largesteps_baseline, refine, region_masks
+from vhr.recon.metrics import vertex_errors_mm
 
 FULL = dict(seeds=(1, 2, 3), expressions=("neutral", "smile", "jaw-open"), width=512, views=None, spp=64)
 FAST = dict(seeds=(3,), expressions=("smile",), width=256, views=(1, 2, 3, 4, 8, 9), spp=64)
@@ -73,14 +78,14 @@ def regions(gt: np.ndarray, cameras) -> tuple[np.ndarray, np.ndarray]:
 
 
 def score(X: np.ndarray, gt: np.ndarray, face: np.ndarray, back: np.ndarray) -> FrameScore:
+    """:class:`FrameScore` of the estimate X (V, 3) against the ground truth gt (V, 3): the
+    template's skin surface, the ``face`` and ``back`` vertex ids of :func:`regions`."""
     from vhr.subject.template import PARTS, load_template
 
     tpl = load_template()
     sf = tpl.faces[tpl.face_part == PARTS.index("skin")]
-    ef = surface_distance(X[face], gt, sf) * 1e3
-    cf = np.linalg.norm(X[face] - gt[face], axis=1) * 1e3
-    eb = surface_distance(X[back], gt, sf) * 1e3 if len(back) else np.array([np.nan])
-    cb = np.linalg.norm(X[back] - gt[back], axis=1) * 1e3 if len(back) else np.array([np.nan])
+    ef, cf = vertex_errors_mm(X, gt, sf, face)
+    eb, cb = vertex_errors_mm(X, gt, sf, back) if len(back) else (np.array([np.nan]), np.array([np.nan]))
     return FrameScore(float(np.median(ef)), float(np.percentile(ef, 90)), float(np.median(cf)),
                       float(np.median(eb)), float(np.median(cb)), ef, cf)
 
@@ -88,7 +93,6 @@ def score(X: np.ndarray, gt: np.ndarray, face: np.ndarray, back: np.ndarray) -> 
 def _face_masks(vertices: np.ndarray, cameras) -> list[np.ndarray]:
     """:func:`vhr.recon.inverse.region_masks` of the estimate's own face (:func:`regions` of
     ``vertices``: skin seen by >= 2 views, in front of the ears)."""
-    from vhr.recon.inverse import region_masks
     from vhr.subject.template import load_template
 
     face, _ = regions(vertices, cameras)
@@ -127,63 +131,88 @@ def oracle_landmarks(gt: np.ndarray, cameras, rng: np.random.Generator, noise_px
     return np.stack(out)
 
 
-def _inverse():
-    try:
-        from vhr.recon.inverse import RefineConfig, refine
-    except ImportError:
-        return None
-    try:
-        from vhr.recon.inverse import largesteps_baseline
-    except ImportError:
-        largesteps_baseline = None
-    return refine, RefineConfig, largesteps_baseline
+DEFAULTS = dict(refine_budget_s=60.0, landmarks="auto", iterations=5, polish=4, dense_grid=0, baseline=True,
+                final_stage="warped", refine_mask=True)
+_FLAGS = dict(seeds="--seeds", expressions="--expressions", width="--width", views="--views", spp="--spp",
+              refine_budget_s="--refine-budget", landmarks="--landmarks", iterations="--iterations",
+              polish="--polish", dense_grid="--dense-grid", final_stage="--final")
+
+
+def _as_list(v):
+    return list(v) if isinstance(v, (list, tuple)) else v
+
+
+def _flag_value(v) -> str:
+    return ",".join(str(x) for x in v) if isinstance(v, (list, tuple)) else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def run_identity(fast: bool, changed: dict) -> tuple[str, str]:
+    """(results section name, reproducing command line) of a run with the settings ``changed``
+    (name -> value, those that differ from ``--fast``'s or the default configuration)."""
+    name = "recon-fast" if fast else "recon"
+    cmd = ["vhr recon evaluate"] + (["--fast"] if fast else [])
+    for k, v in changed.items():
+        if k == "baseline":
+            name += "-no-baseline"
+            cmd.append("--no-baseline")
+        elif k == "refine_mask":
+            name += "-unmasked"
+            cmd.append("--refine-unmasked")
+        else:
+            val = _flag_value(v)
+            name += "-" + _FLAGS[k][2:] + "-" + re.sub(r"[^A-Za-z0-9_.]+", "_", val)
+            cmd.append(f"{_FLAGS[k]} {val}")
+    return name, " ".join(cmd)
 
 
 def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None = None,
         expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
-        iterations: int = 5, polish: int = 4, dense_grid: int = 0, baseline: bool = True, final_stage: str = "warped", refine_mask: bool = True,
-        show_progress: bool = True, printer=print) -> dict:
-    """Render, reconstruct and score; returns the results dict (also written as results.json;
-    each frame's meshes go to ``<out>/seed<s>-<expression>-<width>/recon.npz``, :func:`write_stages`;
-    error maps to ``<out>/report.html``, :func:`vhr.recon.report.write_report`).
+        iterations: int = 5, polish: int = 4, dense_grid: int = 0, baseline: bool = True, final_stage: str = "warped",
+        refine_mask: bool = True, show_progress: bool = True, printer=print) -> dict:
+    """Render, reconstruct and score; returns the results dict (``summary``, ``frames``).
+
+    Writes ``<out>/results.json`` and the run's section of ``docs/results.md``
+    (:func:`vhr.io.results.write_results`), each frame's meshes to
+    ``<out>/seed<s>-<expression>-<width>/recon.npz`` (:func:`write_stages`) and error maps to
+    ``<out>/report.html`` (:func:`vhr.recon.report.write_report`); prints a line per frame,
+    the table, and the ``key=value`` line last.
 
     final_stage: the stage the last line reports, "warped" (default) or "refined". The
-    refinement is scored as its own row either way; it is not the default output because
-    on the pipeline's frames it makes the visible face worse: over the default 3 x 3 frames
-    (512 px x 12 views, 60 s budget, masked) the warped stage pools to 0.808 mm median /
-    2.943 mm p90 / 3.847 mm correspondence and the refined one to 1.057 / 3.218 / 3.954,
-    worse on every frame (the LargeSteps-alone baseline: 1.619 / 5.513 / 4.970).
+    refinement is scored as its own row either way; it is not the default output because on
+    the pipeline's frames it makes the visible face worse (docs/recon.md, docs/results.md).
 
     landmarks: "auto" (dlib, falling back to the noisy ground-truth points where dlib finds
     a face in fewer than 2 views), "dlib", or "oracle" (always the noisy ground truth).
 
     refine_mask: the refinement and the baseline score only the pixels of the estimate's
     own well-seen face, away from silhouettes (:func:`vhr.recon.inverse.region_masks`;
-    no ground truth involved). Without it the loss is the silhouettes' (measured on the
-    fast frame: 0.75 of the warped mesh's loss of 0.89 comes from its non-face vertices)
-    and the face follows them: 1.209 -> 2.39 mm median in 30 iterations at 128 px and lr
-    1.5e-4, 1.209 -> 1.254 mm with the mask. Over the default 3 x 3 frames, before the
-    polish iterations and full-resolution flows, the refined stage pooled to 1.391 mm
-    median / 5.376 mm p90 unmasked and 1.175 / 3.875 masked, against 1.085 / 3.800 after
-    warping.
+    no ground truth involved). Without it the loss is the silhouettes' and the face
+    follows them.
     """
     import vhr.subject as S
-    from vhr.io.atomic import atomic_path
     from vhr.recon.captures import read_captures, read_template, write_captures
-    from vhr.recon.pipeline import reconstruct
-    from vhr.stage.presets import load_rig
+    from vhr.recon.pipeline import PipelineConfig, reconstruct
+    from vhr.recon.report import write_report
+    from vhr.stage import patterns as P
+    from vhr.stage.presets import load_rig, load_stage
+    from vhr.subject.template import load_template
 
+    t_run = time.perf_counter()
     check(final_stage in ("warped", "refined"), "recon.evaluate.run()", "final_stage", "'warped' or 'refined'",
           final_stage)
     base = dict(FAST if fast else FULL)
+    changed = {}
     for k, v in (("seeds", seeds), ("expressions", expressions), ("width", width), ("views", views), ("spp", spp)):
         if v is not None:
+            if _as_list(v) != _as_list(base[k]):
+                changed[k] = v
             base[k] = v
+    settings = dict(refine_budget_s=refine_budget_s, landmarks=landmarks, iterations=iterations, polish=polish,
+                    dense_grid=dense_grid, baseline=baseline, final_stage=final_stage, refine_mask=refine_mask)
+    changed.update({k: v for k, v in settings.items() if v != DEFAULTS[k]})
     check(landmarks in ("auto", "dlib", "oracle"), "recon evaluate", "landmarks", "'auto', 'dlib' or 'oracle'",
           landmarks)
-    from vhr.recon.pipeline import PipelineConfig
-
     pcfg = PipelineConfig(iterations=int(iterations), polish=int(polish), dense_grid=int(dense_grid),
                           landmarks="file" if landmarks == "oracle" else landmarks)
     for e in base["expressions"]:
@@ -198,7 +227,6 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
         write_captures(tdir, S.make(0, "neutral", 1024), width=W, views=base["views"], spp=base["spp"],
                        template=True, seed=100, light="uniform", show_progress=show_progress)
     template = read_template(tdir)
-    inv = _inverse()
     rows = []
     for s in base["seeds"]:
         for e in base["expressions"]:
@@ -218,12 +246,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
             secs = time.perf_counter() - t
             secs_pipe = secs
             stages = {"landmarks": res.stages["landmarks"], "warped": res.vertices}
-            if inv is not None and (refine_budget_s is None or refine_budget_s > 0):
-                refine, RefineConfig, lsb = inv
-                from vhr.stage import patterns as P
-                from vhr.stage.presets import load_stage
-                from vhr.subject.template import load_template
-
+            if refine_budget_s is None or refine_budget_s > 0:
                 dome = load_stage("capture-sphere")
                 tmpl = load_template()
                 # only the skin moves: eyes, teeth and tongue keep the warped pose (seed 3.4.5
@@ -237,15 +260,16 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                                 P.flat(dome, "blue"), RefineConfig(time_budget_s=refine_budget_s),
                                 fixed=still, progress=show_progress, masks=masks)
                     stages["refined"] = np.asarray(rr.vertices, np.float64)
-                except Exception as exc:  # noqa: BLE001 - another module's failure must not hide ours
+                except Exception as exc:  # noqa: BLE001 - a failed refinement still leaves the warped scores
                     printer(f"# refine failed: {type(exc).__name__}: {exc}")
                 secs += time.perf_counter() - tr
-                if baseline and lsb is not None:
+                if baseline:
                     try:   # LargeSteps alone from the landmark fit, for the pipeline's whole time
                         lm_masks = _face_masks(res.stages["landmarks"], cap.cameras) if refine_mask else None
-                        rb = lsb(res.stages["landmarks"], load_template().faces, cap.cameras, cap.images, dome,
-                                 P.flat(dome, "blue"), max(secs, 1.0), RefineConfig(), fixed=still,
-                                 progress=show_progress, masks=lm_masks)
+                        rb = largesteps_baseline(res.stages["landmarks"], load_template().faces, cap.cameras,
+                                                 cap.images, dome, P.flat(dome, "blue"), max(secs, 1.0),
+                                                 RefineConfig(), fixed=still, progress=show_progress,
+                                                 masks=lm_masks)
                         stages["baseline-ls"] = np.asarray(rb.vertices, np.float64)
                     except Exception as exc:  # noqa: BLE001
                         printer(f"# largesteps baseline failed: {type(exc).__name__}: {exc}")
@@ -264,10 +288,14 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
         r["seconds"] = r["seconds_pipeline"] + (r["seconds_refine"] if final == "refined" else 0.0)
     hdr = f"{'frame':<22}{'stage':<11}{'face med':>9}{'face p90':>9}{'face corr':>10}{'back med':>9}{'back corr':>10}"
     printer(hdr)
+    table = []
     for r in rows:
         for k, v in r["scores"].items():
             printer(f"{'seed%d %s' % (r['seed'], r['expression']):<22}{k:<11}{v.face_median:>9.3f}{v.face_p90:>9.3f}"
                     f"{v.face_corr:>10.3f}{v.back_median:>9.3f}{v.back_corr:>10.3f}")
+            table.append({"frame": f"seed{r['seed']} {r['expression']}", "stage": k, "face med": v.face_median,
+                          "face p90": v.face_p90, "face corr": v.face_corr, "back med": v.back_median,
+                          "back corr": v.back_corr})
 
     def pooled(stage):
         e = np.concatenate([r["scores"][stage].face_err for r in rows])
@@ -277,18 +305,36 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     med, p90, corr = pooled(final)
     lm = pooled("landmarks")[0]
     secs = float(np.mean([r["seconds"] for r in rows]))
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in base.items()}
     summary = dict(median_err_mm=med, p90_err_mm=p90, corr_err_mm=corr, landmark_only_mm=lm, seconds=secs,
-                   final_stage=final, landmarks=landmarks, config={k: (list(v) if isinstance(v, tuple) else v) for k, v in base.items()})
-    results = dict(summary=summary, frames=[dict(seed=r["seed"], expression=r["expression"], seconds=r["seconds"],
-                                                 landmark_source=r["landmark_source"], timings=r["timings"],
-                                                 scores={k: {a: getattr(v, a) for a in ("face_median", "face_p90",
-                                                             "face_corr", "back_median", "back_corr")}
-                                                         for k, v in r["scores"].items()}) for r in rows])
-    with atomic_path(out / "results.json") as tmp:
-        tmp.write_text(json.dumps(results, indent=1))
-    from vhr.recon.report import write_report
-
-    printer(f"report: {write_report(out, results)}  results: {out / 'results.json'}")
-    printer(f"median_err_mm={med:.3f} p90_err_mm={p90:.3f} corr_err_mm={corr:.3f} landmark_only_mm={lm:.3f} "
+                   final_stage=final, landmarks=landmarks, config=config)
+    frames = [dict(seed=r["seed"], expression=r["expression"], seconds=r["seconds"],
+                   landmark_source=r["landmark_source"], timings=r["timings"],
+                   scores={k: {a: getattr(v, a) for a in ("face_median", "face_p90", "face_corr", "back_median",
+                                                          "back_corr")} for k, v in r["scores"].items()})
+              for r in rows]
+    results = dict(summary=summary, frames=frames)
+    report = write_report(out, results)
+    line = (f"median_err_mm={med:.3f} p90_err_mm={p90:.3f} corr_err_mm={corr:.3f} landmark_only_mm={lm:.3f} "
             f"seconds={secs:.1f}")
+    name, command = run_identity(fast, changed)
+    # the key line's values at its printed precision (its format is older than vhr.io.results.key_line)
+    write_results(name, out, command=command, split=_split(base), table=table,
+                  summary=dict(median_err_mm=round(med, 3), p90_err_mm=round(p90, 3), corr_err_mm=round(corr, 3),
+                               landmark_only_mm=round(lm, 3), seconds=round(secs, 1)),
+                  config=dict(config, **settings, final_stage_scored=final), seconds=time.perf_counter() - t_run,
+                  notes="Millimetres on the visible face (skin seen by >= 2 cameras, in front of the ears); "
+                        "back: skin seen by no camera. Per-vertex error maps: report.html in the work folder.",
+                  extra=dict(frames=frames, final_stage=final, landmarks=landmarks))
+    printer(f"report: {report}  results: {out / 'results.json'}")
+    printer(line)
     return results
+
+
+def _split(base: dict) -> str:
+    """The evaluation's split: nothing is trained; the reference, the frames the settings were
+    chosen on (:mod:`vhr.recon.pipeline`), and the scored frames."""
+    views = "all 12" if base["views"] is None else ",".join(str(v) for v in base["views"])
+    return (f"reference: seed 0 neutral (its own views); settings chosen on development frames seeds 8 and 9 "
+            f"(smile, jaw-open), not scored; scored: seeds {','.join(str(s) for s in base['seeds'])} x "
+            f"{','.join(base['expressions'])}, mvs-12 views {views}, {int(base['width'])} px")

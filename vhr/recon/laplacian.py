@@ -16,7 +16,7 @@ as-rigid-as-possible modelling (Sorkine & Alexa 2007), 10 iterations.
   which keeps the template's surface vertices, unlike TetWild's remeshing.
 - :class:`LaplacianDeformer`: the eq 3.3 normal equations (symmetric positive definite),
   factored once per distinct constraint-weight vector with ``cholespy`` (sparse Cholesky,
-  the ``[geometry]`` extra; 1.6x faster than ``splu`` on a 53k-vertex grid) or
+  the ``[geometry]`` extra; faster than ``splu`` on large grids) or
   ``scipy.sparse.linalg.splu``, and reused by every ARAP iteration (only the right-hand
   side changes with the rotations). The seed solves with Ceres' sparse normal Cholesky.
 """

@@ -23,51 +23,26 @@ captured frame:
 vhr's additions, both weak quadratic pulls inside eq 3.3: ``anchor`` (each warping
 iteration, towards the previous estimate) and ``landmark_anchor`` (the landmark fit, towards
 the similarity-registered template). Their values were chosen on a development frame that
-is not in the evaluation (seed 8, jaw-open, 512 px, 12 views, dlib landmarks): visible-face
-median error after 5 iterations 3.25 -> 3.10 mm with anchor 0.05, 3.25 -> 1.85 with 0.005,
-2.82 -> 1.20 with 0.001 (landmark_anchor 0.005, which alone took the landmark fit from 3.25 to
-2.82 mm and the back of the head's correspondence error from 16.2 to 8.4 mm).
+is not in the evaluation (seed 8, jaw-open, 512 px, 12 views, dlib landmarks): too strong an anchor holds the estimate back, none lets weakly constrained
+vertices drift; the landmark anchor keeps the unseen back of the head from stretching.
 
 The polish iterations continue the seed's fixed point: after its five iterations the
 estimate still moves, and flows recomputed on it (warped images closer to the targets)
-keep lowering the error. Chosen on development frames that are not in the evaluation
-(seeds 8 and 9, smile and jaw-open, 512 px, 12 views, dlib landmarks; visible-face median
-error in mm, pooled over the 4 frames / mean of the per-frame medians):
-
-==========================================  ==============  ==============
-flows                                       DIS half res    DIS full res
-==========================================  ==============  ==============
-the seed's 5 iterations                     1.005           - / 0.813
-+ 3 polish                                  0.900           0.699 / 0.714
-+ 4 polish (default)                        -               - / 0.705
-+ 7 polish                                  0.922           0.679 / 0.694
-==========================================  ==============  ==============
-
-Per frame the error levels off after 3-4 polish iterations and then wanders by about
-+-0.03 mm. "Half res" is OpenCV's MEDIUM preset as it is (finest pyramid level 1); vhr
-solves DIS at full resolution (``UpdateConfig.dis_finest_scale = 0``). A polish iteration
-skips the template flows (gamma = 1 does not use them) and costs about 9 s per frame.
+keep lowering the error until it levels off after a few iterations (chosen on development
+frames not in the evaluation: seeds 8 and 9, smile and jaw-open, 512 px, 12 views). A polish iteration skips the template flows (gamma = 1 does not use
+them). DIS is solved at full resolution (``UpdateConfig.dis_finest_scale = 0``) rather than
+OpenCV's MEDIUM preset as it is (finest pyramid level 1), which follows the fine flows of
+a face less well (``benchmarks/recon_flow.py``).
 
 The dense UV-grid mesh of 3.4.3 (``dense_grid``, :func:`vhr.recon.dense_mesh.dense_targets`)
 is in the loop but off by default: the same flows update the grid's vertices, a surface
 Laplacian (weight ``dense_smooth`` times the mean cue weight) regularises their
-displacement, and the artist vertices take it at their UVs. Here it made the surface
-worse on the development frames (visible-face median / correspondence, mm, 4 polish
-iterations, full-resolution DIS):
-
-================  =============  =============  =============  =============
-dense_grid        0 (off)        512            512            512
-dense_smooth      -              4              0.5            0.01
-================  =============  =============  =============  =============
-seed 9 smile      0.614 / 2.857  0.720 / 2.749  0.675 / 2.805  0.633 / 2.747
-seed 8 jaw-open   0.674 / 4.238  -              0.752 / 4.325  -
-================  =============  =============  =============  =============
-
-The less it smooths, the closer it comes to the artist-vertex update. A likely reason:
-DIS's variational refinement and the warp field's blur already make the flows smooth, so
-the aliasing the seed guards against is small here, and the grid's extra smoothing only
-costs accuracy. It also takes about 2.5 times as long per frame (measured while another
-job shared the machine).
+displacement, and the artist vertices take it at their UVs. On the development frames it
+made the surface worse, the less so the less it smooths, and it costs more time per frame.
+A likely reason: DIS's variational refinement and the warp field's blur already make the
+flows smooth, so the aliasing the seed guards against is small here, and the grid's extra
+smoothing only costs accuracy. docs/recon.md has the method notes; docs/results.md the
+evaluation's numbers.
 """
 
 from __future__ import annotations
@@ -122,8 +97,8 @@ class PipelineConfig:
     the template (vhr's addition: with weak cues eq 3.3 alone is nearly singular in the
     rigid motions); landmark_anchor: the same pull towards the similarity-registered
     template in the landmark fit (both Laplacians nearly annihilate affine fields, so 51
-    face constraints alone stretch the unseen back of the head: measured 5 -> 17 mm of
-    correspondence error there without it); update / regularize / eye: the steps' settings.
+    face constraints alone stretch the unseen back of the head); update / regularize / eye:
+    the steps' settings.
     """
 
     iterations: int = 5

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from vhr.errors import check
+from vhr.mesh import vertex_normals
 from vhr.recon import SEED_LENGTH_UNIT_M
 from vhr.recon.confidence import (
     KAPPA,
@@ -38,6 +39,7 @@ from vhr.recon.confidence import (
     relative_head_rotation_deg,
     round_trip_confidence,
     sample_field,
+    visibility_from_depth,
 )
 from vhr.recon.correspond import (
     CorrespondenceField,
@@ -97,12 +99,6 @@ class ViewState:
     facing: np.ndarray
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    from vhr.mesh import vertex_normals as vn
-
-    return vn(vertices, faces)
-
-
 def view_states(cameras: Sequence[Camera], vertices: np.ndarray, faces: np.ndarray, normal_faces: np.ndarray,
                 *, vis_tol_m: float = 2e-3) -> list[ViewState]:
     """Rasterise a mesh (all ``faces``) into every camera; visibility and (n.d)^2 per vertex.
@@ -110,8 +106,6 @@ def view_states(cameras: Sequence[Camera], vertices: np.ndarray, faces: np.ndarr
     normal_faces: the faces whose area-weighted normals define n_i (the skin; eyes get
     their own faces' normals through the same call since they are part of ``faces``).
     """
-    from vhr.recon.confidence import visibility_from_depth
-
     X = np.asarray(vertices, np.float64)
     n = vertex_normals(X, normal_faces)
     out = []

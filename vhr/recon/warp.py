@@ -11,17 +11,14 @@ view l's projected coordinates of mesh 2, with occluded pixels marked invalid; h
 - :func:`smooth_warp_field`: fill, then a small Gaussian blur (``cv2.GaussianBlur``);
 - :func:`warp_image`: ``cv2.remap`` of the source image by the field (view l made to
   resemble view k);
-- :func:`compute_flow`: DIS (``cv2.DISOpticalFlow``) or DeepFlow (``cv2.optflow``);
-  :func:`benchmark_flow` / :func:`select_flow_method` pick one from measured accuracy and
-  time on a textured pair with a known shift;
+- :func:`compute_flow`: DIS (``cv2.DISOpticalFlow``) or DeepFlow (``cv2.optflow``); pairs
+  with a known flow to validate them are in :mod:`vhr.recon.flow_pairs`, their timing and
+  accuracy in ``benchmarks/recon_flow.py``;
 - :func:`concatenate`: the complete correspondence ``field(p + flow(p))``, i.e. the warp
   field warped by the flow (3.4.1 last paragraph).
 """
 
 from __future__ import annotations
-
-import time
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -269,11 +266,9 @@ def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
     (``cv2.optflow.createOptFlow_DeepFlow``, the seed's [106]). Both images are converted
     to 8-bit grey with a common intensity range. finest_scale (DIS): the finest pyramid
     level solved, 0 = full resolution (vhr's default); None keeps the preset's (1 for
-    MEDIUM: solved at half resolution and upsampled). On the reconstruction's development
-    frames full resolution took the visible-face median from 0.900 to 0.699 mm
-    (:mod:`vhr.recon.pipeline`); a 512 px flow field takes about 2.5 times as long
-    (``benchmarks/recon_flow.py``), and the flows are most of a frame's time (70-113 s of
-    81-131 s in ``vhr recon evaluate``'s 9 frames).
+    MEDIUM: solved at half resolution and upsampled). Full resolution follows flows that
+    vary over a few pixels, at a higher cost per field (``benchmarks/recon_flow.py``
+    prints both).
     """
     where = "compute_flow()"
     check(method in FLOW_METHODS, where, "method", f"one of {FLOW_METHODS}", method)
@@ -294,69 +289,3 @@ def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
     else:
         algo = cv2.optflow.createOptFlow_DeepFlow()
     return algo.calc(g0, g1, None).astype(np.float32)
-
-
-@dataclass(frozen=True)
-class FlowBenchmark:
-    """One method's measurement: mean end-point error (px) and seconds per flow field."""
-
-    method: str
-    epe_px: float
-    seconds: float
-
-
-def textured_pair(size: int, shift: tuple[float, float], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A (size, size) band-limited noise texture and its copy shifted by ``shift`` = (du, dv) px.
-
-    ``image1(p + shift) = image0(p)``, so the true flow from image0 to image1 is ``shift``.
-    """
-    pad = int(np.ceil(max(abs(shift[0]), abs(shift[1])))) + 8
-    big = rng.random((size + 2 * pad, size + 2 * pad)).astype(np.float32)
-    big = cv2.GaussianBlur(big, (0, 0), 1.5)
-    u, v = _grid(size, size)
-    img0 = big[pad:pad + size, pad:pad + size].copy()
-    img1 = cv2.remap(big, u + pad - np.float32(shift[0]), v + pad - np.float32(shift[1]), cv2.INTER_CUBIC)
-    return img0, img1
-
-
-def varying_pair(size: int, period: float, rng: np.random.Generator,
-                 amplitude: float = 1.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(image0, image1, u): band-limited noise and its copy moved by a horizontal flow that
-    varies along y, ``u = amplitude sin(2 pi y / period)``, so ``image1(p + (u, 0)) ~ image0(p)``
-    (the case where a flow solved at half resolution cannot follow)."""
-    tex = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), 1.2)
-    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
-    u = (amplitude * np.sin(2 * np.pi * yy / period)).astype(np.float32)
-    return tex, cv2.remap(tex, xx - u, yy, cv2.INTER_CUBIC), u
-
-
-def benchmark_flow(size: int = 512, shift: tuple[float, float] = (3.3, -1.7), *, methods=FLOW_METHODS,
-                   seed: int = 0, border: int = 16) -> list[FlowBenchmark]:
-    """Measure each method's end-point error and time on :func:`textured_pair` (interior only)."""
-    check(size >= 4 * border, "benchmark_flow()", "size", f">= {4 * border}", size)
-    rng = np.random.default_rng(seed)
-    i0, i1 = textured_pair(size, shift, rng)
-    out = []
-    for m in methods:
-        t0 = time.perf_counter()
-        f = compute_flow(i0, i1, m)
-        dt = time.perf_counter() - t0
-        e = np.hypot(f[..., 0] - shift[0], f[..., 1] - shift[1])[border:-border, border:-border]
-        out.append(FlowBenchmark(m, float(e.mean()), dt))
-    return out
-
-
-def flow_score(b: FlowBenchmark, px_per_second: float = 0.05) -> float:
-    """Cost of a method: ``epe_px + px_per_second * seconds`` (lower is better).
-
-    ``px_per_second`` is the accuracy a user trades for a second per flow field; with the
-    default a method must be 0.05 px more accurate per extra second to win.
-    """
-    return b.epe_px + px_per_second * b.seconds
-
-
-def select_flow_method(benchmarks: list[FlowBenchmark], px_per_second: float = 0.05) -> str:
-    """The method of lowest :func:`flow_score` among measured ``benchmarks``."""
-    check(len(benchmarks) >= 1, "select_flow_method()", "benchmarks", "a non-empty list", 0)
-    check(px_per_second >= 0, "select_flow_method()", "px_per_second", ">= 0", px_per_second)
-    return min(benchmarks, key=lambda b: flow_score(b, px_per_second)).method

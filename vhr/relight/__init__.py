@@ -4,12 +4,22 @@ Modules (importing this package is cheap: NumPy/SciPy only; the Torch modules ar
 loaded on first attribute access and need the ``vhr[torch]`` extra):
 
 - :mod:`vhr.relight.dual_gamma`   eq. 5.1, the dual gamma curve and its fit (5.2.1)
+- :mod:`vhr.relight.capture`      the simulated capture: exemplars, video, probe (5.2.1)
+- :mod:`vhr.relight.dataset`      the data set on disk and what the method may read
+- :mod:`vhr.relight.masks`        GrabCut foreground masks and their IoU
+- :mod:`vhr.relight.calibration`  the camcorder linearization fitted on the exemplars
 - :mod:`vhr.relight.unet`         the U-Net that regresses 41 OLAT images (5.2.2)
 - :mod:`vhr.relight.render_layer` the differentiable relighting renderer, eq. 5.3
   (Dr.Jit through ``dr.wrap``, and a pure-Torch reference)
 - :mod:`vhr.relight.losses`       eq. 5.2, 5.4, 5.5 with frozen ImageNet features
 - :mod:`vhr.relight.train`        the semi-supervised schedule of 5.2.3
+- :mod:`vhr.relight.variants`     the evaluation's trained variants on a data set
+- :mod:`vhr.relight.infer`        OLAT prediction and video relighting (5.2.4)
+- :mod:`vhr.relight.baselines`    nearest exemplar + flow; Lambertian SH (5.3)
 - :mod:`vhr.relight.metrics`      masked PSNR, masked SSIM, feature distance
+- :mod:`vhr.relight.scoring`      predictions against the held-out ground truth
+- :mod:`vhr.relight.config`, :mod:`vhr.relight.evaluate`, :mod:`vhr.relight.report`:
+  ``vhr relight evaluate`` (settings, driver, table and results record)
 
 Tensor layout in the Torch modules: images (B, 3, H, W), reflectance fields
 (B, C, 3, H, W) with C = 41 conditions, masks (B, H, W) or (B, 1, H, W), all float32,

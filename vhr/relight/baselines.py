@@ -19,9 +19,11 @@ convention of :mod:`vhr.render.envmap`.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from vhr.errors import check
+from vhr.render.envmap import latlong_directions
 
 __all__ = ["sh_basis", "sh_project_latlong", "sh_project_lights", "sh_irradiance", "sh_relight",
            "sh_olat", "thumbnail", "nearest_exemplar", "dis_flow", "warp_olat", "nearest_olat", "SH_BAND"]
@@ -43,8 +45,6 @@ def sh_basis(dirs) -> np.ndarray:
 
 def sh_project_latlong(latlong) -> np.ndarray:
     """(9, 3) SH coefficients L_lm = integral L(w) Y_lm(w) dw of a lat-long radiance map."""
-    from vhr.render.envmap import latlong_directions
-
     img = np.asarray(latlong, dtype=np.float64)
     check(img.ndim == 3 and img.shape[2] == 3 and img.shape[1] == 2 * img.shape[0], "sh_project_latlong()",
           "latlong", "a (h, 2h, 3) lat-long map", img.shape)
@@ -113,8 +113,6 @@ def _tonemap_u8(img, mask=None) -> np.ndarray:
 
 def thumbnail(img, mask=None, size: int = 32) -> np.ndarray:
     """(size*size,) float feature: the tone-mapped masked image, area-resized, zero mean, unit norm."""
-    import cv2
-
     g = _tonemap_u8(img, mask).astype(np.float32)
     t = cv2.resize(g, (size, size), interpolation=cv2.INTER_AREA).ravel().astype(np.float64)
     t -= t.mean()
@@ -130,8 +128,6 @@ def nearest_exemplar(frame_linear, frame_mask, exemplar_images, exemplar_masks) 
 
 def dis_flow(frame_linear, frame_mask, exemplar_linear, exemplar_mask) -> np.ndarray:
     """(H, W, 2) flow: the frame's pixel x matches the exemplar's pixel x + flow(x) (OpenCV DIS)."""
-    import cv2
-
     a = _tonemap_u8(frame_linear, frame_mask)
     b = _tonemap_u8(exemplar_linear, exemplar_mask)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
@@ -143,8 +139,6 @@ def dis_flow(frame_linear, frame_mask, exemplar_linear, exemplar_mask) -> np.nda
 
 def warp_olat(olat, flow) -> np.ndarray:
     """(C, H, W, 3) OLAT set resampled at x + flow(x) (bilinear, border replicated)."""
-    import cv2
-
     o = np.asarray(olat, dtype=np.float32)
     c, h, w, _ = o.shape
     check(flow.shape == (h, w, 2), "warp_olat()", "flow", f"of shape ({h}, {w}, 2)", flow.shape)

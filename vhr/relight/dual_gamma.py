@@ -113,6 +113,7 @@ def fit_dual_gamma(olat_stack_linear: np.ndarray, weights: np.ndarray,
     -------
     :class:`DualGammaFit` (unpacks as ``g1, g2``); ``scale`` is the exposure factor s.
     """
+    # scipy.optimize here: at module level it would double the cost of `import vhr.relight`
     from scipy.optimize import least_squares
 
     where = "fit_dual_gamma()"

@@ -2,7 +2,7 @@
 
 A model directory holds ``final.pt`` (:func:`vhr.relight.unet.save_unet`) and
 ``calibration.json`` (the camera linearization and the interview lighting of
-:class:`vhr.relight.evaluate.Calibration`, plus the stage name), as written by
+:class:`vhr.relight.calibration.Calibration`, plus the stage name), as written by
 ``vhr relight train`` / ``evaluate``. Frames: a directory of camcorder images
 (PNG/JPEG, encoded; linearized with the calibration) or linear EXRs, all S x S with S
 the network's training size (or any size divisible by ``2^(depth-1)``). Every frame
@@ -20,8 +20,20 @@ import numpy as np
 
 from vhr.errors import InputError, check
 from vhr.io.atomic import read_json
+from vhr.io.images import read_image, write_exr, write_png
+from vhr.progress import progress
+from vhr.relight import require_torch
+from vhr.relight.calibration import Calibration, linearize_frames
+from vhr.relight.masks import grabcut_mask
+from vhr.render.envmap import downsample, env_weights
+from vhr.stage.presets import load_stage
 
-__all__ = ["Relighter", "load_relighter", "read_frames", "list_frames", "relight_video", "FRAME_EXTS"]
+torch = require_torch()
+
+from vhr.relight.unet import load_unet  # noqa: E402
+
+__all__ = ["Relighter", "load_relighter", "predict_olat", "read_frames", "list_frames", "relight_video",
+           "hdri_condition_weights", "FRAME_EXTS"]
 
 FRAME_EXTS = (".png", ".jpg", ".jpeg", ".exr")
 
@@ -36,14 +48,10 @@ class Relighter:
     size: tuple | None = None
 
     def linearize(self, encoded) -> np.ndarray:
-        from vhr.relight.evaluate import linearize_frames
-
         return linearize_frames(encoded, self.calibration)
 
     def predict(self, frames_linear, masks, batch: int = 4) -> np.ndarray:
         """(T, C, H, W, 3) OLAT sets of (T, H, W, 3) linear frames."""
-        from vhr.relight.evaluate import predict_olat
-
         f = np.asarray(frames_linear, np.float32)
         check(f.ndim == 4 and f.shape[-1] == 3, "Relighter.predict()", "frames_linear", "of shape (T, H, W, 3)",
               f.shape)
@@ -65,9 +73,6 @@ def load_relighter(model_path, expect=None) -> Relighter:
     ``expect``: a :class:`~vhr.relight.unet.UNetConfig`; a checkpoint of another
     architecture raises InputError.
     """
-    from vhr.relight.evaluate import Calibration
-    from vhr.relight.unet import load_unet
-
     p = Path(model_path)
     if p.is_dir():
         p = p / "final.pt"
@@ -88,6 +93,18 @@ def load_relighter(model_path, expect=None) -> Relighter:
     return Relighter(model, cal, str(d.get("stage", "ndt-931")), size)
 
 
+def predict_olat(model, frames_linear, masks, batch: int = 4) -> np.ndarray:
+    """(T, C, H, W, 3) predicted OLAT sets of (T, H, W, 3) linear frames with (T, H, W) masks."""
+    out = []
+    model.eval()
+    with torch.no_grad():
+        for s in range(0, len(frames_linear), batch):
+            x = torch.as_tensor(np.transpose(frames_linear[s:s + batch], (0, 3, 1, 2))).float()
+            m = torch.as_tensor(np.asarray(masks[s:s + batch], np.float32))[:, None]
+            out.append(model(x * m).numpy())
+    return np.transpose(np.concatenate(out), (0, 1, 3, 4, 2))
+
+
 def list_frames(frames_dir) -> list[Path]:
     d = Path(frames_dir)
     if not d.is_dir():
@@ -100,8 +117,6 @@ def list_frames(frames_dir) -> list[Path]:
 
 def read_frames(files, relighter: Relighter) -> tuple[np.ndarray, np.ndarray]:
     """(T, H, W, 3) linear frames and (T, H, W, 3) display-encoded versions (for GrabCut)."""
-    from vhr.io.images import read_image
-
     lin, enc = [], []
     shape = None
     for f in files:
@@ -122,9 +137,6 @@ def read_frames(files, relighter: Relighter) -> tuple[np.ndarray, np.ndarray]:
 
 def hdri_condition_weights(stage: str, hdri, rotate_deg: float = 0.0) -> np.ndarray:
     """(C, 3) an HDRI's per-condition weights divided by the condition powers (eq. 5.3 weights)."""
-    from vhr.render.envmap import env_weights
-    from vhr.stage.presets import load_stage
-
     dome = load_stage(stage)
     small = _small_hdri(str(hdri)) if not isinstance(hdri, np.ndarray) else hdri
     return env_weights(dome, small, rotate_deg=rotate_deg) / np.asarray(dome.condition_power)[:, None]
@@ -134,8 +146,6 @@ def hdri_condition_weights(stage: str, hdri, rotate_deg: float = 0.0) -> np.ndar
 def _small_hdri(name: str, height: int = 128) -> np.ndarray:
     """The map area-downsampled to ``height`` rows (keeps its integral; the 41 conditions'
     regions are far larger than its cells)."""
-    from vhr.render.envmap import downsample
-
     return downsample(name, height)
 
 
@@ -146,10 +156,6 @@ def relight_video(relighter: Relighter, frames_dir, hdri, out_dir, rotate_per_fr
     The HDRI's weights are scaled once (on the first frame: its relit foreground's 99.5th
     percentile maps to 0.7), so a rotating environment changes brightness naturally.
     """
-    from vhr.io.images import write_exr, write_png
-    from vhr.progress import progress
-    from vhr.relight.data import grabcut_mask
-
     files = list_frames(frames_dir)
     check(batch >= 1, "vhr relight video", "--batch", ">= 1", batch)
     out = Path(out_dir)

@@ -62,7 +62,7 @@ _WRAPPED = None
 def _drjit_kernel():
     """Build (once) the ``dr.wrap``-ed Dr.Jit weighted sum; initializes the Dr.Jit backend."""
     global _WRAPPED
-    if _WRAPPED is None:
+    if _WRAPPED is None:   # Dr.Jit only after vhr.backend has picked and set the variant
         import vhr.backend
 
         vhr.backend.init()

@@ -32,6 +32,8 @@ from typing import Callable
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.io.atomic import atomic_path
+from vhr.progress import progress
 from vhr.relight import require_torch
 
 torch = require_torch()
@@ -195,8 +197,6 @@ def _config_diff(saved: dict, cfg: TrainConfig) -> dict:
 
 
 def _save(path: Path, model, opt, shuffle, done, cfg, history) -> None:
-    from vhr.io.atomic import atomic_path
-
     ckpt = {"kind": CHECKPOINT_KIND, "format": CHECKPOINT_FORMAT,
             "model": checkpoint_dict(model), "optimizer": opt.state_dict(),
             "rng": _rng_state(shuffle), "epochs_done": int(done),
@@ -246,8 +246,6 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
         (after its checkpoint); an exception there stops training (as a kill would).
     show_progress: a ``vhr.progress`` bar over the epochs.
     """
-    from vhr.progress import progress
-
     where = "run_training()"
     cfg = cfg or TrainConfig()
     check(isinstance(model, UNet), where, "model", "a vhr.relight.unet.UNet", type(model).__name__)

@@ -30,6 +30,7 @@ import os
 from dataclasses import asdict, dataclass, fields
 
 from vhr.errors import InputError, check
+from vhr.io.atomic import atomic_path
 from vhr.relight import require_torch
 
 torch = require_torch()
@@ -69,16 +70,16 @@ class UNetConfig:
         resolution with 123 outputs it is most of the network's arithmetic).
     """
 
-    depth: int = 10
-    base_width: int = 32
-    max_width: int = 512
-    in_conditions: int = 1
-    out_conditions: int = 41
-    channels: int = 3
-    negative_slope: float = 0.2
-    output: str = "olat"
-    ratio_max: float = 1.0
-    head_kernel: int = 3
+    depth: int = 10  # encoder / decoder blocks (seed 10)
+    base_width: int = 32  # channels of the first block
+    max_width: int = 512  # channel cap
+    in_conditions: int = 1  # input images (1: the frame)
+    out_conditions: int = 41  # predicted OLAT conditions
+    channels: int = 3  # colour channels per condition
+    negative_slope: float = 0.2  # encoder leaky ReLU
+    output: str = "olat"  # "olat" (seed) or "ratio"
+    ratio_max: float = 1.0  # "ratio" head scale
+    head_kernel: int = 3  # last convolution (seed 3)
 
     def __post_init__(self):
         where = "UNetConfig()"
@@ -203,8 +204,6 @@ def checkpoint_dict(model: UNet) -> dict:
 
 def save_unet(model: UNet, path: str | os.PathLike) -> None:
     """Write ``model`` with its config to ``path`` (atomic)."""
-    from vhr.io.atomic import atomic_path
-
     with atomic_path(path) as tmp:
         torch.save(checkpoint_dict(model), tmp)
 

@@ -2,7 +2,7 @@
 
 Scene assembly (:mod:`vhr.render.scene`), one-pass OLAT rendering and pattern renders
 (:mod:`vhr.render.olat`), environment maps and their per-condition weights
-(:mod:`vhr.render.envmap`), relighting (:mod:`vhr.render.relight`), mirror-ball light
+(:mod:`vhr.render.envmap`), relighting (:mod:`vhr.render.relighting`), mirror-ball light
 probes (:mod:`vhr.render.probe`), camera response (:mod:`vhr.render.response`) and the
 stage validation (:mod:`vhr.render.validate`). Mitsuba loads on first use.
 """
@@ -10,8 +10,8 @@ stage validation (:mod:`vhr.render.validate`). Mitsuba loads on first use.
 from __future__ import annotations
 
 # Imported eagerly (numpy only) so that the function, not the submodule of the same
-# name, is what ``vhr.render.relight`` refers to.
-from vhr.render.relight import relight as relight
+# name, is what ``vhr.render.relighting`` refers to.
+from vhr.render.relighting import relight as relight
 
 _LAZY = {
     "render_olat": "vhr.render.olat",

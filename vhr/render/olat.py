@@ -240,3 +240,36 @@ def render_olat_set(parts: Sequence[RenderPart], dome: Dome, cameras: Sequence[C
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return OLATSet(np.stack(imgs), man)
+
+
+def write_olat_grids(olat, out: Path) -> list[Path]:
+    """One contact sheet PNG per camera (conditions in a grid, a common exposure)."""
+    from vhr.io.images import write_png
+
+    paths = []
+    for k, cam in enumerate(olat.manifest["cameras"]):
+        st = olat.images[k]
+        C, H, W, _ = st.shape
+        cols = int(np.ceil(np.sqrt(C)))
+        rows = int(np.ceil(C / cols))
+        sheet = np.zeros((rows * H, cols * W, 3), np.float32)
+        for c in range(C):
+            r, q = divmod(c, cols)
+            sheet[r * H:(r + 1) * H, q * W:(q + 1) * W] = st[c]
+        hi = np.percentile(st, 99.5)
+        p = out / f"olat_grid_{cam['name']}.png"
+        write_png(p, sheet, exposure=0.8 / max(float(hi), 1e-12))
+        paths.append(p)
+    return paths
+
+
+def dome_from_manifest(info: dict):
+    """The :class:`~vhr.stage.dome.Dome` an OLAT set was rendered with, from its manifest."""
+    from vhr.stage.dome import Dome
+
+    try:
+        return Dome(info["name"], float(info["diameter_m"]), np.asarray(info["led_positions"], dtype=np.float64),
+                    float(info["led_radius_m"]), float(info["led_radiance"]),
+                    tuple(np.asarray(c["leds"]) for c in info["conditions"]))
+    except KeyError as exc:
+        raise InputError(f"dome_from_manifest(): the OLAT manifest's dome lacks {exc} (not written by this vhr)") from exc

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vhr.errors import InputError, check
+from vhr.io.images import srgb_decode, srgb_encode
 
 __all__ = ["LinearCurve", "SRGBCurve", "DualGammaCurve", "Exposure", "SensorNoise", "Quantize",
            "CameraResponse", "by_name"]
@@ -54,21 +55,17 @@ class LinearCurve:
 
 @dataclass(frozen=True)
 class SRGBCurve:
-    """The sRGB transfer function (``colour.cctf_encoding`` / ``cctf_decoding``, 'sRGB')."""
+    """The sRGB transfer function (:func:`vhr.io.images.srgb_encode` / ``srgb_decode``)."""
 
     name: str = field(default="srgb", init=False)
 
     def apply(self, linear) -> np.ndarray:
-        import colour
-
         x, dt = _f64(linear)
-        return np.asarray(colour.cctf_encoding(np.clip(x, 0.0, 1.0), function="sRGB"), dtype=dt)
+        return srgb_encode(x).astype(dt)
 
     def invert(self, encoded) -> np.ndarray:
-        import colour
-
         x, dt = _f64(encoded)
-        return np.asarray(colour.cctf_decoding(np.clip(x, 0.0, 1.0), function="sRGB"), dtype=dt)
+        return srgb_decode(x).astype(dt)
 
 
 @dataclass(frozen=True)

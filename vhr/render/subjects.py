@@ -28,10 +28,8 @@ def resolve_subject(spec: str = "default", albedo: str | None = None, texture_re
     if spec == "sphere":
         return sphere_parts(), {"kind": "sphere"}
     if spec == "default" or spec.startswith("seed:"):
-        try:
-            import vhr.subject as subject
-        except ImportError as exc:  # pragma: no cover - the subject package is part of vhr
-            raise InputError(f"subject: the digital human is not available ({exc})") from exc
+        import vhr.subject as subject  # builds the MakeHuman template on first use
+
         if spec == "default":
             subj = subject.make(0, "neutral", texture_res=texture_res)
             return subj.render_parts(), {"kind": "digital-human", "seed": 0, "expression": "neutral"}

@@ -30,22 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import RenderPart, rasterize_uv
+from vhr.io.images import sample_bilinear
+from vhr.mesh import RenderPart, rasterize_uv, vertex_normals
+from vhr.render.raycast import occluder_scene, visible
 from vhr.stage.camera import Camera
-
-
-def smooth_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals; copies of a vertex at a UV seam are welded first."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    _, inv = np.unique(np.round(v, 7), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    acc = np.zeros((inv.max() + 1, 3))
-    for k in range(3):
-        np.add.at(acc, inv[f[:, k]], fn)
-    n = acc[inv]
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,62 +67,13 @@ def texel_geometry(part: RenderPart, res: int) -> TexelGeometry:
     covered = face >= 0
     fi = np.where(covered, face, 0)
     v = part.vertices.astype(np.float64)
-    n = smooth_normals(v, f) if part.normals is None else part.normals.astype(np.float64)
+    n = vertex_normals(v, f, weld_decimals=7) if part.normals is None else part.normals.astype(np.float64)
     pts = np.einsum("hwk,hwkc->hwc", bary, v[f[fi]])
     nrm = np.einsum("hwk,hwkc->hwc", bary, n[f[fi]])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
     pts[~covered] = 0.0
     nrm[~covered] = 0.0
     return TexelGeometry(points=pts, normals=nrm, covered=covered, face=face)
-
-
-def _occluder_scene(parts: Sequence[RenderPart]):
-    from vhr import backend
-    from vhr.render.scene import check_parts, part_to_mesh
-
-    mi = backend.init()
-    d: dict = {"type": "scene"}
-    for p in check_parts(parts, "extract_texture()"):
-        d[f"part_{p.name}"] = part_to_mesh(p)
-    return mi, mi.load_dict(d)
-
-
-def visible(scene_or_parts, points: np.ndarray, normals: np.ndarray, camera: Camera,
-            offset: float = 2e-4) -> np.ndarray:
-    """(N,) bool: the segment from each point (lifted by ``offset`` m along its normal) to the
-    camera centre is unoccluded (Mitsuba ``scene.ray_test``) and the point is in front of the
-    camera. ``scene_or_parts``: a Mitsuba scene or a list of RenderParts."""
-    if isinstance(scene_or_parts, (list, tuple)):
-        mi, scene = _occluder_scene(scene_or_parts)
-    else:
-        from vhr import backend
-
-        mi, scene = backend.init(), scene_or_parts
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3) + offset * np.asarray(normals).reshape(-1, 3)
-    d = camera.center[None] - P
-    dist = np.linalg.norm(d, axis=1)
-    d = d / np.maximum(dist[:, None], 1e-30)
-    if len(P) == 0:
-        return np.zeros(0, bool)
-    o = mi.Point3f(*[mi.Float(P[:, k].astype(np.float32)) for k in range(3)])
-    w = mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)])
-    ray = mi.Ray3f(o, w)
-    ray.maxt = mi.Float((dist * (1 - 1e-4)).astype(np.float32))
-    hit = np.asarray(scene.ray_test(ray)).astype(bool).reshape(-1)
-    return (~hit) & (camera.depth(P) > 0)
-
-
-def _sample(img: np.ndarray, px: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of an (H, W, C) image at (N, 2) OpenCV pixel coordinates (clamped)."""
-    H, W = img.shape[:2]
-    x = np.clip(px[:, 0], 0.0, W - 1.0)
-    y = np.clip(px[:, 1], 0.0, H - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.int64), max(W - 2, 0))
-    y0 = np.minimum(np.floor(y).astype(np.int64), max(H - 2, 0))
-    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    return ((img[y0, x0] * (1 - fx) + img[y0, x1] * fx) * (1 - fy)
-            + (img[y1, x0] * (1 - fx) + img[y1, x1] * fx) * fy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,7 +145,7 @@ def extract_texture(images: Sequence[np.ndarray], cameras: Sequence[Camera], par
     wsum = np.zeros(len(idx))
     best = np.zeros(len(idx))
     nv = np.zeros(len(idx), np.int64)
-    mi, scene = _occluder_scene(list(occluders) if occluders is not None else [part])
+    mi, scene = occluder_scene(list(occluders) if occluders is not None else [part], "extract_texture()")
     for im, cam in zip(images, cameras):
         to_cam = cam.center[None] - P
         to_cam /= np.maximum(np.linalg.norm(to_cam, axis=1, keepdims=True), 1e-30)
@@ -220,7 +159,7 @@ def extract_texture(images: Sequence[np.ndarray], cameras: Sequence[Camera], par
         vis = visible(scene, P[cand], N[cand], cam, offset)
         cand, px = cand[vis], px[vis]
         w = cos[cand] ** cos_power
-        acc[cand] += w[:, None] * _sample(im, px)
+        acc[cand] += w[:, None] * sample_bilinear(im, px)
         wsum[cand] += w
         best[cand] = np.maximum(best[cand], cos[cand])
         nv[cand] += 1

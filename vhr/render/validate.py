@@ -16,16 +16,12 @@
   sphere (x100, the same solid angles), and the 8 m numbers are reported beside them.
 
 Errors are relative L1 over the image, ``sum |a - b| / sum |b|``, after a 2x2 box
-downsampling. All renders use Mitsuba's ``multijitter`` sampler (stratified pixel
-positions): with independent samples, at 64 px and 32 spp the sum of 931 OLATs of the
-digital human differs from a second seed's by 1.0 % relative L1 (pores and texture
-aliasing), which would hide the 0.1-0.3 % that linearity is about; multijitter brings
-that self-noise to 0.23 %. Multijitter rounds sample counts to a near-square grid
-(32 -> 35); the numbers are reported with the counts actually used. Below 32 spp the
-independent sampler is used instead: a 4x4 multijitter grid measured 6 % (far field) and
-10 % (8 m) relighting errors at 931 conditions against 1.8 % and 2.8 % for independent
-samples at the same 16 spp (its strata correlate across the one-pass loop's light
-samples), while from 35 spp on it agrees with more samples (0.80 % at 35, 0.75 % at 64).
+downsampling. All renders use Mitsuba's ``multijitter`` sampler (stratified pixel positions): with
+independent samples, the pores' and texture's aliasing noise would hide the small errors
+linearity is about. Multijitter rounds sample counts to a near-square grid (32 -> 35); the
+numbers are reported with the counts actually used. Below 32 spp the independent sampler
+is used instead, because a coarse multijitter grid's strata correlate across the one-pass
+loop's light samples and bias the relighting at many conditions.
 """
 
 from __future__ import annotations
@@ -37,7 +33,7 @@ import numpy as np
 
 from vhr.render.envmap import env_weights, load_hdri
 from vhr.render.olat import render_envmap, render_olat, render_patterns
-from vhr.render.relight import relight
+from vhr.render.relighting import relight
 from vhr.stage.camera import Camera
 from vhr.stage.dome import Dome
 from vhr.stage.patterns import from_weights

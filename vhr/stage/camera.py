@@ -27,8 +27,8 @@ class Camera:
     K: (3, 3) intrinsics, fx == fy (Mitsuba's perspective sensor has square pixels).
     R: (3, 3) world-to-camera rotation; t: (3,) translation, metres.
     width, height: image size in pixels.
-    dist: (5,) OpenCV distortion (k1, k2, p1, p2, k3); renders are distortion-free, so
-        it is carried for calibration files only.
+    dist: (5,) OpenCV distortion (k1, k2, p1, p2, k3), applied by :meth:`project` and
+        inverted by :meth:`rays`; Mitsuba's renders are distortion-free.
     fps: frame rate (Hz); exposure_ms: shutter time; mono: monochrome sensor.
     """
 
@@ -128,10 +128,18 @@ class Camera:
         return self.world_to_camera(X)[:, 2]
 
     def rays(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World-space origins (N, 3) and unit directions (N, 3) through pixel coordinates."""
+        """World-space origins (N, 3) and unit directions (N, 3) through pixel coordinates;
+        the inverse of :meth:`project`, lens distortion included (OpenCV's iterative
+        ``undistortPoints`` with a criteria, converged to 1e-12 in normalized coordinates)."""
         p = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-        Kinv = np.linalg.inv(self.K)
-        d = np.c_[p, np.ones(len(p))] @ Kinv.T @ self.R
+        if np.any(self.dist) and len(p):
+            import cv2
+
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            xy = cv2.undistortPoints(p.reshape(-1, 1, 2), self.K, self.dist, R=None, P=None, criteria=crit).reshape(-1, 2)
+            d = np.c_[xy, np.ones(len(xy))] @ self.R
+        else:
+            d = np.c_[p, np.ones(len(p))] @ np.linalg.inv(self.K).T @ self.R
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return np.broadcast_to(self.center, d.shape).copy(), d
 

@@ -29,7 +29,7 @@ _STAGE_KEYS = {"n_leds", "diameter", "n_conditions", "layout", "led_radius", "le
 
 
 def _folder(kind: str):
-    return resources.files("scenes").joinpath(kind)
+    return resources.files("vhr.scenes").joinpath(kind)
 
 
 def _names(kind: str) -> list[str]:

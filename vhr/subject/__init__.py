@@ -1,7 +1,7 @@
 """The digital human: template topology, identity, expression, eyes, skin, ground truth.
 
 ``make(seed, expression, texture_res) -> Subject``; ``default_subject()``;
-``sequence(seed, frames, fps) -> list[Frame]``. Geometry in metres, Y up, facing +Z, the
+``make_sequence(seed, frames, fps) -> list[Frame]``. Geometry in metres, Y up, facing +Z, the
 midpoint between the eye pivots at the origin; displacement in millimetres.
 """
 
@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from vhr.subject.expression import ARKIT, MH_UNITS, PRESETS
 from vhr.subject.identity import ETHNICITIES, Identity, random_identity
-from vhr.subject.sequence import Frame, sequence  # noqa: E402  (binds the function over the submodule)
+from vhr.subject.sequence import Frame, make_sequence
 from vhr.subject.subject import Subject, default_subject, from_spec, make
 from vhr.subject.template import PARTS, load_template, symmetrized
 
 __all__ = ["ARKIT", "ETHNICITIES", "MH_UNITS", "PARTS", "PRESETS", "Frame", "Identity", "Subject",
-           "default_subject", "from_spec", "load_template", "make", "random_identity", "sequence", "symmetrized"]
+           "default_subject", "from_spec", "load_template", "make", "make_sequence", "random_identity", "symmetrized"]

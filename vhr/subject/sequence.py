@@ -77,9 +77,9 @@ def _smooth_channel(rng, t: np.ndarray, n_waves: int = 3) -> np.ndarray:
     return np.tanh(out / max(np.sqrt(n_waves) * 0.6, 1e-9))
 
 
-def sequence(seed: int, frames: int, fps: float = 24.0, max_rotation_deg: float = 30.0) -> list[Frame]:
+def make_sequence(seed: int, frames: int, fps: float = 24.0, max_rotation_deg: float = 30.0) -> list[Frame]:
     """``frames`` frames at ``fps`` of a seeded performance (see the module docstring)."""
-    where = "vhr.subject.sequence()"
+    where = "vhr.subject.make_sequence()"
     check(isinstance(seed, (int, np.integer)) and seed >= 0, where, "seed", "an int >= 0", seed)
     check(isinstance(frames, (int, np.integer)) and frames >= 1, where, "frames", "an int >= 1", frames)
     check(np.isfinite(fps) and fps > 0, where, "fps", "> 0", fps)

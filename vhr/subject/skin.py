@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import rasterize_uv
+from vhr.mesh import rasterize_uv, vertex_normals
 from vhr.subject.template import PARTS, _mask_image, load_template
 
 SEED_KERNEL_4K = 29
@@ -85,14 +85,6 @@ class SurfaceMaps:
     regions: dict
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], n)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-
-
 @functools.lru_cache(maxsize=4)
 def surface_maps(res: int) -> SurfaceMaps:
     import cv2
@@ -101,7 +93,7 @@ def surface_maps(res: int) -> SurfaceMaps:
     r = skin_raster(res)
     v = t.vertices * 1000.0
     pos = r.interpolate(v[t.faces][:, :, :])
-    vn = _vertex_normals(t.vertices, t.faces)
+    vn = vertex_normals(t.vertices, t.faces, default=(0.0, 0.0, 0.0))
     nrm = r.interpolate(vn[t.faces])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=2, keepdims=True), 1e-12)
     uvo = r.interpolate(np.nan_to_num(t.uv_old[t.face_uvs], nan=0.0))

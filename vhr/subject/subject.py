@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from vhr.errors import check
+from vhr.io.images import sample_uv
 from vhr.mesh import Material, RenderPart, vertex_normals
 from vhr.subject import eyes as _eyes
 from vhr.subject.expression import expression_offsets, resolve
@@ -35,30 +36,6 @@ def split_at_seams(faces: np.ndarray, face_uvs: np.ndarray):
     uniq, inv = np.unique(key.ravel(), return_inverse=True)
     m = int(face_uvs.max()) + 1
     return uniq // m, uniq % m, inv.reshape(faces.shape)
-
-
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    h, w = img.shape[:2]
-    x = np.clip(uv[:, 0] * w - 0.5, 0, w - 1)
-    y = np.clip((1 - uv[:, 1]) * h - 0.5, 0, h - 1)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    fx, fy = x - x0, y - y0
-    return (img[y0, x0] * (1 - fx) * (1 - fy) + img[y0, x1] * fx * (1 - fy)
-            + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)
-
-
-def _welded_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Vertex normals with coincident (seam-split) vertices sharing one normal."""
-    key = np.round(v / 1e-7).astype(np.int64)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    acc = np.zeros((inv.max() + 1, 3))
-    for k in range(3):
-        np.add.at(acc, inv[f[:, k]], n)
-    acc /= np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-20)
-    return acc[inv]
 
 
 def _subdivide(v, uv, n, f, levels):
@@ -102,12 +79,12 @@ class Subject:
     seed: int
     identity: Identity
     expression: dict
-    vertices: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    face_uvs: np.ndarray
-    face_part: np.ndarray
-    vertex_part: np.ndarray
+    vertices: np.ndarray  # (V, 3) m, template order
+    faces: np.ndarray  # (F, 3)
+    uvs: np.ndarray  # (T, 2)
+    face_uvs: np.ndarray  # (F, 3) into uvs
+    face_part: np.ndarray  # (F,) into PARTS
+    vertex_part: np.ndarray  # (V,)
     skin: SkinTextures
     eye_pivots: np.ndarray
     eye_radii: np.ndarray
@@ -215,9 +192,9 @@ class Subject:
             pv, puv, pn = v[vid], self.uvs[tid], vn_all[vid]
             if emboss and name == "head":
                 pv, puv, pn, f = _subdivide(pv, puv, pn, f, int(subdivisions))
-                d = _bilinear(self.skin.displacement_mm, puv) * 1e-3
+                d = sample_uv(self.skin.displacement_mm, puv) * 1e-3
                 pv = pv + pn * d[:, None]
-                pn = _welded_normals(pv, f)
+                pn = vertex_normals(pv, f, weld_decimals=7)
             out.append(RenderPart(name, pv, f, puv, pn, Material(normal_map=nmap, **skin_mat_kw)))
         for name, alb, kind, rough in (("teeth-upper", TEETH_ALBEDO, "glossy", 0.25),
                                        ("teeth-lower", TEETH_ALBEDO, "glossy", 0.25),

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr.commands.common import add_leaf, progress_enabled
 from vhr.errors import check
 
 
@@ -56,10 +57,9 @@ def run_demo(out: Path, res: int = 96, spp: int = 16, subject: str = "default", 
     """Run the demo; return the path of its ``index.html``."""
     from vhr.io.atomic import write_text
     from vhr.io.images import write_png
-    from vhr.render.cli import write_olat_grids
     from vhr.render.envmap import env_weights, load_hdri
-    from vhr.render.olat import render_envmap, render_olat_set
-    from vhr.render.relight import relight
+    from vhr.render.olat import render_envmap, render_olat_set, write_olat_grids
+    from vhr.render.relighting import relight
     from vhr.render.subjects import resolve_subject
     from vhr.render.validate import validate_stage
     from vhr.stage.patterns import interview
@@ -141,8 +141,6 @@ Right: Mitsuba's direct render under the same <code>envmap</code>. Last column: 
 
 
 def cmd_demo(args) -> int:
-    from vhr.cli import progress_enabled
-
     hdris = [h for h in args.hdri.split(",") if h]
     check(len(hdris) >= 1, "vhr demo", "--hdri", "one or more comma-separated HDRI names", args.hdri)
     page = run_demo(Path(args.out), res=args.res, spp=args.spp, subject=args.subject, hdris=hdris,
@@ -152,8 +150,8 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def register(sub, leaf) -> None:
-    p = leaf(sub, "demo", "the main job: OLATs of the default subject, relit, validated, as an HTML page", cmd_demo,
+def register(sub, groups: dict) -> None:
+    p = add_leaf(sub, "demo", "the main job: OLATs of the default subject, relit, validated, as an HTML page", cmd_demo,
              "Render the default digital human's 41-condition OLAT set for two cameras, relight it with two HDRIs "
              "and the interview lighting, validate the stage, and write an HTML page (its path is printed last).")
     p.add_argument("--out", default="vhr-demo", help="output directory")

@@ -7,20 +7,31 @@
   registration, Laplacian deformation and 5 warping iterations; writes mesh.obj (template
   topology), result.npz (every stage) and report.json.
 * ``vhr recon evaluate [--fast]``: simulated captures of target identities x expressions,
-  reconstructed and scored against exact geometry; the last line is
+  reconstructed and scored against exact geometry; writes results.json, its section of
+  docs/results.md and report.html; the last line is
   ``median_err_mm=<x> p90_err_mm=<y> corr_err_mm=<z> landmark_only_mm=<w> seconds=<s>``.
 """
 
 from __future__ import annotations
 
-from vhr.cli import add_common, add_group, int_list, positive_int, progress_enabled
+from vhr.commands.common import add_group, add_leaf, int_list, positive_int, progress_enabled
 from vhr.errors import InputError
+
+
+def _warping_flags(p) -> None:
+    """The pipeline settings ``frame`` and ``evaluate`` share."""
+    p.add_argument("--iterations", type=int, default=5, help="warping iterations (0: landmarks only)")
+    p.add_argument("--polish", type=int, default=4,
+                   help="stereo-only iterations after them, each on recomputed flows (0: the seed's schedule only)")
+    p.add_argument("--dense-grid", type=int, default=0,
+                   help="side of the seed's dense UV-grid mesh (3.4.3; 512 in the seed; 0: off, the default, "
+                        "see docs/recon.md)")
 
 
 def register(subparsers, groups) -> None:
     sub = add_group(subparsers, groups, "recon", "multi-view reconstruction in the template topology (seed ch. 3)", __doc__)
 
-    c = sub.add_parser("capture", help="simulate a capture folder of a digital human")
+    c = add_leaf(sub, "capture", "simulate a capture folder of a digital human", cmd_capture)
     c.add_argument("--subject", default="seed:3:smile", help="seed:<int>[:<expression>] or default")
     c.add_argument("--out", required=True, help="capture folder to write")
     c.add_argument("--width", type=positive_int("--width"), default=512, help="image width (px)")
@@ -31,26 +42,17 @@ def register(subparsers, groups) -> None:
     c.add_argument("--calibration", default="calibration.yaml",
                    choices=("calibration.yaml", "calibration.json", "colmap"))
     c.add_argument("--template", action="store_true", help="also write template.npz (a reference subject)")
-    add_common(c)
-    c.set_defaults(func=cmd_capture)
 
-    f = sub.add_parser("frame", help="reconstruct one captured frame")
+    f = add_leaf(sub, "frame", "reconstruct one captured frame", cmd_frame)
     f.add_argument("--captures", required=True, help="capture folder (images/ + calibration)")
     f.add_argument("--template", required=True, help="template folder (captures + template.npz)")
     f.add_argument("--out", required=True, help="output folder")
-    f.add_argument("--iterations", type=int, default=5, help="warping iterations (0: landmarks only)")
-    f.add_argument("--polish", type=int, default=4,
-                   help="stereo-only iterations after them, each on recomputed flows (0: the seed's schedule only)")
-    f.add_argument("--dense-grid", type=int, default=0,
-                   help="side of the seed's dense UV-grid mesh (3.4.3; 512 in the seed; 0: off, the default, "
-                        "which measured more accurate here)")
+    _warping_flags(f)
     f.add_argument("--landmarks", choices=("auto", "dlib", "file"), default="auto",
                    help="dlib, the capture's landmarks.json, or dlib with landmarks.json as fallback")
     f.add_argument("--flow", choices=("dis", "deepflow"), default=None, help="optical flow method")
-    add_common(f)
-    f.set_defaults(func=cmd_frame)
 
-    e = sub.add_parser("evaluate", help="simulate, reconstruct and score against exact geometry")
+    e = add_leaf(sub, "evaluate", "simulate, reconstruct and score against exact geometry", cmd_evaluate)
     e.add_argument("--fast", action="store_true", help="one subject, 6 views, 256 px (minutes)")
     e.add_argument("--out", default="recon-eval", help="work folder (captures are cached there)")
     e.add_argument("--seeds", type=int_list("--seeds"), default=None, help="target identity seeds (>= 1)")
@@ -61,18 +63,14 @@ def register(subparsers, groups) -> None:
     e.add_argument("--landmarks", choices=("auto", "dlib", "oracle"), default="auto",
                    help="dlib (auto: noisy ground-truth points where dlib finds < 2 faces) or always those")
     e.add_argument("--no-baseline", action="store_true", help="skip the LargeSteps-alone baseline")
-    e.add_argument("--iterations", type=int, default=5, help="warping iterations")
-    e.add_argument("--polish", type=int, default=4, help="stereo-only polish iterations after them")
-    e.add_argument("--dense-grid", type=int, default=0, help="dense UV-grid mesh side (3.4.3; 0: off)")
+    _warping_flags(e)
     e.add_argument("--final", choices=("warped", "refined"), default="warped",
                    help="the stage the last line reports (the refinement is scored as a row either way)")
     e.add_argument("--refine-budget", type=float, default=60.0,
-                   help="seconds of inverse-rendering refinement per frame when vhr.recon.inverse exists")
+                   help="seconds of inverse-rendering refinement per frame (0: none)")
     e.add_argument("--refine-unmasked", action="store_true",
                    help="refinement and baseline score every pixel, silhouettes included (default: only the "
                         "estimate's well-seen face, away from silhouettes)")
-    add_common(e)
-    e.set_defaults(func=cmd_evaluate)
 
 
 def cmd_capture(args) -> int:
@@ -113,7 +111,7 @@ def cmd_evaluate(args) -> int:
 
     exprs = None if args.expressions is None else tuple(x for x in args.expressions.split(",") if x)
     run(args.out, fast=args.fast, seeds=args.seeds, expressions=exprs, width=args.width, views=args.views,
-        spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks, iterations=args.iterations,
-        polish=args.polish, dense_grid=args.dense_grid, baseline=not args.no_baseline, refine_mask=not args.refine_unmasked,
-        show_progress=progress_enabled(args))
+        spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks,
+        iterations=args.iterations, polish=args.polish, dense_grid=args.dense_grid, baseline=not args.no_baseline,
+        refine_mask=not args.refine_unmasked, show_progress=progress_enabled(args))
     return 0

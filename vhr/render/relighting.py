@@ -20,11 +20,11 @@ def relight(stack: np.ndarray, weights: np.ndarray, power: np.ndarray | None = N
     power: (C,) per-condition normalization (default 1). Returns (H, W, 3) float32.
 
     The scalar path is one matrix product over the stack viewed as (C, H*W*3)
-    (``np.tensordot`` streams the stack once at memory bandwidth, ~3x faster than a
-    default ``einsum``). The per-channel path streams the contiguous stack once too, in
+    (``np.tensordot`` streams the stack once at memory bandwidth; a default ``einsum``
+    does not). The per-channel path streams the contiguous stack once too, in
     blocks of pixels, each block multiplied by the weights tiled over its pixels
     (``einsum("cp,cp->p")``): a product per channel over the strided (C, H*W) views would
-    copy or gather the stack three times (about 12x slower, ``benchmarks/relight_stack.py``).
+    copy or gather the stack three times (``benchmarks/relight_stack.py`` measures both).
     Weights with exactly equal channels take the scalar path.
     """
     s = np.asarray(stack)

@@ -1,4 +1,4 @@
-"""Figures of docs/digital_human.md: ``python -m vhr.subject.figures --out docs/img``.
+"""Figures of docs/digital_human.md: ``python -m vhr.commands.figures --out docs/img``.
 
 Writes subject_flat.png / subject_olat.png (3 identities x 3 expressions under the stage's
 flat light and one OLAT condition), subject_textures.png (albedo, displacement bands,
@@ -12,20 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr.io.images import to_srgb8, write_png
+
 
 def _tonemap(img: np.ndarray, scale: float | None = None) -> np.ndarray:
+    """8-bit sRGB of a linear image, exposed so its 99.5th percentile is white."""
     s = scale if scale is not None else 1.0 / max(float(np.percentile(img, 99.5)), 1e-8)
-    a = np.clip(img * s, 0, 1)
-    return (np.where(a <= 0.0031308, 12.92 * a, 1.055 * a ** (1 / 2.4) - 0.055) * 255 + 0.5).astype(np.uint8)
-
-
-def _save_png(path: Path, rgb8: np.ndarray) -> None:
-    import cv2
-
-    from vhr.io.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        cv2.imwrite(str(tmp), rgb8[..., ::-1] if rgb8.ndim == 3 else rgb8, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    return to_srgb8(img, exposure=s)
 
 
 def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "brow-raise"), res: int = 256,
@@ -56,8 +49,8 @@ def render_grid(out: Path, seeds=(0, 3, 7), expressions=("neutral", "smile", "br
         rows_f.append(np.hstack(rf))
         rows_o.append(np.hstack(ro))
     flat, olat = np.vstack(rows_f), np.vstack(rows_o)
-    _save_png(out / "subject_flat.png", _tonemap(flat))
-    _save_png(out / "subject_olat.png", _tonemap(olat))
+    write_png(out / "subject_flat.png", _tonemap(flat))
+    write_png(out / "subject_olat.png", _tonemap(olat))
     return {"seconds": time.time() - t0, "olat_direction": dome.condition_directions[olat_condition].tolist()}
 
 
@@ -80,7 +73,7 @@ def texture_panel(out: Path, seed: int = 3, expression: str = "smile", res: int 
     tiles = [_tonemap(sk.albedo, 1.0), gray(sk.displacement_medium_mm), gray(sk.displacement_high_mm),
              (normal_map(sk.displacement_mm) * 255).astype(np.uint8)]
     tiles = [cv2.resize(t, (256, 256), interpolation=cv2.INTER_AREA) for t in tiles]
-    _save_png(out / "subject_textures.png", np.hstack(tiles))
+    write_png(out / "subject_textures.png", np.hstack(tiles))
 
 
 def displacement_histogram(out: Path, seed: int = 3, expression: str = "brow-raise", res: int = 1024) -> dict:
@@ -116,7 +109,7 @@ def displacement_histogram(out: Path, seed: int = 3, expression: str = "brow-rai
 def dlib_figure(out: Path, seed: int = 3, res: int = 384) -> dict:
     import cv2
 
-    from vhr.subject.landmarks import evaluate_detector
+    from vhr.render.landmark_ids import evaluate_detector
     from vhr.subject.subject import make
 
     r = evaluate_detector(make(seed, "neutral", 1024), res=res, spp=32)
@@ -126,12 +119,12 @@ def dlib_figure(out: Path, seed: int = 3, res: int = 384) -> dict:
     if r["points"] is not None:
         for p in r["points"]:
             cv2.circle(im, (int(round(p[0])), int(round(p[1]))), 2, (40, 255, 40), -1)
-    _save_png(out / "subject_dlib.png", im)
+    write_png(out / "subject_dlib.png", im)
     return {"inner": r["inner"], "jaw": r["jaw"]}
 
 
 def main(argv=None) -> int:  # pragma: no cover - a docs script
-    ap = argparse.ArgumentParser(prog="python -m vhr.subject.figures")
+    ap = argparse.ArgumentParser(prog="python -m vhr.commands.figures")
     ap.add_argument("--out", default="docs/img")
     ap.add_argument("--res", type=int, default=256)
     ap.add_argument("--spp", type=int, default=64)

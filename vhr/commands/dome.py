@@ -13,25 +13,15 @@ import functools
 import os
 import sys
 
+from vhr.commands.common import add_common
 from vhr.errors import check
 from vhr.hardware.errors import HardwareError
-
-STAGES_FALLBACK = {  # used only where vhr.stage.presets is unavailable
-    "ndt-931": ("ndt-931", 931, 8.0, 41),
-    "ndt-146": ("ndt-146", 931, 8.0, 146),
-    "ls-156": ("ls-156", 156, 2.0, None),
-}
 
 
 def load_dome(name: str):
     """The stage preset ``name`` as a :class:`~vhr.stage.dome.Dome` (``vhr.stage.presets``)."""
-    try:
-        from vhr.stage.presets import list_stages, load_stage
-    except ImportError:
-        from vhr.stage.dome import Dome
+    from vhr.stage.presets import list_stages, load_stage
 
-        check(name in STAGES_FALLBACK, "vhr dome", "--stage", f"one of {sorted(STAGES_FALLBACK)}", name)
-        return Dome.make(*STAGES_FALLBACK[name])
     check(name in list_stages(), "vhr dome", "--stage", f"one of {list_stages()}", name)
     return load_stage(name)
 
@@ -192,8 +182,6 @@ def cmd_flat(args) -> int:
 
 
 def _device_flags(p: argparse.ArgumentParser) -> None:
-    from vhr.cli import add_common
-
     p.add_argument("--fake", action="store_true", help="use the simulated dome (same as VHR_DOME=fake)")
     p.add_argument("--serial", default=None, help="pick the controller with this USB serial number")
     p.add_argument("--timeout-ms", type=float, default=50.0, help="acknowledgement timeout per report (default 50)")
@@ -220,18 +208,13 @@ def register(subparsers, groups) -> None:
     sub = p.add_subparsers(dest="dome_command", metavar="<dome command>")
     sub.required = True
     groups["dome"] = sub
-    leaf = sub.add_parser("list", help="list connected dome controllers")
-    _device_flags(leaf)
-    leaf.set_defaults(func=cmd_list)
-    leaf = sub.add_parser("info", help="firmware, LED count, channels, pattern slots")
-    _device_flags(leaf)
-    leaf.set_defaults(func=cmd_info)
-    leaf = sub.add_parser("status", help="state, step, error flags, temperature")
-    _device_flags(leaf)
-    leaf.set_defaults(func=cmd_status)
-    leaf = sub.add_parser("stop", help="LEDs off, sequence stopped where it is")
-    _device_flags(leaf)
-    leaf.set_defaults(func=cmd_stop)
+    for name, help, func in (("list", "list connected dome controllers", cmd_list),
+                             ("info", "firmware, LED count, channels, pattern slots", cmd_info),
+                             ("status", "state, step, error flags, temperature", cmd_status),
+                             ("stop", "LEDs off, sequence stopped where it is", cmd_stop)):
+        leaf = sub.add_parser(name, help=help)
+        _device_flags(leaf)
+        leaf.set_defaults(func=func)
     leaf = sub.add_parser("olat", help="upload and run an OLAT sequence (seed 5.2.1)")
     _device_flags(leaf)
     _sequence_flags(leaf)

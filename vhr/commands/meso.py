@@ -18,19 +18,39 @@
   writes ``results.json`` and ``report.html``; the last line is
   ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
   Default: 19 identities (3 held out) x 6 expressions at a 1K atlas (:data:`FULL_DATA`) with
-  :meth:`~vhr.meso.evaluate.Settings.evaluation` (about 33 min on 2 cores); ``--fast``: the
-  6 x 3 set at 512 with :meth:`~vhr.meso.evaluate.Settings.fast` (about 6.5 min).
+  :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso`` of ``docs/results.md``;
+  ``--fast``: the 6 x 3 set at 512 with :meth:`~vhr.meso.settings.Settings.fast`, section
+  ``meso-fast`` (``--epochs`` and a ``--data`` set of other settings add a suffix).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import time
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 
-from vhr.cli import add_common, add_group, int_list, positive_int, progress_enabled
+from vhr.commands.common import add_common, add_group, int_list, positive_int, progress_enabled
 from vhr.errors import InputError, check
+from vhr.io.atomic import atomic_path
+from vhr.io.images import read_image, write_exr
+from vhr.meso.ceiling import ORACLES, texel_ceiling
+from vhr.meso.dataset import (
+    EXPRESSIONS,
+    Dataset,
+    DatasetConfig,
+    build,
+    load_split,
+    normalize_texture,
+)
+from vhr.meso.evaluate import METHODS, evaluate
+from vhr.meso.model import load_model
+from vhr.meso.refine import RefineConfig, measure
+from vhr.meso.settings import Settings
+from vhr.meso.train import train_model
 
 # --fast: 6 identities (4 to train on, 2 held out) x 3 expressions (neutral, smile, brow-raise),
 # a 512 atlas (the face at about 1.3 mm per texel), the four frontal cameras at 256 pixels
@@ -120,8 +140,8 @@ def register(subparsers, groups) -> None:
 
     e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
     e.add_argument("--fast", action="store_true",
-                   help="6 identities (2 held out) x 3 expressions at a 512 atlas (about 6.5 min on 2 cores); "
-                        "default: 19 identities (3 held out) x 6 expressions at 1K (about 33 min)")
+                   help="6 identities (2 held out) x 3 expressions at a 512 atlas; "
+                        "default: 19 identities (3 held out) x 6 expressions at 1K")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
     e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
                    help="Texture2Disp epochs (default 400 with --fast, 60 without; scale it with the "
@@ -133,18 +153,14 @@ def register(subparsers, groups) -> None:
 
 
 def _threads() -> None:
-    """One torch thread by default (VHR_TORCH_THREADS overrides): on a shared 2-core machine
-    two intra-op threads were 10x slower than one for these small networks."""
-    import os
-
-    import torch
+    """One torch thread by default (VHR_TORCH_THREADS overrides): these small networks gain
+    nothing from intra-op threads and lose much on a shared machine."""
+    import torch  # lazy: the command group loads without torch installed
 
     torch.set_num_threads(max(1, int(os.environ.get("VHR_TORCH_THREADS", "1"))))
 
 
 def cmd_dataset(args) -> int:
-    from vhr.meso.dataset import DatasetConfig, build
-
     cams = None
     if args.cameras:
         try:
@@ -167,19 +183,12 @@ def _settings(fast: bool, epochs=None, seed_settings: bool = False):
     ``train`` and ``evaluate``), or the seed-sized Settings() with ``seed_settings`` (x4,
     pix2pix's lr 2e-4 and batch 1, 200 epochs: not measured); ``epochs`` overrides the
     Texture2Disp epochs."""
-    from dataclasses import replace
-
-    from vhr.meso.evaluate import Settings
-
     st = Settings() if seed_settings else Settings.fast() if fast else Settings.evaluation()
     return replace(st, t2d_epochs=epochs) if epochs else st
 
 
 def cmd_train(args) -> int:
     _threads()
-    from vhr.meso.dataset import Dataset
-    from vhr.meso.evaluate import load_split, train_model
-
     if args.fast and args.seed_settings:
         raise InputError("meso train: '--seed-settings' and '--fast' choose different settings; give one of them")
     ds = Dataset.open(args.data)
@@ -196,15 +205,17 @@ def cmd_train(args) -> int:
 
 
 def read_texture(path) -> np.ndarray:
-    """(H, W, 3) linear float texture; InputError for unreadable files or other channel counts."""
-    import cv2
+    """(H, W, 3) linear float texture (:func:`vhr.io.images.read_image`: EXR/HDR linear, PNG/JPEG
+    8 or 16 bit sRGB-decoded); InputError for unreadable files or other channel counts.
 
-    from vhr.io.images import read_exr
+    The channel count is checked on the file itself first, because ``read_image`` widens a grey
+    image to RGB and drops an alpha channel, and a texture that is not RGB is a mistake here."""
+    import cv2  # lazy: OpenCV only when a texture is read
 
     p = Path(path)
     check(p.is_file(), "meso infer", "--texture", "an existing image file", str(p))
     if p.suffix.lower() in (".exr", ".hdr"):
-        a = read_exr(p)
+        a = read_image(p)
         ch = 1 if a.ndim == 2 else a.shape[2]
         check(ch == 3, "meso infer", "--texture", "an RGB (3-channel) texture", f"{ch} channel(s)")
         return a.astype(np.float32)
@@ -213,15 +224,11 @@ def read_texture(path) -> np.ndarray:
         raise InputError(f"meso infer: '--texture' must be a readable image (PNG, JPEG, EXR), got {str(p)!r}")
     ch = 1 if raw.ndim == 2 else raw.shape[2]
     check(ch == 3, "meso infer", "--texture", "an RGB (3-channel) texture", f"{ch} channel(s)")
-    x = raw[..., ::-1].astype(np.float32) / (65535.0 if raw.dtype == np.uint16 else 255.0)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    return read_image(p)
 
 
 def cmd_infer(args) -> int:
     _threads()
-    from vhr.io.images import write_exr
-    from vhr.meso.evaluate import load_model, normalize_texture
-
     model = load_model(args.model)
     tex = read_texture(args.texture)
     n = model.input_size
@@ -239,10 +246,6 @@ def cmd_infer(args) -> int:
 
 def cmd_refine(args) -> int:
     _threads()
-    from vhr.io.atomic import atomic_path
-    from vhr.meso.dataset import Dataset
-    from vhr.meso.refine import RefineConfig, measure
-
     if not str(args.out).lower().endswith(".npz"):
         raise InputError(f"meso refine: '--out' must be an .npz path, got {args.out!r}")
     ds = Dataset.open(args.data)
@@ -263,9 +266,6 @@ def cmd_refine(args) -> int:
 
 
 def cmd_ceiling(args) -> int:
-    from vhr.meso.ceiling import texel_ceiling
-    from vhr.meso.dataset import EXPRESSIONS
-
     t = time.perf_counter()
     exprs = [e.strip() for e in args.expressions.split(",") if e.strip()]
     check(len(exprs) > 0 and all(e in EXPRESSIONS for e in exprs), "meso ceiling", "--expressions",
@@ -283,11 +283,25 @@ def cmd_ceiling(args) -> int:
     return 0
 
 
+def _evaluate_name(args, ds: Dataset) -> str:
+    """The results section: ``meso`` or ``meso-fast``, ``-epochs<N>`` for --epochs, ``-data`` for a
+    --data set built with other settings than the command's own."""
+    name = "meso-fast" if args.fast else "meso"
+    if args.epochs:
+        name += f"-epochs{args.epochs}"
+    own = json.loads(json.dumps(asdict(DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA)))))
+    if args.data and ds.manifest.get("config") != own:
+        name += "-data"
+    return name
+
+
+def _evaluate_command(args) -> str:
+    return " ".join(["vhr meso evaluate"] + (["--fast"] if args.fast else [])
+                    + ([f"--epochs {args.epochs}"] if args.epochs else []) + ([f"--data {args.data}"] if args.data else []))
+
+
 def cmd_evaluate(args) -> int:
     _threads()
-    from vhr.meso.dataset import Dataset, DatasetConfig, build
-    from vhr.meso.evaluate import METHODS, ORACLES, evaluate, final_line
-
     t0 = time.perf_counter()
     work = Path(args.work or ("meso-eval-fast" if args.fast else "meso-eval"))
     if args.data:
@@ -296,7 +310,8 @@ def cmd_evaluate(args) -> int:
         cfg = DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA))
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
     st = _settings(args.fast, args.epochs)
-    res = evaluate(ds, work, st, show_progress=progress_enabled(args))
+    res = evaluate(ds, work, st, show_progress=progress_enabled(args), name=_evaluate_name(args, ds),
+                   command=_evaluate_command(args))
     s = res["summary"]
     info = res["info"]
     print(f"meso evaluate: {info['train_samples']} training samples (seeds {info['train_seeds']}), "
@@ -310,8 +325,8 @@ def cmd_evaluate(args) -> int:
             print(f"{m:18s} {r['l1_mm']:8.4f} {r['l1_pigment_mm']:8.4f} {r['l1_medium_mm']:8.4f} "
                   f"{r['l1_high_mm']:8.4f} {r['angular_deg']:8.3f} {r['angular_pigment_deg']:8.3f}")
     print(f"report: {work / 'report.html'}  results: {work / 'results.json'}  "
-          f"({time.perf_counter() - t0:.1f} s)")
-    print(final_line(s))
+          f"({time.perf_counter() - t0:.1f} s)", flush=True)
+    print(res["record"]["key_line"], flush=True)
     return 0
 
 

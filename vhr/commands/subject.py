@@ -52,12 +52,12 @@ def cmd_sequence(args) -> int:
     from vhr.io.atomic import atomic_dir
     from vhr.progress import progress
     from vhr.subject.io import write_json, write_obj
-    from vhr.subject.sequence import sequence
+    from vhr.subject.sequence import make_sequence
     from vhr.subject.subject import make
 
     check(args.frames >= 1, "vhr subject sequence", "--frames", "an int >= 1", args.frames)
     check(args.fps > 0, "vhr subject sequence", "--fps", "> 0", args.fps)
-    frames = sequence(args.seed, args.frames, args.fps)
+    frames = make_sequence(args.seed, args.frames, args.fps)
     with atomic_dir(args.out) as tmp:
         tmp = Path(tmp)
         base = make(args.seed, "neutral", args.texture_res)
@@ -88,7 +88,7 @@ def cmd_sequence(args) -> int:
 
 def register(subparsers, groups) -> None:
     """Add the ``subject`` group (leaves ``make`` and ``sequence``)."""
-    from vhr.cli import add_common
+    from vhr.commands.common import add_common
 
     p = subparsers.add_parser("subject", help="the digital human: make subjects and performances",
                               description="Make digital humans with exact ground truth (geometry in metres, "

@@ -1,4 +1,4 @@
-"""Simulated capture of the seed's chapter 5 (section 5.2.1): exemplars, video, masks, probe.
+"""The simulated capture of the seed's chapter 5 (section 5.2.1): exemplars, video, masks, probe.
 
 What :func:`build_dataset` renders (all in one ``ndt-50`` camera, cropped to the head and
 resized to S x S, see :func:`crop_camera`):
@@ -7,12 +7,12 @@ resized to S x S, see :func:`crop_camera`):
   full OLAT set on ``ndt-931`` (41 conditions, :func:`vhr.render.olat.render_olat`) and its
   image under the interview pattern (:func:`vhr.stage.patterns.interview`) as the
   camcorder records it;
-- a video of ``T`` frames (seed: 100) of a performance (:func:`vhr.subject.sequence`)
+- a video of ``T`` frames (seed: 100) of a performance (:func:`vhr.subject.make_sequence`)
   under the interview pattern only, camcorder-encoded;
 - the OLAT sets of the video frames, **for evaluation only**: a separate held-out store
-  (``heldout/``) that :func:`load_dataset` does not read (use :func:`load_heldout`);
-- masks: the exact coverage (alpha) of the subject, and GrabCut (``cv2.grabCut``
-  initialised from a box) as the method would get it; their IoU is in the manifest;
+  (``heldout/``) that :func:`~vhr.relight.dataset.load_dataset` does not read;
+- masks: the exact coverage (alpha) of the subject, and GrabCut as the method would get
+  it (:mod:`vhr.relight.masks`); their IoU is in the manifest;
 - the ground-truth shading normals (Mitsuba ``aov`` ``nn:sh_normal``) for the SH baseline;
 - the interview lighting measured by a mirror-ball light probe
   (:func:`vhr.render.probe.probe_weights`).
@@ -28,17 +28,7 @@ maps to 0.5, so the U-Net's sigmoid has headroom); ``interview_weights`` (C, 3) 
 probe's per-condition weights divided by the condition powers and scaled so that the
 exemplars relit with them (eq. 5.3) have their 99.5th foreground percentile at 0.8.
 
-On disk (one directory per configuration, named by a hash of the config, written
-atomically; the manifest is written last so a directory with ``manifest.json`` is
-complete)::
-
-    <root>/<key>/manifest.json     config, shapes, probe, scales, GrabCut IoU, hidden camera
-                 exemplars.npz     olat (E,C,H,W,3) f16, interview (E,H,W,3) u8 codes,
-                                   interview_linear (E,H,W,3) f32 (noise-free, normalized),
-                                   alpha, grabcut (E,H,W), normals (E,H,W,3), poses
-                 video.npz         frames (T,H,W,3) u8 codes, alpha, grabcut, normals,
-                                   linear (T,H,W,3) f32 (noise-free, normalized; evaluation)
-                 heldout/frame_<t>.npz   olat (C,H,W,3) f16 of video frame t (evaluation only)
+The directory it writes and its reading: :mod:`vhr.relight.dataset`.
 """
 
 from __future__ import annotations
@@ -47,23 +37,28 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from vhr.errors import InputError, check
-from vhr.io.atomic import read_json
-from vhr.render.olat import render_alpha_normals  # noqa: F401  (re-exported: part of this module's API)
+from vhr import __version__
+from vhr.errors import check
+from vhr.io.atomic import atomic_dir
+from vhr.progress import progress
+from vhr.relight.dataset import DATA_FORMAT, N_CONDITIONS
+from vhr.relight.masks import grabcut_mask, mask_iou
+from vhr.render.olat import render_alpha_normals, render_olat
+from vhr.render.probe import probe_weights
+from vhr.render.response import DualGammaCurve, Quantize, SensorNoise
+from vhr.stage.patterns import interview
+from vhr.stage.presets import load_rig, load_stage
+from vhr.subject import make as make_subject
+from vhr.subject.sequence import make_sequence, rotation_matrix
 
-log = logging.getLogger("vhr.relight.data")
+log = logging.getLogger("vhr.relight.capture")
 
-__all__ = ["DataConfig", "RelightDataset", "build_dataset", "load_dataset", "load_heldout",
-           "crop_camera", "head_camera", "render_alpha_normals", "grabcut_mask", "mask_iou",
-           "check_olat", "EXEMPLAR_POSES", "DATA_FORMAT"]
-
-DATA_FORMAT = 1
-N_CONDITIONS = 41
+__all__ = ["DataConfig", "build_dataset", "crop_camera", "head_camera", "EXEMPLAR_POSES"]
 
 # (yaw, pitch, roll) degrees and expression preset of the exemplar static poses
 EXEMPLAR_POSES = (
@@ -95,30 +90,30 @@ class DataConfig:
         returned OLAT set itself (half the render time).
     """
 
-    size: int = 512
-    exemplars: int = 6
-    frames: int = 100
-    spp: int = 16
-    video_spp: int = 16
-    texture_res: int = 512
-    subject_seed: int = 0
-    motion_seed: int = 1
-    fps: float = 24.0
-    max_rotation_deg: float = 20.0
-    stage: str = "ndt-931"
-    rig: str = "ndt-50"
-    camera: int = 24
-    crop_m: float = 0.36
-    g1: float = 2.4
-    g2: float = 1.9
-    full_well: float = 4000.0
-    read_noise: float = 3.0
-    exposure_percentile: float = 99.5
-    exposure_level: float = 0.85
-    probe_res: int = 512
-    probe_spp: int = 16
-    seed: int = 0
-    independent_interview: bool = True
+    size: int = 512  # crop side S, px (seed 512)
+    exemplars: int = 6  # static poses (seed 6)
+    frames: int = 100  # video frames (seed 100)
+    spp: int = 16  # exemplar renders
+    video_spp: int = 16  # video renders
+    texture_res: int = 512  # the subject's textures
+    subject_seed: int = 0  # identity
+    motion_seed: int = 1  # the performance
+    fps: float = 24.0  # video rate
+    max_rotation_deg: float = 20.0  # head rotation bound
+    stage: str = "ndt-931"  # the dome
+    rig: str = "ndt-50"  # the camcorders
+    camera: int = 24  # index into the rig (24 faces the subject)
+    crop_m: float = 0.36  # crop side at the head, m
+    g1: float = 2.4  # dual gamma, dark end (hidden from the method)
+    g2: float = 1.9  # dual gamma, bright end
+    full_well: float = 4000.0  # electrons
+    read_noise: float = 3.0  # electrons
+    exposure_percentile: float = 99.5  # of exemplar 0's foreground ...
+    exposure_level: float = 0.85  # ... maps to this signal level
+    probe_res: int = 512  # mirror-ball probe render
+    probe_spp: int = 16  # mirror-ball probe render
+    seed: int = 0  # renderer seeds
+    independent_interview: bool = True  # interview images from a second render
 
     def __post_init__(self):
         w = "DataConfig()"
@@ -139,90 +134,10 @@ class DataConfig:
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-@dataclass(frozen=True, eq=False)
-class RelightDataset:
-    """What the method may use (the held-out OLATs of the video are not here).
-
-    Arrays are float32 in the normalized units of the module docstring unless stated:
-    exemplar_olat (E, C, H, W, 3); exemplar_encoded (E, H, W, 3) camcorder values in [0, 1];
-    exemplar_alpha, exemplar_grabcut (E, H, W); exemplar_normals (E, H, W, 3);
-    video_encoded (T, H, W, 3) in [0, 1]; video_alpha, video_grabcut (T, H, W);
-    video_normals (T, H, W, 3); interview_weights (C, 3); probe_weights (C, 3) raw
-    (radiance x sr); probe_latlong (h, 2h, 3) raw; condition_power (C,);
-    condition_dirs (C, 3); manifest: the JSON manifest; path: its directory.
-    ``exemplar_linear`` / ``video_linear``: noise-free linear renders (normalized, for
-    evaluation and diagnostics only, never inputs to the method).
-    """
-
-    exemplar_olat: np.ndarray
-    exemplar_encoded: np.ndarray
-    exemplar_alpha: np.ndarray
-    exemplar_grabcut: np.ndarray
-    exemplar_normals: np.ndarray
-    video_encoded: np.ndarray
-    video_alpha: np.ndarray
-    video_grabcut: np.ndarray
-    video_normals: np.ndarray
-    interview_weights: np.ndarray
-    probe_weights: np.ndarray
-    probe_latlong: np.ndarray
-    condition_power: np.ndarray
-    condition_dirs: np.ndarray
-    manifest: dict = field(default_factory=dict)
-    path: Path | None = None
-    exemplar_linear: np.ndarray | None = None
-    video_linear: np.ndarray | None = None
-
-    def __post_init__(self):
-        where = "RelightDataset()"
-        o = np.asarray(self.exemplar_olat)
-        check(o.ndim == 5 and o.shape[-1] == 3, where, "exemplar_olat", "of shape (E, C, H, W, 3)", o.shape)
-        e, c, h, w, _ = o.shape
-        check_olat(o[0], c if self.manifest.get("n_conditions") is None else int(self.manifest["n_conditions"]),
-                   where, "exemplar_olat")
-        for name, shape in (("exemplar_encoded", (e, h, w, 3)), ("exemplar_alpha", (e, h, w)),
-                            ("exemplar_grabcut", (e, h, w)), ("exemplar_normals", (e, h, w, 3)),
-                            ("interview_weights", (c, 3)), ("condition_power", (c,)),
-                            ("condition_dirs", (c, 3))):
-            a = np.asarray(getattr(self, name))
-            check(a.shape == shape, where, name, f"of shape {shape}", a.shape)
-        t = np.asarray(self.video_encoded).shape[0]
-        for name, shape in (("video_encoded", (t, h, w, 3)), ("video_alpha", (t, h, w)),
-                            ("video_grabcut", (t, h, w)), ("video_normals", (t, h, w, 3))):
-            a = np.asarray(getattr(self, name))
-            check(a.shape == shape, where, name, f"of shape {shape}", a.shape)
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return tuple(self.exemplar_olat.shape[2:4])
-
-    @property
-    def n_conditions(self) -> int:
-        return int(self.exemplar_olat.shape[1])
-
-    @property
-    def n_exemplars(self) -> int:
-        return int(self.exemplar_olat.shape[0])
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.video_encoded.shape[0])
-
-
-def check_olat(stack, conditions: int = N_CONDITIONS, where: str = "check_olat()", param: str = "olat") -> np.ndarray:
-    """Raise InputError unless ``stack`` is a (conditions, H, W, 3) finite OLAT set; return it."""
-    a = np.asarray(stack)
-    check(a.ndim == 4 and a.shape[-1] == 3, where, param, f"an OLAT set of shape ({conditions}, H, W, 3)", a.shape)
-    check(a.shape[0] == conditions, where, param, f"an OLAT set of {conditions} conditions", a.shape[0])
-    return a
-
-
 # -- cameras ---------------------------------------------------------------------------------
 def crop_camera(camera, center_world, crop_px: int, size: int, name: str | None = None):
     """The camera of a square crop of ``camera``: ``crop_px`` native pixels around the
     projection of ``center_world``, resized to ``size`` x ``size`` (exact for a pinhole)."""
-    from dataclasses import replace
-
     c = camera.project(np.asarray(center_world, dtype=np.float64).reshape(1, 3))[0]
     x0 = int(round(c[0] - crop_px / 2.0))
     y0 = int(round(c[1] - crop_px / 2.0))
@@ -237,8 +152,6 @@ def crop_camera(camera, center_world, crop_px: int, size: int, name: str | None 
 
 def head_camera(cfg: DataConfig):
     """The ``cfg.camera``-th camcorder of ``cfg.rig`` cropped to the head, ``cfg.size`` square."""
-    from vhr.stage.presets import load_rig
-
     cams = load_rig(cfg.rig)
     check(0 <= cfg.camera < len(cams), "head_camera()", "camera", f"in [0, {len(cams) - 1}]", cfg.camera)
     cam = cams[cfg.camera]
@@ -247,40 +160,9 @@ def head_camera(cfg: DataConfig):
     return crop_camera(cam, [0.0, -0.04, 0.0], crop_px, cfg.size, name=f"{cam.name}-head")
 
 
-# -- rendering helpers -------------------------------------------------------------------------
-def grabcut_mask(image_encoded: np.ndarray, margin: int | None = None, iters: int = 5) -> np.ndarray:
-    """(H, W) bool foreground by ``cv2.grabCut`` initialised from a box (the image less a margin).
-
-    ``image_encoded``: (H, W, 3) display-referred values in [0, 1] (a camcorder frame).
-    """
-    import cv2
-
-    img = np.asarray(image_encoded, dtype=np.float64)
-    check(img.ndim == 3 and img.shape[-1] == 3, "grabcut_mask()", "image_encoded", "of shape (H, W, 3)", img.shape)
-    h, w = img.shape[:2]
-    m = max(1, int(round(0.03 * min(h, w)))) if margin is None else int(margin)
-    check(0 < m < min(h, w) // 2, "grabcut_mask()", "margin", f"in [1, {min(h, w) // 2 - 1}]", m)
-    bgr = np.ascontiguousarray((np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)[..., ::-1])
-    mask = np.zeros((h, w), np.uint8)
-    bgd = np.zeros((1, 65), np.float64)
-    fgd = np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(0)
-    cv2.grabCut(bgr, mask, (m, m, w - 2 * m, h - 2 * m), bgd, fgd, int(iters), cv2.GC_INIT_WITH_RECT)
-    return (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)
-
-
-def mask_iou(a, b) -> float:
-    """Intersection over union of two masks (> 0.5 is foreground); 1.0 if both are empty."""
-    a = np.asarray(a) > 0.5
-    b = np.asarray(b) > 0.5
-    u = np.logical_or(a, b).sum()
-    return 1.0 if u == 0 else float(np.logical_and(a, b).sum() / u)
-
-
+# -- rendering -------------------------------------------------------------------------------
 def _camcorder(linear_raw: np.ndarray, exposure: float, cfg: DataConfig, rng) -> np.ndarray:
     """Raw radiance -> uint8 codes: exposure, shot + read noise, dual gamma (eq. 5.1), 8 bits."""
-    from vhr.render.response import DualGammaCurve, Quantize, SensorNoise
-
     sig = np.asarray(linear_raw, np.float64) * exposure
     sig = SensorNoise(cfg.full_well, cfg.read_noise).apply(sig, rng=rng)
     enc = DualGammaCurve(cfg.g1, cfg.g2).apply(np.clip(sig, 0.0, 1.0))
@@ -288,11 +170,8 @@ def _camcorder(linear_raw: np.ndarray, exposure: float, cfg: DataConfig, rng) ->
 
 
 def _pose_parts(cfg: DataConfig, pose):
-    import vhr.subject as subject
-    from vhr.subject.sequence import rotation_matrix
-
     angles, expr = pose
-    s = subject.make(cfg.subject_seed, expr, texture_res=cfg.texture_res)
+    s = make_subject(cfg.subject_seed, expr, texture_res=cfg.texture_res)
     s = s.transformed(rotation_matrix(angles), np.zeros(3))
     return s.render_parts()
 
@@ -303,14 +182,12 @@ def _render_pose(parts, dome, cam, cond_weights, spp, seed, independent: bool = 
     The interview-lit image is an OLAT set relit with the interview pattern's
     per-condition weights (light is linear; the bank means of the pattern): a direct
     Mitsuba render of the 931-LED pattern with the ``direct`` integrator is far noisier
-    (median relative error 50 / 29 / 15 % at 4 / 16 / 64 spp, measured at 64 x 64).
+    at the same samples per pixel.
     ``independent``: that OLAT set is a second render with another seed, so the
     interview image's render noise is independent of the returned OLAT set's, as two
     captures are (otherwise a method that passes the input frame through would share the
     ground truth's noise).
     """
-    from vhr.render.olat import render_olat
-
     stack = render_olat(parts, dome, cam, spp=spp, seed=seed, show_progress=False)
     src = render_olat(parts, dome, cam, spp=spp, seed=seed + 50021, show_progress=False) if independent else stack
     inter = np.einsum("ck,chwk->hwk", cond_weights, src, optimize=True).astype(np.float32)
@@ -327,13 +204,6 @@ def _fg_percentile(x: np.ndarray, mask: np.ndarray, q: float) -> float:
 
 def build_dataset(cfg: DataConfig, root, *, force: bool = False, show_progress: bool = True) -> Path:
     """Render (or find in the cache) the data set of ``cfg`` under ``root``; return its directory."""
-    from vhr import __version__
-    from vhr.io.atomic import atomic_dir
-    from vhr.progress import progress
-    from vhr.render.probe import probe_weights
-    from vhr.stage.patterns import interview
-    from vhr.stage.presets import load_stage
-
     dome = load_stage(cfg.stage)
     # the stage preset and the package version join the config in the cache key
     h = hashlib.sha1(np.ascontiguousarray(dome.led_positions).tobytes())
@@ -377,9 +247,7 @@ def build_dataset(cfg: DataConfig, root, *, force: bool = False, show_progress: 
     ex_gc = np.stack([grabcut_mask(c / 255.0) for c in ex_codes])
 
     # the video (interview lighting only) and its held-out OLATs
-    import vhr.subject as subject
-
-    seq = subject.sequence(cfg.motion_seed, cfg.frames, fps=cfg.fps, max_rotation_deg=cfg.max_rotation_deg)
+    seq = make_sequence(cfg.motion_seed, cfg.frames, fps=cfg.fps, max_rotation_deg=cfg.max_rotation_deg)
     vid = {"inter": [], "alpha": [], "normals": []}
     held = []
     for t, fr in enumerate(progress(seq, desc="video", disable=not show_progress)):
@@ -439,55 +307,3 @@ def _ratio(raw_normed: np.ndarray, relit: np.ndarray, fg: np.ndarray) -> float:
     a = raw_normed[m].astype(np.float64)
     b = relit[m].astype(np.float64)
     return float(a @ b / max(a @ a, 1e-30))
-
-
-def _read_manifest(path: Path, where: str) -> dict:
-    mpath = Path(path) / "manifest.json"
-    if not mpath.is_file():
-        raise InputError(f"{where}: 'path' must be a data set directory written by build_dataset() "
-                         f"(with manifest.json), got {str(path)!r}")
-    man = read_json(mpath, where)
-    if not (isinstance(man, dict) and man.get("kind") == "vhr.relight.dataset"):
-        raise InputError(f"{where}: {mpath} must be a vhr.relight.dataset manifest, got kind "
-                         f"{man.get('kind') if isinstance(man, dict) else type(man).__name__!r}")
-    if man.get("format") != DATA_FORMAT:
-        raise InputError(f"{where}: {mpath} must have format {DATA_FORMAT}, got {man.get('format')!r}")
-    return man
-
-
-def load_dataset(path) -> RelightDataset:
-    """The method-side data of a directory written by :func:`build_dataset` (no held-out OLATs)."""
-    where = "load_dataset()"
-    path = Path(path)
-    man = _read_manifest(path, where)
-    try:
-        ex = np.load(path / "exemplars.npz")
-        vd = np.load(path / "video.npz")
-        pr = np.load(path / "probe.npz")
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{where}: data set {str(path)!r} is incomplete ({exc})") from exc
-    return RelightDataset(
-        exemplar_olat=ex["olat"].astype(np.float32), exemplar_encoded=ex["interview"].astype(np.float32) / 255.0,
-        exemplar_alpha=ex["alpha"], exemplar_grabcut=ex["grabcut"].astype(np.float32),
-        exemplar_normals=ex["normals"], video_encoded=vd["frames"].astype(np.float32) / 255.0,
-        video_alpha=vd["alpha"], video_grabcut=vd["grabcut"].astype(np.float32), video_normals=vd["normals"],
-        interview_weights=np.asarray(man["interview_weights"], np.float32),
-        probe_weights=np.asarray(man["probe_weights"], np.float32), probe_latlong=pr["latlong"],
-        condition_power=np.asarray(man["condition_power"], np.float64),
-        condition_dirs=np.asarray(man["condition_dirs"], np.float64), manifest=man, path=path,
-        exemplar_linear=ex["interview_linear"], video_linear=vd["linear"])
-
-
-def load_heldout(path, frames=None) -> np.ndarray:
-    """(T, C, H, W, 3) float32 ground-truth OLATs of the video frames (evaluation only)."""
-    where = "load_heldout()"
-    path = Path(path)
-    man = _read_manifest(path, where)
-    idx = range(int(man["frames"])) if frames is None else list(frames)
-    out = []
-    for t in idx:
-        f = path / "heldout" / f"frame_{int(t):04d}.npz"
-        if not f.is_file():
-            raise InputError(f"{where}: 'frames' must index held-out frames of {str(path)!r}, missing {f.name}")
-        out.append(check_olat(np.load(f)["olat"].astype(np.float32), int(man["n_conditions"]), where, f.name))
-    return np.stack(out)

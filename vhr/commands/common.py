@@ -1,0 +1,93 @@
+"""What the command groups share: common flags, argparse types, leaves, stage/rig lookups."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from vhr.errors import InputError, check
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Flags every leaf command takes."""
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars, warnings only")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def positive_int(name: str):
+    """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
+    def conv(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        return v
+    return conv
+
+
+def int_list(name: str):
+    """An argparse ``type=`` for comma-separated integers -> tuple; errors name ``name``."""
+    def conv(s):
+        try:
+            return tuple(int(x) for x in s.split(",") if x.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be comma-separated integers, got {s!r}") from None
+    return conv
+
+
+def add_group(subparsers, groups: dict, name: str, help: str, description: str):
+    """A command group ``vhr <name>``: its parser (description shown verbatim) and the
+    required sub-command action, registered in ``groups`` so later modules can add leaves."""
+    p = subparsers.add_parser(name, help=help, description=description,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest=f"{name}_command", metavar=f"<{name} command>")
+    sub.required = True
+    groups[name] = sub
+    return sub
+
+
+def add_leaf(parent, name: str, help: str, func, description: str | None = None) -> argparse.ArgumentParser:
+    """A leaf command under ``parent`` with the common flags, defaults shown in --help."""
+    p = parent.add_parser(name, help=help, description=description or help,
+                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common(p)
+    p.set_defaults(func=func)
+    return p
+
+
+def progress_enabled(args) -> bool:
+    """Whether a command shows progress bars (not ``-q``, not ``VHR_NO_PROGRESS=1``)."""
+    return not getattr(args, "quiet", False) and os.environ.get("VHR_NO_PROGRESS") != "1"
+
+
+def check_positive(name: str, v: int) -> None:
+    """``--name`` must be >= 1 (an :class:`~vhr.errors.InputError` naming the flag)."""
+    check(int(v) >= 1, "vhr", f"--{name}", ">= 1", v)
+
+
+def stage_dome(name: str, conditions: int | None = None):
+    """The stage preset ``name``, cut to ``conditions`` evenly spread conditions if given."""
+    from vhr.stage.presets import load_stage
+
+    dome = load_stage(name)
+    if conditions is not None and conditions != dome.n_conditions:
+        check(1 <= conditions <= dome.n_conditions, "vhr", "--conditions",
+              f"in [1, {dome.n_conditions}] for stage {name}", conditions)
+        dome = dome.even_subset(conditions)
+    return dome
+
+
+def rig_cameras(rig: str, res: int | None, ids=None):
+    """The cameras of rig preset ``rig`` at width ``res`` (the rig's own if None), or those
+    with indices ``ids``."""
+    from vhr.stage.presets import load_rig
+
+    cams = load_rig(rig, width=res)
+    if ids is None:
+        return cams
+    bad = [i for i in ids if not 0 <= i < len(cams)]
+    if bad or not ids:
+        raise InputError(f"vhr: '--cameras' must be indices in [0, {len(cams) - 1}] for rig {rig}, got {list(ids)}")
+    return [cams[i] for i in ids]

@@ -1,0 +1,208 @@
+"""``vhr relight``: relight OLAT sets and video (seed ch. 5).
+
+``relight olat`` relights an OLAT set with an HDRI, a dome pattern or a mirror-ball probe
+(seed 5.2.1); ``relight video``, ``train`` and ``evaluate`` drive :mod:`vhr.relight`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from vhr.commands.common import add_group, add_leaf, progress_enabled
+from vhr.errors import check
+
+log = logging.getLogger("vhr.relight")
+
+
+def register(sub, groups: dict) -> None:
+    gs = add_group(sub, groups, "relight", "relight OLAT sets and video",
+                   "Image-based relighting from OLAT reflectance fields (seed ch. 5).")
+    p = add_leaf(gs, "olat", "relight an OLAT set with an HDRI, a dome pattern or a mirror-ball probe", cmd_relight_olat,
+             "Relight an OLAT set (from 'vhr olat render'): weights from an HDR lat-long map integrated over each "
+             "condition's region of the sphere, or from a dome pattern, or measured by a simulated mirror-ball probe.")
+    p.add_argument("--olat", required=True, help="OLAT directory (with manifest.json)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--hdri", default="studio", help="built-in HDRI name (city, courtyard, forest, interior, night, "
+                     "studio, sunrise, sunset) or an EXR/HDR path")
+    src.add_argument("--pattern", default=None, help="a dome pattern instead: interview, flat-white, gradient-x, olat-<i>...")
+    src.add_argument("--probe", default=None, help="a dome pattern measured through a mirror-ball light probe")
+    p.add_argument("--rotate", type=float, default=0.0, help="rotate the HDRI about the vertical axis (degrees)")
+    p.add_argument("--method", default="voronoi", choices=["voronoi", "barycentric"], help="HDRI projection")
+    p.add_argument("--intensity", type=float, default=1.0, help="scale of the HDRI")
+    p.add_argument("--exposure", type=float, default=1.0, help="exposure of the PNG previews")
+    p.add_argument("--out", required=True, help="output directory (written atomically)")
+
+    def leaf(name, help, func, description=None):
+        p = add_leaf(gs, name, help, func, description)
+        p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+        return p
+
+    p = leaf("video", "relight interview frames with a trained network and an HDRI", cmd_video,
+             "Predict each frame's OLAT set with a trained U-Net (its directory holds final.pt and "
+             "calibration.json) and relight it with an HDRI, batch by batch; writes relit_<t>.exr/.png.")
+    p.add_argument("--model", required=True, help="final.pt of 'vhr relight train' (or its directory)")
+    p.add_argument("--frames", required=True, help="directory of frames (PNG/JPEG camcorder images or linear EXR)")
+    p.add_argument("--hdri", default="courtyard", help="built-in HDRI name or an EXR/HDR lat-long path")
+    p.add_argument("--rotate-per-frame", type=float, default=0.0, help="rotate the HDRI by this many degrees per frame")
+    p.add_argument("--batch", type=int, default=4, help="frames per network batch")
+    p.add_argument("--out", required=True, help="output directory")
+
+    p = leaf("train", "train the relighting U-Net on a data set directory", cmd_train,
+             "Fit the dual gamma on the exemplars and train the U-Net with the semi-supervised schedule "
+             "(seed 5.2.3) on a data set written by vhr.relight.capture.build_dataset (e.g. by 'vhr relight evaluate').")
+    p.add_argument("--data", required=True, help="data set directory (with manifest.json)")
+    p.add_argument("--out", required=True, help="output directory: last.pt, final.pt, calibration.json")
+    p.add_argument("--variant", default="full", choices=["full", "supervised-only", "no-dual-gamma"])
+    p.add_argument("--fast", action="store_true", help="the fast schedule and network (depth 5)")
+    p.add_argument("--epochs", type=int, default=None, help="total epochs (default: the schedule's)")
+    p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: 10, --fast: 5)")
+    p.add_argument("--head", choices=["ratio", "olat"], default=None,
+                   help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
+                        "or 'olat' (the seed's direct sigmoid output)")
+
+    p = leaf("evaluate", "simulate the capture, train, and score against held-out ground truth", cmd_evaluate,
+             "Render (or load cached) exemplars and a video in the simulated stage, fit the dual gamma, train the "
+             "U-Net and two ablations, and score predicted OLATs and HDRI relighting of the video frames "
+             "against ground truth, with two baselines. Writes results.json (--out) and its section of "
+             "docs/results.md; the last line is machine-readable.")
+    p.add_argument("--fast", action="store_true", help="128x128, 6 exemplars, 8 frames, depth 5, 120 epochs")
+    p.add_argument("--data-root", default=None, help="cache directory of rendered data sets "
+                   "(default $VHR_CACHE_DIR/relight or ~/.cache/vhr/relight)")
+    p.add_argument("--size", type=int, default=None, help="override the crop size S")
+    p.add_argument("--frames", dest="frames_n", type=int, default=None, help="override the number of video frames")
+    p.add_argument("--spp", type=int, default=None, help="override the samples per pixel")
+    p.add_argument("--epochs", type=int, default=None, help="override the total epochs")
+    p.add_argument("--head", choices=["ratio", "olat"], default=None,
+                   help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
+                        "or 'olat' (the seed's direct sigmoid output)")
+    p.add_argument("--out", default="relight-eval", help="folder of results.json")
+    p.add_argument("--json", default=None, help="also write all results to this JSON file")
+
+
+
+def cmd_relight_olat(args) -> int:
+    from vhr.io.atomic import atomic_dir
+    from vhr.io.images import write_exr, write_png
+    from vhr.render.envmap import env_weights, load_hdri
+    from vhr.render.olat import OLATSet, dome_from_manifest
+    from vhr.render.relighting import relight
+    from vhr.stage.patterns import by_name
+
+    olat = OLATSet.load(args.olat)
+    man = olat.manifest
+    dome = dome_from_manifest(man["dome"])
+    if args.pattern is not None:
+        pat = by_name(dome, args.pattern)
+        w = pat.condition_weights(dome) * dome.condition_power[:, None]
+        label = f"pattern {args.pattern}"
+    elif args.probe is not None:
+        from vhr.render.probe import probe_weights
+
+        w, _ = probe_weights(dome, by_name(dome, args.probe), res=256, spp=64)
+        label = f"mirror-ball probe of {args.probe}"
+    else:
+        w = env_weights(dome, load_hdri(args.hdri), rotate_deg=args.rotate, method=args.method)
+        w = w * args.intensity
+        label = f"HDRI {args.hdri} rotated {args.rotate:g} deg"
+    out = Path(args.out)
+    with atomic_dir(out) as tmp:
+        for k, cam in enumerate(man["cameras"]):
+            img = relight(olat.images[k], w, olat.condition_power)
+            write_exr(tmp / f"relit_{cam['name']}.exr", img)
+            write_png(tmp / f"relit_{cam['name']}.png", img, exposure=args.exposure)
+        (tmp / "weights.json").write_text(json.dumps({"lighting": label, "weights": w.tolist(),
+                                                      "olat": str(args.olat)}, indent=1))
+    print(f"relit {olat.n_cameras} camera(s) under {label}: {out}")
+    return 0
+
+
+def _threads(n) -> None:
+    import torch
+
+    if n:
+        torch.set_num_threads(int(n))
+
+
+def _eval_config(args):
+    from vhr.relight.config import default_config, fast_config
+
+    cfg = fast_config() if args.fast else default_config()
+    data = cfg.data
+    if getattr(args, "size", None):
+        data = replace(data, size=int(args.size))
+    if getattr(args, "frames_n", None):
+        data = replace(data, frames=int(args.frames_n))
+    if getattr(args, "spp", None):
+        data = replace(data, spp=int(args.spp), video_spp=int(args.spp))
+    cfg = replace(cfg, data=data)
+    if getattr(args, "epochs", None):
+        cfg = replace(cfg, epochs=int(args.epochs))
+    if getattr(args, "head", None):
+        cfg = replace(cfg, output=args.head)
+    return cfg
+
+
+def _overrides(args) -> dict:
+    """The configuration flags given (as :func:`_eval_config` applies them), by section-name key."""
+    given = {"size": getattr(args, "size", None), "frames": getattr(args, "frames_n", None),
+             "spp": getattr(args, "spp", None), "epochs": getattr(args, "epochs", None),
+             "head": getattr(args, "head", None)}
+    return {k: v for k, v in given.items() if v}
+
+
+def cmd_evaluate(args) -> int:
+    from vhr.io.atomic import write_text
+    from vhr.relight.evaluate import evaluate
+    from vhr.relight.report import command_line, format_report, section_name, write_record
+
+    _threads(args.threads)
+    cfg = _eval_config(args)
+    t0 = time.perf_counter()
+    res = evaluate(cfg, root=args.data_root, show_progress=progress_enabled(args))
+    over = _overrides(args)
+    write_record(res, args.out, section_name(args.fast, over), command_line(args.fast, over),
+                 seconds=time.perf_counter() - t0)
+    if args.json:
+        write_text(args.json, json.dumps(res, indent=1, default=str))
+    log.info("evaluate took %.1f s; results: %s", time.perf_counter() - t0, Path(args.out) / "results.json")
+    print(format_report(res), flush=True)   # the key line is the last line printed
+    return 0
+
+
+def cmd_train(args) -> int:
+    from vhr.relight.calibration import fit_calibration
+    from vhr.relight.dataset import load_dataset
+    from vhr.relight.variants import train_variant
+
+    _threads(args.threads)
+    ds = load_dataset(args.data)
+    cfg = _eval_config(args)
+    if args.depth:
+        cfg = replace(cfg, depth=int(args.depth))
+    m = cfg.depth
+    check(ds.size[0] % 2 ** (m - 1) == 0, "vhr relight train", "--depth",
+          f"such that the data set's size {ds.size[0]} is divisible by 2^(depth-1)", m)
+    cal = fit_calibration(ds, "single" if args.variant == "no-dual-gamma" else "dual")
+    print(f"calibration: g1={cal.g1:.4f} g2={cal.g2:.4f} scale={cal.scale:.4f} rms={cal.rms:.4f}")
+    _, ckdir = train_variant(ds, cal, cfg, args.variant, show_progress=progress_enabled(args),
+                             checkpoint_dir=args.out)
+    print(f"trained {args.variant} ({cfg.epochs} epochs, depth {cfg.depth}) -> {ckdir / 'final.pt'}")
+    return 0
+
+
+def cmd_video(args) -> int:
+    from vhr.relight.infer import load_relighter, relight_video
+
+    _threads(args.threads)
+    rl = load_relighter(args.model)
+    t0 = time.perf_counter()
+    files = relight_video(rl, args.frames, args.hdri, args.out, rotate_per_frame=args.rotate_per_frame,
+                          batch=args.batch, show_progress=progress_enabled(args))
+    dt = time.perf_counter() - t0
+    print(f"relit {len(files)} frames under {args.hdri} -> {args.out} in {dt:.1f} s "
+          f"({len(files) / max(dt, 1e-9):.2f} frames/s)")
+    return 0

@@ -1,0 +1,122 @@
+"""Training the evaluation's variants of the chapter 5 network on a simulated data set.
+
+From a :class:`~vhr.relight.dataset.RelightDataset` and a
+:class:`~vhr.relight.calibration.Calibration`: the training tensors (exemplars relit
+with the calibrated interview lighting, eq. 5.3; the video linearized, eq. 5.1), the
+U-Net (section 5.2.2) with its sigmoid head started at the exemplars' mean OLAT (or
+quotient) values, the losses (eq. 5.5) and the semi-supervised schedule (5.2.3) of
+:func:`vhr.relight.train.run_training`. Variants: ``"full"``, ``"supervised-only"`` (the
+same supervised epochs, no video epochs) and ``"no-dual-gamma"`` (trained on a
+single-gamma calibration). Checkpoints are cached under the data set by a hash of the
+settings, so a rerun with the same settings is free.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from vhr.errors import check
+from vhr.io.atomic import write_text
+from vhr.relight import require_torch
+from vhr.relight.calibration import Calibration, linearize_frames
+from vhr.relight.config import EvalConfig
+from vhr.relight.dataset import RelightDataset
+
+torch = require_torch()
+
+from vhr.relight.losses import EfficientNetFeatures, RelightLoss  # noqa: E402
+from vhr.relight.render_layer import RelightRenderer  # noqa: E402
+from vhr.relight.train import TrainConfig, TrainData, run_training  # noqa: E402
+from vhr.relight.unet import UNet, UNetConfig  # noqa: E402
+
+__all__ = ["VARIANTS", "to_train_data", "exemplar_ratios", "init_head_bias", "train_variant"]
+
+VARIANTS = ("full", "supervised-only", "no-dual-gamma")
+
+
+def to_train_data(ds: RelightDataset, calib: Calibration, video: bool = True):
+    """:class:`~vhr.relight.train.TrainData` of a data set (GrabCut masks; video linearized)."""
+    olat = np.ascontiguousarray(np.transpose(ds.exemplar_olat, (0, 1, 4, 2, 3)))
+    w = calib.weights
+    relit = np.einsum("ck,echwk->ekhw", w, ds.exemplar_olat, optimize=True).astype(np.float32)
+    vid = np.transpose(linearize_frames(ds.video_encoded, calib), (0, 3, 1, 2)) if video else None
+    return TrainData(olat, relit, ds.exemplar_grabcut, vid, ds.video_grabcut if video else None)
+
+
+def exemplar_ratios(ds: RelightDataset, weights) -> tuple[np.ndarray, float]:
+    """Quotients OLAT_i / frame of the exemplars (frame = OLATs relit with ``weights`` (C, 3)):
+    their foreground mean (C, 3) and a ``ratio_max`` (1.5 x their 99.9th percentile)."""
+    fg = (ds.exemplar_grabcut > 0.5) & (ds.exemplar_alpha > 0.5)
+    relit = np.einsum("ck,echwk->ehwk", np.asarray(weights, np.float32), ds.exemplar_olat, optimize=True)
+    ok = fg[..., None] & (relit > 1e-3 * float(np.percentile(relit[fg], 99)))
+    ok = np.broadcast_to(ok.all(-1, keepdims=True), relit.shape)
+    r = ds.exemplar_olat / np.maximum(relit, 1e-12)[:, None]          # (E, C, H, W, 3)
+    mean = np.stack([[r[:, c, ..., k][ok[..., k]].mean() for k in range(3)] for c in range(ds.n_conditions)])
+    rmax = 1.5 * float(np.percentile(r[np.broadcast_to(ok[:, None], r.shape)], 99.9))
+    return mean.astype(np.float32), rmax
+
+
+def _unet_config(cfg: EvalConfig, c: int, ratio_max: float = 1.0):
+    return UNetConfig(depth=cfg.depth, base_width=cfg.base_width, max_width=cfg.max_width, out_conditions=c,
+                      output=cfg.output, head_kernel=cfg.head_kernel, ratio_max=float(ratio_max) if cfg.output == "ratio" else 1.0)
+
+
+def init_head_bias(model, ds: RelightDataset, weights=None) -> None:
+    """Start the sigmoid output at each condition's mean foreground OLAT value (logit), so
+    short schedules do not spend their epochs pulling 0.5 down to the ~1e-2 of an OLAT;
+    with the ``"ratio"`` head at the exemplars' mean quotient OLAT_i / frame under
+    ``weights`` (C, 3) (the calibrated interview lighting)."""
+    fg = ds.exemplar_grabcut > 0.5
+    if model.config.output == "ratio":
+        mean = exemplar_ratios(ds, weights)[0] / model.config.ratio_max
+    else:
+        mean = np.stack([ds.exemplar_olat[:, c][fg].mean(0) for c in range(ds.n_conditions)])  # (C, 3)
+    mean = np.clip(mean, 1e-3, 0.9)
+    with torch.no_grad():
+        model.head.bias.copy_(torch.as_tensor(np.log(mean / (1 - mean)).reshape(-1), dtype=torch.float32))
+
+
+def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, variant: str,
+                  show_progress: bool = True, checkpoint_dir=None):
+    """Train (or resume from the cache under the data set) one variant; return (network, its dir).
+
+    ``checkpoint_dir``: where ``last.pt``, ``final.pt`` and ``calibration.json`` go (default
+    ``<data set>/models/<variant>-<hash>``, so a re-run with the same settings is free)."""
+    check(variant in VARIANTS, "train_variant()", "variant",
+          "full, supervised-only or no-dual-gamma", variant)
+    sup_only = variant == "supervised-only"
+    cycle = cfg.supervised_epochs + cfg.video_epochs
+    if sup_only:   # the same number of supervised epochs as the full schedule, no video epochs
+        full, rest = divmod(cfg.epochs, cycle)
+        epochs = full * cfg.supervised_epochs + min(rest, cfg.supervised_epochs)
+        tcfg = TrainConfig(epochs=max(1, epochs), supervised_epochs=cfg.supervised_epochs, video_epochs=0,
+                           lr=cfg.lr, batch_size=cfg.batch_size, seed=cfg.seed, checkpoint_every=10)
+    else:
+        tcfg = TrainConfig(epochs=cfg.epochs, supervised_epochs=cfg.supervised_epochs,
+                           video_epochs=cfg.video_epochs, lr=cfg.lr, batch_size=cfg.batch_size, seed=cfg.seed,
+                           checkpoint_every=10)
+    data = to_train_data(ds, calib, video=not sup_only)
+    torch.manual_seed(cfg.seed)
+    rmax = exemplar_ratios(ds, calib.weights)[1] if cfg.output == "ratio" else 1.0
+    model = UNet(_unet_config(cfg, ds.n_conditions, rmax))
+    init_head_bias(model, ds, calib.weights)
+    extractor = EfficientNetFeatures() if cfg.features else False
+    loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
+                       lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
+    tag = hashlib.sha1(json.dumps([asdict(tcfg), asdict(model.config), cfg.features, calib.to_dict()],
+                                  sort_keys=True, default=str).encode()).hexdigest()[:12]
+    ckdir = Path(checkpoint_dir) if checkpoint_dir is not None else (
+        Path(ds.path) / "models" / f"{variant}-{tag}" if ds.path is not None else None)
+    run_training(model, data, calib.weights, tcfg, checkpoint_dir=ckdir, resume=ckdir is not None, loss=loss,
+                 show_progress=show_progress)
+    if ckdir is not None:
+        write_text(ckdir / "calibration.json", json.dumps(
+            {**calib.to_dict(), "stage": ds.manifest.get("config", {}).get("stage", "ndt-931"),
+             "size": list(ds.size), "variant": variant, "train_config": asdict(tcfg)}, indent=1))
+    model.eval()
+    return model, ckdir
