@@ -14,3 +14,14 @@ maps are stored in millimetres, as the seed reports them.
 """
 
 __version__ = "0.1.0"
+
+
+def register_plugins() -> None:
+    """Register vhr's Mitsuba plugins (the ``vhr_olat`` integrator) for the current variant.
+
+    Call it after ``mi.set_variant(...)`` to load scenes that name them (``mi.load_file`` on
+    an exported scene); vhr's own renders call it through :func:`vhr.backend.init`.
+    """
+    from vhr.plugins import register
+
+    register()

@@ -8,4 +8,4 @@ share; :mod:`vhr.cli` builds the parser from :data:`GROUPS`.
 """
 
 # The command groups, in ``vhr --help`` order.
-GROUPS = ("olat", "relight", "validate", "stage", "demo", "subject", "dome", "recon", "meso")
+GROUPS = ("olat", "relight", "view", "scene", "validate", "stage", "demo", "subject", "dome", "recon", "meso")
