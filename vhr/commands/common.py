@@ -91,3 +91,29 @@ def rig_cameras(rig: str, res: int | None, ids=None):
     if bad or not ids:
         raise InputError(f"vhr: '--cameras' must be indices in [0, {len(cams) - 1}] for rig {rig}, got {list(ids)}")
     return [cams[i] for i in ids]
+
+
+SUBJECT_HELP = "default | sphere | seed:<N>[:<expression>] | a scan: mesh.obj/.ply with UVs"
+
+
+def add_subject_flags(p: argparse.ArgumentParser, default: str = "default", help: str = SUBJECT_HELP,
+                      albedo: bool = True) -> None:
+    """``--subject`` and, for a scan (a mesh path), ``--albedo``, ``--units`` and ``--align``
+    (:func:`vhr.render.subjects.resolve_subject`, :mod:`vhr.render.scan`)."""
+    p.add_argument("--subject", default=default, help=help)
+    if albedo:
+        p.add_argument("--albedo", default=None, help="albedo texture of a mesh subject (default: the mesh's own)")
+    p.add_argument("--units", default=None, choices=("mm", "cm", "m"),
+                   help="length unit of a mesh subject's file (default m)")
+    p.add_argument("--align", default=None, metavar="none|auto|landmarks:FILE",
+                   help="move a mesh subject into vhr's frame (eye midpoint at the origin, +Y up, face +Z) by "
+                        "its 68 iBUG landmarks: from FILE (.json/.pts/.ljson, in the mesh's coordinates and "
+                        "units) or found by dlib on renders (auto); default none: the mesh as it is")
+
+
+def subject_parts(args, texture_res: int = 512):
+    """(parts, info) of the subject flags that :func:`add_subject_flags` added."""
+    from vhr.render.subjects import resolve_subject
+
+    return resolve_subject(args.subject, getattr(args, "albedo", None), texture_res=texture_res,
+                           units=getattr(args, "units", None), align=getattr(args, "align", None))

@@ -1,22 +1,24 @@
 """``vhr demo``: the README's main job.
 
 Renders the default subject's 41-condition OLAT set (``ndt-931``) for two cameras of the
-``mvs-12`` rig at a small resolution, relights it with two HDRIs and the interview
+``mvs-12`` rig at 256 px (a face reads), relights it with two HDRIs and the interview
 lighting, runs the stage validation at a small size, and writes an HTML page (the OLAT
 grids, the relit images next to Mitsuba's direct envmap renders, a plot of the validation
-numbers) whose path it prints last.
+numbers, the ``vhr view`` command that relights the OLAT folder live) whose path it prints
+last. The page is static: it shows the command; it cannot start the viewer's server.
 """
 
 from __future__ import annotations
 
 import html
 import json
+import shlex
 import time
 from pathlib import Path
 
 import numpy as np
 
-from vhr.commands.common import add_leaf, progress_enabled
+from vhr.commands.common import add_leaf, add_subject_flags, progress_enabled, subject_parts
 from vhr.errors import check
 
 
@@ -52,9 +54,10 @@ def _plot_validation(v, path: Path) -> None:
     plt.close(fig)
 
 
-def run_demo(out: Path, res: int = 96, spp: int = 16, subject: str = "default", hdris=("studio", "courtyard"),
+def run_demo(out: Path, res: int = 256, spp: int = 16, subject="default", hdris=("studio", "courtyard"),
              validate_res: int = 48, validate_spp: int = 32, show_progress: bool = True) -> Path:
-    """Run the demo; return the path of its ``index.html``."""
+    """Run the demo; return the path of its ``index.html``. ``subject``: a ``--subject``
+    spec or the (parts, info) of :func:`vhr.render.subjects.resolve_subject`."""
     from vhr.io.atomic import write_text
     from vhr.io.images import write_png
     from vhr.render.envmap import env_weights, load_hdri
@@ -74,7 +77,7 @@ def run_demo(out: Path, res: int = 96, spp: int = 16, subject: str = "default", 
     dome = load_stage("ndt-931")
     rig = load_rig("mvs-12", width=res)
     cams = [rig[2], rig[4]]
-    parts, info = resolve_subject(subject, None, texture_res=512)
+    parts, info = subject if isinstance(subject, tuple) else resolve_subject(subject, None, texture_res=512)
     t = time.perf_counter()
     olat = render_olat_set(parts, dome, cams, spp=spp, subject=info, show_progress=show_progress)
     olat.save(out / "olat")
@@ -123,6 +126,10 @@ Cameras {', '.join(c.name for c in cams)} of rig mvs-12 at {res} px, {spp} spp. 
 (OLAT {times['olat']:.0f} s, relighting and reference renders {times['relight']:.0f} s, validation {times['validate']:.0f} s).</p>
 <h2>OLAT reflectance fields (one image per condition)</h2>
 {''.join(f"<p>{e(p.stem)}<br><img src='{p.name}' style='width:100%'></p>" for p in grids)}
+<h2>Live relighting</h2>
+<p>Relight this OLAT set interactively (any HDRI, rotation, exposure, solo or mute a condition) in
+the WebGL2 viewer, served on 127.0.0.1 (docs/viewer.md):</p>
+<pre>vhr view {e(shlex.quote(str((out / "olat").resolve())))}</pre>
 <h2>Image-based relighting</h2>
 <p>Left: the OLAT set relit with the HDRI's weights (the map integrated over each condition's region).
 Right: Mitsuba's direct render under the same <code>envmap</code>. Last column: relative L1 difference
@@ -143,9 +150,11 @@ Right: Mitsuba's direct render under the same <code>envmap</code>. Last column: 
 def cmd_demo(args) -> int:
     hdris = [h for h in args.hdri.split(",") if h]
     check(len(hdris) >= 1, "vhr demo", "--hdri", "one or more comma-separated HDRI names", args.hdri)
-    page = run_demo(Path(args.out), res=args.res, spp=args.spp, subject=args.subject, hdris=hdris,
+    page = run_demo(Path(args.out), res=args.res, spp=args.spp, subject=subject_parts(args, texture_res=512),
+                    hdris=hdris,
                     validate_res=args.validate_res, validate_spp=args.validate_spp,
                     show_progress=progress_enabled(args))
+    print(f"relight it live: vhr view {shlex.quote(str((Path(args.out) / 'olat').resolve()))}")
     print(page.resolve())
     return 0
 
@@ -155,9 +164,9 @@ def register(sub, groups: dict) -> None:
              "Render the default digital human's 41-condition OLAT set for two cameras, relight it with two HDRIs "
              "and the interview lighting, validate the stage, and write an HTML page (its path is printed last).")
     p.add_argument("--out", default="vhr-demo", help="output directory")
-    p.add_argument("--res", type=int, default=96, help="image size of the OLAT renders")
+    p.add_argument("--res", type=int, default=256, help="image width of the OLAT renders (256: a face reads)")
     p.add_argument("--spp", type=int, default=16, help="samples per pixel")
-    p.add_argument("--subject", default="default", help="default | sphere | seed:<N>[:<expression>] | mesh path")
+    add_subject_flags(p, albedo=True)
     p.add_argument("--hdri", default="studio,courtyard", help="comma-separated HDRIs")
     p.add_argument("--validate-res", type=int, default=48, help="image size of the validation renders")
     p.add_argument("--validate-spp", type=int, default=32, help="samples per pixel of the validation")

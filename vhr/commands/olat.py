@@ -8,24 +8,25 @@ from pathlib import Path
 from vhr.commands.common import (
     add_group,
     add_leaf,
+    add_subject_flags,
     check_positive,
     int_list,
     progress_enabled,
     rig_cameras,
     stage_dome,
+    subject_parts,
 )
 from vhr.errors import check
 
 
 def cmd_olat_render(args) -> int:
     from vhr.render.olat import render_olat_set, write_olat_grids
-    from vhr.render.subjects import resolve_subject
 
     check_positive("spp", args.spp)
     check(args.res >= 8, "vhr olat render", "--res", ">= 8 pixels", args.res)
     dome = stage_dome(args.stage, args.conditions)
     cams = rig_cameras(args.rig, args.res, args.cameras)
-    parts, info = resolve_subject(args.subject, args.albedo, texture_res=args.texture_res)
+    parts, info = subject_parts(args, texture_res=args.texture_res)
     out = Path(args.out)
     t0 = time.perf_counter()
     olat = render_olat_set(parts, dome, cams, spp=args.spp, seed=args.seed, rfilter=args.rfilter,
@@ -52,8 +53,7 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--res", type=int, default=128, help="image width in pixels (height keeps the rig's aspect)")
     p.add_argument("--spp", type=int, default=16, help="samples per pixel")
     p.add_argument("--cameras", type=int_list("--cameras"), default=None, help="comma-separated camera indices (default all)")
-    p.add_argument("--subject", default="default", help="default | sphere | seed:<N>[:<expression>] | mesh.obj/ply")
-    p.add_argument("--albedo", default=None, help="albedo texture for a mesh subject")
+    add_subject_flags(p)
     p.add_argument("--texture-res", type=int, default=512, help="texture resolution of the digital human")
     p.add_argument("--rfilter", default="gaussian", choices=["gaussian", "box", "tent"], help="pixel filter")
     p.add_argument("--seed", type=int, default=0, help="random seed")

@@ -14,7 +14,15 @@
 
 from __future__ import annotations
 
-from vhr.commands.common import add_group, add_leaf, int_list, positive_int, progress_enabled
+from vhr.commands.common import (
+    add_group,
+    add_leaf,
+    add_subject_flags,
+    int_list,
+    positive_int,
+    progress_enabled,
+    subject_parts,
+)
 from vhr.errors import InputError
 
 
@@ -31,8 +39,10 @@ def _warping_flags(p) -> None:
 def register(subparsers, groups) -> None:
     sub = add_group(subparsers, groups, "recon", "multi-view reconstruction in the template topology (seed ch. 3)", __doc__)
 
-    c = add_leaf(sub, "capture", "simulate a capture folder of a digital human", cmd_capture)
-    c.add_argument("--subject", default="seed:3:smile", help="seed:<int>[:<expression>] or default")
+    c = add_leaf(sub, "capture", "simulate a capture folder of a digital human or a scan", cmd_capture)
+    add_subject_flags(c, default="seed:3:smile",
+                      help="seed:<int>[:<expression>], default, or a scan (mesh.obj/.ply with UVs; no "
+                           "ground_truth.npz, no --template)")
     c.add_argument("--out", required=True, help="capture folder to write")
     c.add_argument("--width", type=positive_int("--width"), default=512, help="image width (px)")
     c.add_argument("--views", type=int_list("--views"), default=None, help="camera indices of mvs-12 (default all)")
@@ -75,12 +85,23 @@ def register(subparsers, groups) -> None:
 
 def cmd_capture(args) -> int:
     from vhr.recon.captures import write_captures
+    from vhr.render.subjects import check_scan_flags, is_mesh_spec
     from vhr.subject import from_spec
 
-    subj = from_spec(args.subject)
+    info = None
+    if is_mesh_spec(args.subject):
+        if args.template:
+            raise InputError("vhr recon capture: '--template' needs a digital human (vhr's template topology), "
+                             f"not the mesh {args.subject!r}; make the template with --subject default")
+        subj, info = subject_parts(args)
+    else:
+        check_scan_flags(args.subject, args.albedo, args.units, args.align)
+        subj = from_spec(args.subject)
     caps = write_captures(args.out, subj, width=args.width, views=args.views, spp=args.spp, light=args.light,
-                          calibration=args.calibration, template=args.template, show_progress=progress_enabled(args))
-    print(f"wrote {caps.n_views} views of {args.subject} to {args.out}")
+                          calibration=args.calibration, template=args.template, show_progress=progress_enabled(args),
+                          subject_info=info)
+    print(f"wrote {caps.n_views} views of {args.subject} to {args.out}"
+          + ("" if info is None else " (a scan: no ground_truth.npz; reconstruct it with vhr recon frame)"))
     return 0
 
 

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from vhr.commands.common import add_group, add_leaf, check_positive, rig_cameras, stage_dome
+from vhr.commands.common import (
+    add_group,
+    add_leaf,
+    add_subject_flags,
+    check_positive,
+    rig_cameras,
+    stage_dome,
+    subject_parts,
+)
 from vhr.errors import check
 
 
@@ -25,14 +33,13 @@ def _pattern(dome, spec: str):
 
 def cmd_scene_export(args) -> int:
     from vhr.render.export import export_scene
-    from vhr.render.subjects import resolve_subject
 
     check_positive("spp", args.spp)
     check(args.res >= 8, "vhr scene export", "--res", ">= 8 pixels", args.res)
     dome = stage_dome(args.stage, args.conditions)
     cam = rig_cameras(args.rig, args.res, (args.camera,))[0]
     pattern = _pattern(dome, args.pattern)
-    parts, _ = resolve_subject(args.subject, args.albedo, texture_res=args.texture_res)
+    parts, _ = subject_parts(args, texture_res=args.texture_res)
     path = export_scene(parts, dome, cam, pattern, Path(args.out), spp=args.spp, seed=args.seed, rfilter=args.rfilter)
     n = int((pattern.weights.max(axis=1) > 0).sum())
     print(f"wrote {path}: {len(parts)} mesh(es), {n} LED(s) on ({pattern.name}), camera {cam.name} "
@@ -49,8 +56,7 @@ def register(sub, groups: dict) -> None:
                  "that a pattern turns on (disk area emitters), one camera of a rig and the direct integrator, "
                  "as 'vhr olat render' and pattern renders build them. Stock Mitsuba ('mitsuba scene.xml', "
                  "mi.load_file) renders it to vhr's image within Monte Carlo noise; no vhr plugin is needed.")
-    p.add_argument("--subject", default="default", help="default | sphere | seed:<N>[:<expression>] | mesh.obj/ply")
-    p.add_argument("--albedo", default=None, help="albedo texture for a mesh subject")
+    add_subject_flags(p)
     p.add_argument("--texture-res", type=int, default=512, help="texture resolution of the digital human")
     p.add_argument("--stage", default="ndt-931", help="stage preset (see 'vhr stage list')")
     p.add_argument("--conditions", type=int, default=None, help="use this many evenly spread conditions of the stage")

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import json
 
-from vhr.commands.common import add_group, add_leaf, check_positive, progress_enabled
+from vhr.commands.common import (
+    add_group,
+    add_leaf,
+    add_subject_flags,
+    check_positive,
+    progress_enabled,
+    subject_parts,
+)
 from vhr.errors import check
 
 
@@ -18,19 +25,18 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--res", type=int, default=64, help="image size")
     p.add_argument("--spp", type=int, default=32, help="samples per pixel per condition")
     p.add_argument("--hdri", default="courtyard", help="HDRI for the convergence check")
-    p.add_argument("--subject", default="default", help="default | sphere | seed:<N> | mesh path")
+    add_subject_flags(p)
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
 
 
 
 def cmd_validate_stage(args) -> int:
-    from vhr.render.subjects import resolve_subject
     from vhr.render.validate import validate_stage
 
     check_positive("spp", args.spp)
     check(args.res >= 8, "vhr validate stage", "--res", ">= 8 pixels", args.res)
-    parts, _ = resolve_subject(args.subject, None, texture_res=256)
+    parts, _ = subject_parts(args, texture_res=256)
     v = validate_stage(parts, res=args.res, spp=args.spp, hdri=args.hdri, seed=args.seed, show_progress=progress_enabled(args))
     if args.json:
         from vhr.io.atomic import write_text

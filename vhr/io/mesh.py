@@ -11,6 +11,17 @@ from vhr.errors import InputError
 from vhr.io.images import srgb_decode
 from vhr.mesh import Material, RenderPart
 
+UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}   # a mesh file's length unit -> metres
+
+
+def units_scale(units: str | None, where: str = "subject", param: str = "--units") -> float:
+    """Metres per unit of a mesh file: ``mm`` 0.001, ``cm`` 0.01, ``m`` (or None) 1."""
+    if units is None:
+        return 1.0
+    if units not in UNITS:
+        raise InputError(f"{where}: '{param}' must be one of {', '.join(UNITS)}, got {units!r}")
+    return UNITS[units]
+
 
 def load_render_part(path: str | os.PathLike, albedo: str | os.PathLike | None = None, name: str = "subject",
                      scale: float = 1.0, kind: str = "skin") -> RenderPart:

@@ -18,7 +18,9 @@ A template folder is a capture folder of the reference subject plus ``template.n
 optional ``eye_pivots`` (2, 3).
 
 - :func:`write_captures` simulates a capture with :func:`vhr.render.render_patterns`
-  (the ``mvs-12`` rig, the capture sphere's flat blue light, monochrome: the blue channel).
+  (the ``mvs-12`` rig, the capture sphere's flat blue light, monochrome: the blue channel)
+  of a digital human, or of a scan's render parts (:func:`vhr.render.subjects.resolve_subject`;
+  then without ground_truth.npz or template.npz, which need vhr's template topology).
 - :func:`read_captures`, :func:`read_template` read them back with one-line
   :class:`~vhr.errors.InputError` for disagreeing calibration/image counts, images of
   different sizes, images that do not match their camera, and templates of another
@@ -199,6 +201,8 @@ def render_views(subject, cameras: Sequence[Camera], *, stage: str = DEFAULT_STA
                  light: str = "pattern", show_progress: bool = True) -> list[np.ndarray]:
     """Monochrome (blue-channel) renders (H, W) float32 of a subject under flat blue light.
 
+    subject: a :class:`vhr.subject.Subject` or a list of render parts (a scan).
+
     light: "pattern" renders the stage's LEDs with :func:`vhr.stage.patterns.flat` (blue)
     through :func:`vhr.render.render_patterns`; "uniform" renders the continuous limit of
     that flat sphere, a constant blue environment of radiance 1 (the capture sphere's LEDs
@@ -212,7 +216,7 @@ def render_views(subject, cameras: Sequence[Camera], *, stage: str = DEFAULT_STA
     from vhr.stage.presets import load_stage
 
     check(light in LIGHTS, "render_views()", "light", f"one of {LIGHTS}", light)
-    parts = subject.render_parts()
+    parts = list(subject) if isinstance(subject, (list, tuple)) else subject.render_parts()
     out = []
     if light == "pattern":
         dome = load_stage(stage)
@@ -243,8 +247,10 @@ def write_captures(folder: str | os.PathLike, subject, *, rig: str = DEFAULT_RIG
                    views: Sequence[int] | None = None, stage: str = DEFAULT_STAGE, spp: int = 16, seed: int = 0,
                    calibration: str = "calibration.yaml", landmarks2d: np.ndarray | None = None,
                    ground_truth: bool = True, template: bool = False, light: str = "pattern",
-                   show_progress: bool = True) -> Captures:
-    """Simulate and write a capture folder of ``subject`` (a :class:`vhr.subject.Subject`).
+                   show_progress: bool = True, subject_info: dict | None = None) -> Captures:
+    """Simulate and write a capture folder of ``subject`` (a :class:`vhr.subject.Subject`,
+    or a list of render parts: a scan, with ``subject_info`` for capture.json; a scan has no
+    ground truth in the template topology, so ground_truth is skipped and template refused).
 
     rig/width/views: the cameras (``load_rig(rig, width)``, a subset by index); stage: the
     light (flat blue); calibration: the file name (``.yaml``/``.json``) or ``colmap``;
@@ -258,6 +264,11 @@ def write_captures(folder: str | os.PathLike, subject, *, rig: str = DEFAULT_RIG
 
     where = "write_captures()"
     check(calibration in CALIBRATION_NAMES, where, "calibration", f"one of {CALIBRATION_NAMES}", calibration)
+    scan = isinstance(subject, (list, tuple))
+    if scan and template:
+        raise InputError(f"{where}: 'template' needs a digital human (vhr's template topology), "
+                         "not a mesh subject; make the template with --subject default")
+    ground_truth = ground_truth and not scan
     cams = select_cameras(load_rig(rig, width=int(width)), views)
     d = Path(folder)
     d.mkdir(parents=True, exist_ok=True)
@@ -265,8 +276,9 @@ def write_captures(folder: str | os.PathLike, subject, *, rig: str = DEFAULT_RIG
     for cam, img in zip(cams, images):
         write_exr(d / "images" / f"{cam.name}.exr", img)
     write_rig(d / calibration, cams)
-    manifest = {"format": "vhr-captures", "version": 1, "subject": {"seed": int(subject.seed),
-                "expression": {k: float(w) for k, w in subject.expression.items()}},
+    subj = dict(subject_info or {"kind": "mesh"}) if scan else {
+        "seed": int(subject.seed), "expression": {k: float(w) for k, w in subject.expression.items()}}
+    manifest = {"format": "vhr-captures", "version": 1, "subject": subj,
                 "rig": rig, "width": int(width), "views": [c.name for c in cams], "stage": stage,
                 "pattern": "flat-blue", "light": light, "channel": "b", "spp": int(spp), "seed": int(seed), "units": "m"}
     with atomic_path(d / "capture.json") as tmp:

@@ -2,7 +2,9 @@
 
 ``default``: the digital human (``vhr.subject.default_subject()``); ``seed:N`` or
 ``seed:N:expression``: ``vhr.subject.make(N, expression)``; ``sphere``: a 10 cm
-sphere (quick checks); a path: a user OBJ/PLY with UVs and ``--albedo``.
+sphere (quick checks); a path: a user OBJ/PLY with UVs and ``--albedo``, in ``--units``
+(mm|cm|m) and moved into vhr's frame by ``--align`` (``auto`` or ``landmarks:FILE``;
+:mod:`vhr.render.scan`).
 """
 
 from __future__ import annotations
@@ -22,9 +24,28 @@ def sphere_parts(radius: float = 0.1) -> list[RenderPart]:
             RenderPart("ball", b.vertices, b.faces, material=Material(kind="diffuse", albedo=(0.7, 0.7, 0.7)))]
 
 
-def resolve_subject(spec: str = "default", albedo: str | None = None, texture_res: int = 512):
-    """(parts, info dict for manifests) of a subject spec."""
+def is_mesh_spec(spec: str) -> bool:
+    """Whether a ``--subject`` spec names a mesh file (not default, sphere or seed:...)."""
     spec = str(spec)
+    return not (spec in ("default", "sphere") or spec.startswith("seed:"))
+
+
+def check_scan_flags(spec: str, albedo=None, units=None, align=None) -> None:
+    """``--albedo``, ``--units`` and ``--align`` apply to a mesh subject only (an InputError
+    naming the flag otherwise)."""
+    if is_mesh_spec(spec):
+        return
+    for flag, val in (("--units", units), ("--align", None if align == "none" else align), ("--albedo", albedo)):
+        if val is not None:
+            raise InputError(f"subject: '{flag}' applies to a mesh subject (an OBJ/PLY path), not to --subject {spec}")
+
+
+def resolve_subject(spec: str = "default", albedo: str | None = None, texture_res: int = 512,
+                    units: str | None = None, align: str | None = None):
+    """(parts, info dict for manifests) of a subject spec; ``units`` and ``align`` apply to
+    mesh files only (:func:`vhr.render.scan.load_scan`)."""
+    spec = str(spec)
+    check_scan_flags(spec, albedo, units, align)
     if spec == "sphere":
         return sphere_parts(), {"kind": "sphere"}
     if spec == "default" or spec.startswith("seed:"):
@@ -39,6 +60,6 @@ def resolve_subject(spec: str = "default", albedo: str | None = None, texture_re
         expr = bits[2] if len(bits) == 3 else "neutral"
         subj = subject.make(int(bits[1]), expr, texture_res=texture_res)
         return subj.render_parts(), {"kind": "digital-human", "seed": int(bits[1]), "expression": expr}
-    from vhr.io.mesh import load_render_part
+    from vhr.render.scan import load_scan
 
-    return [load_render_part(spec, albedo)], {"kind": "mesh", "path": spec, "albedo": albedo}
+    return load_scan(spec, albedo, units=units, align=align)
