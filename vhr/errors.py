@@ -22,3 +22,10 @@ def check(cond: bool, where: str, param: str, valid: str, got: object) -> None:
     """Raise :class:`InputError` ``"<where>: '<param>' must be <valid>, got <got>"`` unless *cond*."""
     if not cond:
         raise InputError(f"{where}: '{param}' must be {valid}, got {got!r}")
+
+
+def check_int(value: object, where: str, param: str, minimum: int) -> None:
+    """Raise :class:`InputError` unless *value* is an integer (Python or NumPy) >= *minimum*."""
+    import numpy as np
+
+    check(isinstance(value, (int, np.integer)) and value >= minimum, where, param, f"an int >= {minimum}", value)

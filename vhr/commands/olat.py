@@ -44,7 +44,7 @@ def cmd_olat_render(args) -> int:
 def register(sub, groups: dict) -> None:
     gs = add_group(sub, groups, "olat", "render OLAT (one-light-at-a-time) reflectance fields",
                    "Render OLAT reflectance fields of a subject in a simulated light stage (seed 5.2.1).")
-    p = add_leaf(gs, "render", "render all conditions x cameras to linear EXRs + manifest.json", cmd_olat_render,
+    p = add_leaf(gs, "render", "render all conditions x cameras to linear EXRs + manifest.json", cmd_olat_render,  # its one leaf
              "Render every lighting condition of a stage for every camera of a rig in one pass per camera "
              "(the vhr_olat integrator). Writes <out>/<camera>/olat_<c>.exr, manifest.json and PNG contact sheets.")
     p.add_argument("--stage", default="ndt-931", help="stage preset (see 'vhr stage list')")

@@ -48,7 +48,7 @@ def cmd_scene_export(args) -> int:
 
 
 def register(sub, groups: dict) -> None:
-    gs = add_group(sub, groups, "scene", "export scenes for stock Mitsuba",
+    gs = add_group(sub, groups, "scene", "export scenes for stock Mitsuba",  # one leaf so far: export
                    "Mitsuba 3 XML scenes of a subject in a simulated stage.")
     p = add_leaf(gs, "export", "write a Mitsuba 3 XML scene (meshes, textures, LEDs, camera) for stock Mitsuba",
                  cmd_scene_export,

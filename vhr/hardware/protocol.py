@@ -106,6 +106,7 @@ class Message:
 
     REPORT_ID: ClassVar[int] = 0
     FIXED: ClassVar[str] = ""  # struct format of the fixed payload fields (little-endian)
+    CHECKED: ClassVar[bool] = False  # decode_report() runs validate() on what it decodes
 
     def _fixed(self) -> tuple[int, ...]:
         return tuple(getattr(self, f.name) for f in fields(self) if f.name not in ("seq", "values", "steps"))
@@ -118,7 +119,10 @@ class Message:
         size = struct.calcsize("<" + cls.FIXED)
         if len(payload) != size:
             raise ProtocolError(f"decode_report(): {cls.__name__} payload must be {size} bytes, got {len(payload)}")
-        return cls(*struct.unpack("<" + cls.FIXED, payload), seq=seq) if cls.FIXED else cls(seq=seq)
+        msg = cls(*struct.unpack("<" + cls.FIXED, payload), seq=seq) if cls.FIXED else cls(seq=seq)
+        if cls.CHECKED:
+            msg.validate()
+        return msg
 
     def validate(self) -> None:
         """Raise :class:`ProtocolError` unless every field fits its wire width and rules."""
@@ -258,12 +262,7 @@ class CameraSync(Message):
     seq: int = 0
     REPORT_ID: ClassVar[int] = 0x04
     FIXED: ClassVar[str] = "IIIIB"
-
-    @classmethod
-    def from_payload(cls, seq: int, payload: bytes) -> "CameraSync":
-        msg = super().from_payload(seq, payload)
-        msg.validate()
-        return msg
+    CHECKED: ClassVar[bool] = True  # validated when decoded
 
     def validate(self) -> None:
         super().validate()
@@ -276,7 +275,7 @@ class Arm(Message):
     """Check the sequence, slots and sync; go to ARMED."""
 
     seq: int = 0
-    REPORT_ID: ClassVar[int] = 0x05
+    REPORT_ID: ClassVar[int] = 0x05  # -> ARMED
 
 
 @dataclass(frozen=True)
@@ -284,7 +283,7 @@ class Trigger(Message):
     """Start the armed sequence now (frame 0 starts when the device receives it)."""
 
     seq: int = 0
-    REPORT_ID: ClassVar[int] = 0x06
+    REPORT_ID: ClassVar[int] = 0x06  # -> RUNNING
 
 
 @dataclass(frozen=True)
@@ -292,7 +291,7 @@ class Stop(Message):
     """LEDs off, sequence stopped where it is (state STOPPED)."""
 
     seq: int = 0
-    REPORT_ID: ClassVar[int] = 0x07
+    REPORT_ID: ClassVar[int] = 0x07  # -> STOPPED
 
 
 @dataclass(frozen=True)
@@ -300,7 +299,7 @@ class GetStatus(Message):
     """Ask for :class:`Status`."""
 
     seq: int = 0
-    REPORT_ID: ClassVar[int] = 0x08
+    REPORT_ID: ClassVar[int] = 0x08  # answered by Status
 
 
 # -- device -> host -----------------------------------------------------------------------
@@ -331,12 +330,7 @@ class Info(Message):
     seq: int = 0
     REPORT_ID: ClassVar[int] = 0x81
     FIXED: ClassVar[str] = "BBBBHBHH"
-
-    @classmethod
-    def from_payload(cls, seq: int, payload: bytes) -> "Info":
-        msg = super().from_payload(seq, payload)
-        msg.validate()
-        return msg
+    CHECKED: ClassVar[bool] = True  # validated when decoded
 
     def validate(self) -> None:
         super().validate()
@@ -364,12 +358,7 @@ class Status(Message):
     seq: int = 0
     REPORT_ID: ClassVar[int] = 0x82
     FIXED: ClassVar[str] = "BHIHHhBH"
-
-    @classmethod
-    def from_payload(cls, seq: int, payload: bytes) -> "Status":
-        msg = super().from_payload(seq, payload)
-        msg.validate()
-        return msg
+    CHECKED: ClassVar[bool] = True  # validated when decoded
 
     def validate(self) -> None:
         super().validate()

@@ -32,7 +32,7 @@ import numpy as np
 
 import vhr.subject as vs
 from vhr import backend
-from vhr.errors import check
+from vhr.errors import check, check_int
 from vhr.meso.dataset import load_split, stage_environment
 from vhr.meso.emboss import _neighbours
 from vhr.meso.metrics import metrics, pool
@@ -68,14 +68,13 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         w = "meso RefineConfig()"
-        check(isinstance(self.iterations, (int, np.integer)) and self.iterations >= 0, w, "iterations", "an int >= 0",
-              self.iterations)
+        check_int(self.iterations, w, "iterations", 0)
         check(np.isfinite(self.lr) and self.lr > 0, w, "lr", "> 0", self.lr)
-        check(isinstance(self.spp, (int, np.integer)) and self.spp >= 1, w, "spp", "an int >= 1", self.spp)
+        check_int(self.spp, w, "spp", 1)
         check(self.views_per_iter is None or self.views_per_iter >= 1, w, "views_per_iter", "None or >= 1",
               self.views_per_iter)
         check(np.isfinite(self.prior) and self.prior >= 0, w, "prior", ">= 0", self.prior)
-        check(isinstance(self.coarse, (int, np.integer)) and self.coarse >= 1, w, "coarse", "an int >= 1", self.coarse)
+        check_int(self.coarse, w, "coarse", 1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -101,23 +101,23 @@ class Subject:
     # ---- convenience views of the textures
     @property
     def albedo(self) -> np.ndarray:
-        return self.skin.albedo
+        return self.skin.albedo  # (H, W, 3) linear
 
     @property
     def roughness(self) -> np.ndarray:
-        return self.skin.roughness
+        return self.skin.roughness  # (H, W)
 
     @property
     def displacement_mm(self) -> np.ndarray:
-        return self.skin.displacement_mm
+        return self.skin.displacement_mm  # (H, W) mm, the total
 
     @property
     def displacement_medium_mm(self) -> np.ndarray:
-        return self.skin.displacement_medium_mm
+        return self.skin.displacement_medium_mm  # (H, W) mm, the medium band
 
     @property
     def displacement_high_mm(self) -> np.ndarray:
-        return self.skin.displacement_high_mm
+        return self.skin.displacement_high_mm  # (H, W) mm, the high band
 
     @property
     def parts(self) -> tuple[str, ...]:

@@ -32,7 +32,7 @@ class Volume:
 
     @property
     def n_surface(self) -> int:
-        return len(self.surface_ids)
+        return len(self.surface_ids)  # S: the skin vertices come first
 
     def volumes(self) -> np.ndarray:
         """(T,) signed tetrahedron volumes in m^3."""

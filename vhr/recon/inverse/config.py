@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vhr.errors import check
+from vhr.errors import check, check_int
 
 INTEGRATORS = ("direct_projective", "prb", "direct", "prb_projective")
 LIGHTS = ("envmap", "leds")
@@ -80,11 +80,10 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         w = "RefineConfig()"
-        check(isinstance(self.iterations, (int, np.integer)) and self.iterations >= 0, w, "iterations", "an int >= 0",
-              self.iterations)
+        check_int(self.iterations, w, "iterations", 0)
         check(np.isfinite(self.lr) and self.lr > 0, w, "lr", "> 0", self.lr)
         check(np.isfinite(self.lambda_) and self.lambda_ >= 0, w, "lambda_", ">= 0", self.lambda_)
-        check(isinstance(self.spp, (int, np.integer)) and self.spp >= 1, w, "spp", "an int >= 1", self.spp)
+        check_int(self.spp, w, "spp", 1)
         check(self.time_budget_s is None or (np.isfinite(self.time_budget_s) and self.time_budget_s > 0), w,
               "time_budget_s", "None or > 0 seconds", self.time_budget_s)
         check(np.isfinite(self.albedo_lr) and self.albedo_lr > 0, w, "albedo_lr", "> 0", self.albedo_lr)
