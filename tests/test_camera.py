@@ -44,31 +44,26 @@ def _cv_project(cam: Camera, X: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("distorted", [False, True])
-def test_project_matches_cv2(np_rng, distorted):
-    worst = 0.0
+def test_project_matches_cv2_and_rays_invert_it(np_rng, distorted):
+    """project() agrees with cv2.projectPoints; a pixel's ray, projected back, lands on
+    that pixel, lens distortion included."""
+    worst = worst_ray = 0.0
     for _ in range(50):
         cam = _random_camera(np_rng, distorted)
         X = _points_in_front(np_rng, cam, 200)
-        worst = max(worst, np.abs(cam.project(X) - _cv_project(cam, X)).max())
-    print(f"max |project - cv2.projectPoints| = {worst:.3e} px (distorted={distorted})")
-    assert worst < 1e-6
-
-
-@pytest.mark.parametrize("distorted", [False, True])
-def test_rays_invert_project(np_rng, distorted):
-    """A pixel's ray, projected back, lands on that pixel, lens distortion included."""
-    worst = 0.0
-    for _ in range(20):
-        cam = _random_camera(np_rng, distorted)
-        # pixels of points in front (so the distortion stays in its invertible range)
-        X = _points_in_front(np_rng, cam, 100)
-        X = X[np.abs(cam.world_to_camera(X)[:, :2] / cam.world_to_camera(X)[:, 2:]).max(1) < 0.5]
         px = cam.project(X)
-        o, d = cam.rays(px)
-        assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
-        assert np.allclose(o, cam.center)
-        worst = max(worst, np.abs(cam.project(o + 2.0 * d) - px).max())
-    assert worst < 1e-6, worst
+        worst = max(worst, np.abs(px - _cv_project(cam, X)).max())
+        # rays of points within the distortion's invertible range
+        xy = cam.world_to_camera(X)[:, :2] / cam.world_to_camera(X)[:, 2:]
+        inner = np.abs(xy).max(1) < 0.5
+        o, d = cam.rays(px[inner])
+        assert np.allclose(np.linalg.norm(d, axis=1), 1.0) and np.allclose(o, cam.center)
+        if inner.any():
+            worst_ray = max(worst_ray, np.abs(cam.project(o + 2.0 * d) - px[inner]).max())
+    print(f"max |project - cv2.projectPoints| = {worst:.3e} px, ray round trip {worst_ray:.3e} px "
+          f"(distorted={distorted})")
+    assert worst < 1e-6
+    assert worst_ray < 1e-6
 
 
 @pytest.mark.parametrize("rig", list_rigs())
