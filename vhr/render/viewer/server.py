@@ -17,6 +17,7 @@ Routes (all GET unless noted; binary bodies are little-endian, row 0 at the top)
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import logging
@@ -144,10 +145,8 @@ def _handler(state: ViewerState):
             for k, v in (headers or {}).items():
                 self.send_header(k, v)
             self.end_headers()
-            try:
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # the page went away
                 self.wfile.write(body)
-            except (BrokenPipeError, ConnectionResetError):  # the page went away
-                pass
 
         def _json(self, obj, status=HTTPStatus.OK):
             self._send(json.dumps(obj).encode(), "application/json", status)
