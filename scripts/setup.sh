@@ -5,7 +5,8 @@
 #           browser of the viewer's WebGL2 tests, driven by selenium from vhr[browser]);
 #   a venv (.venv or $VHR_VENV) with torch==2.13.0 (CPU) first, then vhr[all], then the
 #   anny data package without its dependencies (they would pull a CUDA torch);
-#   vhr[all] includes face-recognition-models (dlib's 68-point model, a 100 MB sdist).
+#   vhr[all] includes face-recognition-models (dlib's 68-point model, a 100 MB sdist) and
+#   ray (vhr[cluster]: frame-parallel reconstruction, --cluster local|ADDRESS).
 # A second run finds everything in place and returns in seconds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,7 +34,7 @@ STAMP="$VENV/.vhr-installed"
 HASH=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ] && "$VENV/bin/python" -c "
 import importlib.util as u, sys
-sys.exit(any(u.find_spec(m) is None for m in ('vhr', 'mitsuba', 'torch', 'anny', 'face_recognition_models', 'selenium')))
+sys.exit(any(u.find_spec(m) is None for m in ('vhr', 'mitsuba', 'torch', 'anny', 'face_recognition_models', 'selenium', 'ray')))
 " 2>/dev/null; then
   exit 0
 fi

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from vhr.errors import InputError
@@ -10,6 +11,7 @@ from vhr.recon.pca import (
     pca_reduce,
     procrustes,
     rotation_alignment,
+    rotation_suppressed_projection,
     translation_alignment,
     tukey_biweight,
 )
@@ -76,6 +78,78 @@ def test_rotation_alignment_with_deformation(head):
     err, err_base = relative_error_deg(res.rotations, Rtrue), relative_error_deg(base, Rtrue)
     assert err < 2.0
     assert err < 1.05 * err_base
+
+
+@pytest.fixture(scope="module")
+def skin_points():
+    """Every 4th skin vertex of the template and 6-nearest-neighbour edges (any vertex pairs
+    work: translation cancels in their differences)."""
+    from vhr.subject.template import PARTS, load_template
+
+    T = load_template()
+    V = T.vertices[np.flatnonzero(T.vertex_part == PARTS.index("skin"))[::4]]
+    _, nn = cKDTree(V).query(V, 7)
+    E = np.unique(np.sort(np.stack([np.repeat(np.arange(len(V)), 6), nn[:, 1:].ravel()], 1), 1), axis=0)
+    return V, E
+
+
+def smooth_offsets(V, E, rng, K, amp):
+    """K smooth fields (sums of 3 cm Gaussian bumps, peak ``amp``) with the first-order rotation
+    of the edges removed: a deformation that, to first order, does not rotate the mean shape
+    (otherwise "the" rotation of a deforming mesh is ambiguous, see rotation_alignment)."""
+    rot = np.stack([np.cross(np.eye(3)[a], V) for a in range(3)])           # (3, N, 3) fields a x v
+    Re = rot[:, E[:, 1]] - rot[:, E[:, 0]]
+    A = np.einsum("aei,bei->ab", Re, Re)
+    out = []
+    for _ in range(K):
+        d = np.zeros_like(V)
+        for c in V[rng.choice(len(V), 4)]:
+            u = rng.normal(size=3)
+            d += np.exp(-((V - c) ** 2).sum(1) / (2 * 0.03 ** 2))[:, None] * u / np.linalg.norm(u)
+        d *= amp / np.abs(d).max()
+        de = d[E[:, 1]] - d[E[:, 0]]
+        d -= np.einsum("a,ani->ni", np.linalg.solve(A, np.einsum("aei,ei->a", Re, de)), rot)
+        out.append(d)
+    return np.stack(out)
+
+
+def test_rotation_alignment_recovers_rotations_of_deforming_mesh_to_005_deg(skin_points):
+    V, E = skin_points
+    rng = np.random.default_rng(10)
+    M, K = 12, 3
+    D = smooth_offsets(V, E, rng, K, 0.004)                                  # a few mm
+    shapes = V + np.einsum("mk,kni->mni", rng.uniform(-1, 1, (M, K)), D)
+    Rtrue = random_rotations(rng, M, 25.0)
+    meshes = np.einsum("mij,mnj->mni", Rtrue, shapes) + rng.normal(scale=0.03, size=(M, 1, 3))
+    res = rotation_alignment(meshes, V, E)
+    assert res.converged and res.iterations < 10
+    err = relative_error_deg(res.rotations, Rtrue)
+    base = relative_error_deg(np.stack([procrustes(V, m).R for m in meshes]), Rtrue)
+    assert err < 0.05
+    assert base > 0.2                                                        # vertex Procrustes does not
+    # the suppressed basis separates: the mean shape scores ~0, its rotations ~1
+    cur = np.einsum("mji,mej->mei", res.rotations, meshes[:, E[:, 1]] - meshes[:, E[:, 0]])
+    proj, score = rotation_suppressed_projection(cur)
+    assert score.min() < 1e-3 and score.max() > 0.99 and proj.shape == cur.shape
+    assert np.abs(proj.mean(0) - cur.mean(0)).max() < 0.1 * np.abs(cur.mean(0)).max()
+
+
+def test_rotation_alignment_ignores_zero_weight_edges(skin_points):
+    V, E = skin_points
+    rng = np.random.default_rng(11)
+    Rtrue = random_rotations(rng, 6, 20.0)
+    shapes = np.repeat(V[None], 6, axis=0)
+    wild = V[:, 1] < np.quantile(V[:, 1], 0.2)                              # the lowest 20 %: flapping
+    shapes[:, wild] += rng.normal(scale=0.01, size=(6, 1, 3))
+    meshes = np.einsum("mij,mnj->mni", Rtrue, shapes)
+    w = (~wild[E]).all(1).astype(float)
+    res = rotation_alignment(meshes, V, E, edge_weights=w)
+    assert relative_error_deg(res.rotations, Rtrue) < 1e-6
+    assert relative_error_deg(rotation_alignment(meshes, V, E).rotations, Rtrue) > 0.05
+    with pytest.raises(InputError, match=r"rotation_alignment\(\): 'edge_weights'"):
+        rotation_alignment(meshes, V, E, edge_weights=w[:-1])
+    with pytest.raises(InputError, match=r"rotation_alignment\(\): 'meshes' must be an \(M >= 2"):
+        rotation_alignment(meshes[:1], V, E)
 
 
 def test_tukey_biweight():

@@ -208,3 +208,26 @@ def test_micro_occlusion_known_answers():
     np.testing.assert_allclose(occluded_albedo(a, np.ones((4, 4))), a)
     with pytest.raises(InputError):
         micro_occlusion(d, directions=6)
+
+
+def test_stubble_grows_from_the_pores():
+    """A shaved hair's dot is centred on a follicle (a pore): every dotted point lies within
+    STUBBLE_DOT_MM of a pore, and most pores in the sampled area carry a dot."""
+    from scipy.spatial import cKDTree
+
+    from vhr.subject.pores import Pores
+    from vhr.subject.skin import STUBBLE_DOT_MM, STUBBLE_SHARE, stubble_dots
+
+    rng = np.random.default_rng(0)
+    centres = np.c_[rng.uniform(0, 20, (400, 2)), np.zeros(400)]
+    n = np.tile([0.0, 0.0, 1.0], (400, 1))
+    pores = Pores(centres, n, np.full(400, 0.1), np.full(400, 0.05), np.zeros(400, int))
+    pts = np.c_[rng.uniform(0, 20, (200000, 2)), np.zeros(200000)]
+    on = stubble_dots(pts, pores, seed=3)
+    d, j = cKDTree(centres).query(pts[on])
+    assert on.any() and d.max() < STUBBLE_DOT_MM
+    dotted = np.unique(j).size / len(centres)
+    assert abs(dotted - STUBBLE_SHARE) < 0.08, dotted
+    assert np.array_equal(on, stubble_dots(pts, pores, seed=3))          # seeded
+    head = stubble_dots(pts, None, seed=3)                                # no pores: a cellular pattern
+    assert 0.0 < head.mean() < 0.2

@@ -14,17 +14,42 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
-def positive_int(name: str):
-    """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
+def int_at_least(name: str, low: int):
+    """An argparse ``type=`` for integers >= ``low``; errors name the flag ``name``."""
     def conv(s):
         try:
             v = int(s)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {low}, got {v}")
         return v
     return conv
+
+
+def positive_int(name: str):
+    """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
+    return int_at_least(name, 1)
+
+
+def add_cluster_flags(parser: argparse.ArgumentParser, default: str = "local") -> None:
+    """``--cluster local|none|ADDRESS``, ``--workers N`` and ``--retries N`` for a command
+    that runs :func:`vhr.recon.frames_parallel.map_frames` (pass them on with
+    :func:`cluster_kwargs`)."""
+    from vhr.recon.frames_parallel import CLUSTER_HELP
+
+    parser.add_argument("--cluster", default=default, metavar="local|none|ADDRESS", help=CLUSTER_HELP)
+    parser.add_argument("--workers", type=positive_int("--workers"), default=None,
+                        help="Ray worker processes with --cluster local (default: every CPU core; 1 runs the plain "
+                             "loop); ignored otherwise")
+    parser.add_argument("--retries", type=int_at_least("--retries", 0), default=2,
+                        help="extra tries of a frame whose worker dies or that raises")
+
+
+def cluster_kwargs(args) -> dict:
+    """``cluster``, ``workers``, ``retries`` of :func:`vhr.recon.frames_parallel.map_frames`
+    from the parsed flags."""
+    return {"cluster": args.cluster, "workers": args.workers, "retries": args.retries}
 
 
 def int_list(name: str):

@@ -104,6 +104,10 @@ def register(subparsers, groups) -> None:
     e.add_argument("--refine-unmasked", action="store_true",
                    help="refinement and baseline score every pixel, silhouettes included (default: only the "
                         "estimate's well-seen face, away from silhouettes)")
+    from vhr.commands.sequence import register_sequence, register_sequence_commands
+
+    register_sequence(sub)              # capture-sequence
+    register_sequence_commands(sub)     # sequence, evaluate-sequence
 
 
 def cmd_capture(args) -> int:

@@ -32,6 +32,18 @@ The pipeline built on them (one file per step):
 - :mod:`vhr.recon.inverse` (after 3.4, on the capture of 3.6): inverse-rendering refinement
   of the warped mesh with Mitsuba LargeSteps, one job per submodule.
 - :mod:`vhr.recon.flow_pairs` (3.4.1): image pairs with a known flow, to validate flows.
+
+Whole performances (3.3.3-3.3.6, 3.5; docs/sequence.md):
+
+- :mod:`vhr.recon.performance`: performance folders (a capture folder per frame, exact
+  ground truth), simulated from :mod:`vhr.subject.sequence`.
+- :mod:`vhr.recon.frames_parallel`: per-frame work on Ray (or a plain loop), resumable.
+- :mod:`vhr.recon.sequence_pose` (3.3.3, 3.3.5, 3.5): phases 3 and 5 on arrays, the
+  Procrustes baseline; :mod:`vhr.recon.sequence_metrics`: pose, pivot, jitter, drift scores.
+- :mod:`vhr.recon.sequence` (3.3.3-3.3.5): phases 2-5 over a performance, the
+  sequential-tracking baseline, the per-frame textures of phase 6.
+- :mod:`vhr.recon.evaluate_sequence`, :mod:`vhr.recon.sequence_report`:
+  ``vhr recon evaluate-sequence`` and the sequence's HTML page.
 - :mod:`vhr.recon.metrics`, :mod:`vhr.recon.evaluate`, :mod:`vhr.recon.report`: errors
   against exact geometry, ``vhr recon evaluate`` and its HTML page; :mod:`vhr.commands.recon`
   (``vhr recon``). Method notes: docs/recon.md; numbers: docs/results.md.

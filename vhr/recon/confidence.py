@@ -67,31 +67,43 @@ def sample_field(field: np.ndarray, points: np.ndarray, border: int = cv2.BORDER
     return out[:, 0] if squeeze else out
 
 
-def round_trip_error(flow_kl: np.ndarray, flow_lk: np.ndarray) -> np.ndarray:
-    """(H, W) pixel distance ``|p - F_l^k(F_k^l(p))|`` for every pixel p of view k."""
+def round_trip_error(flow_kl: np.ndarray, flow_lk: np.ndarray,
+                     window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """(H, W) pixel distance ``|p - F_l^k(F_k^l(p))|`` for every pixel p of view k.
+
+    window: (y0, y1, x0, x1), only the pixels p of that part of view k (inf elsewhere)."""
     where = "round_trip_error()"
     fk = _flow(flow_kl, where, "flow_kl")
     fl = _flow(flow_lk, where, "flow_lk")
     H, W = fk.shape[:2]
-    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    mx, my = u + fk[..., 0], v + fk[..., 1]
+    y0, y1, x0, x1 = (0, H, 0, W) if window is None else (int(v) for v in window)
+    u, v = np.meshgrid(np.arange(x0, x1, dtype=np.float32), np.arange(y0, y1, dtype=np.float32))
+    f = fk[y0:y1, x0:x1]
+    mx, my = u + f[..., 0], v + f[..., 1]
     back = cv2.remap(fl, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return np.hypot(mx + back[..., 0] - u, my + back[..., 1] - v)
+    err = np.hypot(mx + back[..., 0] - u, my + back[..., 1] - v)
+    if window is None:
+        return err
+    out = np.full((H, W), np.inf, err.dtype)
+    out[y0:y1, x0:x1] = err
+    return out
 
 
 def round_trip_confidence(flow_kl: np.ndarray, flow_lk: np.ndarray, kappa: float = KAPPA, *,
-                          unit_px: float = 1.0) -> np.ndarray:
+                          unit_px: float = 1.0, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """(H, W) ``exp(-kappa |p - F_l^k(F_k^l(p))|^2)`` (seed 3.4.2, kappa = 20).
 
     The distance is measured in units of ``unit_px`` pixels. The seed says "normalised image
     coordinates" without the normalisation; in [0, 1] image coordinates kappa = 20 would
     keep weight e^-1 for a round trip of a fifth of the image, so vhr measures in pixels of
-    the flowed images by default (weight 1/e at 0.22 px, 2e-9 at 1 px).
+    the flowed images by default (weight 1/e at 0.22 px, 2e-9 at 1 px). window: (y0, y1, x0,
+    x1), only that part of view k (0 elsewhere; the same values inside).
     """
     check(kappa >= 0, "round_trip_confidence()", "kappa", ">= 0", kappa)
     check(unit_px > 0, "round_trip_confidence()", "unit_px", "> 0", unit_px)
-    e = round_trip_error(flow_kl, flow_lk) / unit_px
-    return np.exp(-kappa * e * e).astype(np.float32)
+    e = round_trip_error(flow_kl, flow_lk, window) / unit_px
+    c = np.exp(-kappa * e * e).astype(np.float32)
+    return c if window is None else np.where(np.isfinite(e), c, np.float32(0.0))
 
 
 def ray_distance(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray) -> np.ndarray:
@@ -188,11 +200,16 @@ def _gray(img: np.ndarray) -> np.ndarray:
 
 
 def matching_confidence(image_k: np.ndarray, image_l: np.ndarray, flow_kl: np.ndarray, *,
-                        sigma_px: float = 2.0, eps: float = 1e-4) -> np.ndarray:
+                        sigma_px: float = 2.0, eps: float = 1e-4, origin: tuple[int, int] = (0, 0),
+                        image_var: float | None = None) -> np.ndarray:
     """(H, W) flow matching confidence in [0, 1]: local ZNCC of ``I_k`` and ``I_l(p + F(p))``.
 
     Gaussian windows of standard deviation ``sigma_px``; textureless windows (variance
     below ``eps`` times the image variance) get confidence 0 (their match is arbitrary).
+
+    origin: (x0, y0) when image_k and flow_kl are a window of view k whose pixel (0, 0) is
+    pixel (x0, y0) of the view; image_var: then the whole view's variance (default: image_k's).
+    More than 4 sigma from the window's inner edges the values are the whole view's.
     """
     where = "matching_confidence()"
     a = _gray(image_k)
@@ -201,7 +218,8 @@ def matching_confidence(image_k: np.ndarray, image_l: np.ndarray, flow_kl: np.nd
     check(a.shape == f.shape[:2], where, "flow_kl", f"the size of image_k {a.shape}", f.shape[:2])
     check(sigma_px > 0, where, "sigma_px", "> 0", sigma_px)
     H, W = a.shape
-    u, v = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    x0, y0 = (int(o) for o in origin)
+    u, v = np.meshgrid(np.arange(x0, x0 + W, dtype=np.float32), np.arange(y0, y0 + H, dtype=np.float32))
     bw = cv2.remap(b, u + f[..., 0], v + f[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def g(x):
@@ -211,7 +229,7 @@ def matching_confidence(image_k: np.ndarray, image_l: np.ndarray, flow_kl: np.nd
     va = g(a * a) - ma * ma
     vb = g(bw * bw) - mb * mb
     cab = g(a * bw) - ma * mb
-    floor = eps * max(float(a.var()), 1e-12)
+    floor = eps * max(float(a.var()) if image_var is None else float(image_var), 1e-12)
     ok = (va > floor) & (vb > floor)
     ncc = np.where(ok, cab / np.sqrt(np.maximum(va * vb, 1e-30)), 0.0)
     return np.clip(ncc, 0.0, 1.0).astype(np.float32)

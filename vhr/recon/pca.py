@@ -3,10 +3,13 @@
 - :func:`procrustes`: closest rigid / similarity transform (Umeyama), the baseline of 3.5
   and the "closest rigid transform" used throughout ch. 3.
 - :func:`rotation_alignment` (3.5.1): rotation estimation for deforming meshes without a
-  known deformation basis, from the edge matrix and its so(3)-generator images (eq 3.4).
+  known deformation basis, from the edge matrix and its so(3)-generator images (eq 3.4),
+  the rotation-suppressed basis (:func:`rotation_suppressed_projection`) iterated to
+  convergence.
 - :func:`translation_alignment` (3.5.2): per-frame translations minimising a Tukey
-  biweight loss cut at 1 cm (eq 3.5 without the eye terms; eye pivots are fitted by
-  :func:`vhr.recon.eyes.fit_eye_pivots` once the translations are known).
+  biweight loss cut at 1 cm (eq 3.5 without the eye terms; the full eq 3.5 with one
+  globally consistent pivot pair is
+  :func:`vhr.recon.sequence_pose.eye_translation_alignment`, which starts from this).
 - :func:`pca_reduce` (3.5.3): weighted PCA keeping 95 % (first pass, 3.3.3) or 99 %
   (final, 3.3.5) of the variance.
 """
@@ -108,9 +111,23 @@ def _edges(meshes: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return meshes[..., edges[:, 1], :] - meshes[..., edges[:, 0], :]
 
 
-def _rotation_between(src_vecs: np.ndarray, dst_vecs: np.ndarray) -> np.ndarray:
-    """(M, 3, 3): per frame the rotation R minimising |R src - dst|^2 over vectors."""
-    return np.stack([Rotation.align_vectors(d, s)[0].as_matrix() for s, d in zip(src_vecs, dst_vecs)])
+def _closest_rotations(H: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) proper rotations R_t maximising trace(R_t^T H_t) (Kabsch, batched).
+
+    H: (M, 3, 3) cross-covariances ``sum_e w_e dst_e src_e^T``, so R_t src ~ dst.
+    """
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0] = 1.0
+    D = np.ones(H.shape[:-1])
+    D[..., 2] = d
+    return np.einsum("mij,mj,mjk->mik", U, D, Vt)
+
+
+def _rotation_between(src_vecs: np.ndarray, dst_vecs: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """(M, 3, 3): per frame the rotation R minimising sum_e w_e |R src_e - dst_e|^2."""
+    w = np.ones(src_vecs.shape[-2]) if weights is None else weights
+    return _closest_rotations(np.einsum("e,mei,mej->mij", w, dst_vecs, src_vecs))
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,67 +137,122 @@ class RotationAlignment:
     rotations: (M, 3, 3) R_t with ``meshes[t] ~ R_t (aligned shape)``: the aligned
         (rotation-removed) mesh is ``meshes[t] @ R_t`` (i.e. R_t^T x per vertex).
     suppressed_edges: (M, E, 3) the rotation-suppressed edge vectors of the last iteration.
-    iterations: iterations run; converged: whether the update fell below ``tol_deg``.
+    iterations: iterations run; converged: whether the update fell below ``tol_deg``;
+    changes_deg: (iterations,) the largest per-frame rotation update of each iteration.
     """
 
     rotations: np.ndarray
     suppressed_edges: np.ndarray
     iterations: int
     converged: bool
+    changes_deg: np.ndarray | None = None
+
+
+def rotation_suppressed_projection(edges: np.ndarray, edge_weights: np.ndarray | None = None,
+                                   *, rank_tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """One projection of seed 3.5.1: (rotation-suppressed edges (M, E, 3), rotational scores).
+
+    edges: (M, E, 3) the current (roughly aligned) edge vectors X~_t. Builds
+    ``X^ = [X~, G_x X~, G_y X~, G_z X~]`` (3E x 4M, eq 3.4; per-edge weights scale the rows
+    by sqrt(w), which commutes with the block-diagonal generators), takes its principal
+    components without mean subtraction, scores each by its rotation weight (squared
+    coefficients in the last 3M columns) over its total weight, keeps the least rotational
+    quarter, and projects X~ onto them. The components come from the 4M x 4M Gram matrix
+    (``eigh``): with ``X^ V = U S`` the projection is ``U_k U_k^T X~ = X^ V_k V_k[:M]^T``, no
+    division by small singular values. Components with eigenvalue below ``rank_tol`` times
+    the largest are null (exactly low-rank data) and neither kept nor counted: of ``r``
+    significant components ``min(M, ceil(r / 4))`` are kept (the seed's M of 4M when the
+    data are full rank; K of 4K for an exact rank-K deformation).
+    """
+    Xe = np.asarray(edges, dtype=np.float64)
+    M, E, _ = Xe.shape
+    sw = np.ones(E) if edge_weights is None else np.sqrt(np.asarray(edge_weights, dtype=np.float64))
+    cur = Xe * sw[None, :, None]
+    Xt = cur.reshape(M, -1).T                                               # (3E, M), xyz interleaved
+    Xh = np.concatenate([Xt] + [np.einsum("ij,mej->mei", G, cur).reshape(M, -1).T for G in GENERATORS], axis=1)
+    C = Xh.T @ Xh                                                           # (4M, 4M)
+    lam, Vc = np.linalg.eigh(C)
+    sig = lam > rank_tol * max(float(lam[-1]), 1e-300)
+    lam, Vc = lam[sig], Vc[:, sig]
+    # W = S V^T: the per-component coefficients; the scale cancels in the score
+    data = (Vc[:M] ** 2).sum(0)
+    rot = (Vc[M:] ** 2).sum(0)
+    score = rot / np.maximum(data + rot, 1e-300)
+    n_keep = int(min(M, max(1, -(-len(lam) // 4))))
+    keep = np.argsort(score, kind="stable")[:n_keep]
+    Vk = Vc[:, keep]
+    proj = Xh @ (Vk @ Vk[:M].T)                                             # (3E, M)
+    return proj.T.reshape(M, E, 3) / sw[None, :, None].clip(1e-300), score
 
 
 def rotation_alignment(meshes: np.ndarray, template: np.ndarray, edges: np.ndarray, *,
-                       iterations: int = 20, tol_deg: float = 1e-4) -> RotationAlignment:
-    """Rotation alignment of deforming meshes (seed 3.5.1).
+                       edge_weights: np.ndarray | None = None, iterations: int = 30,
+                       tol_deg: float = 1e-5) -> RotationAlignment:
+    """Rotation alignment of deforming meshes (seed 3.5.1), iterated to convergence.
 
     meshes: (M, N, 3) vertex positions of M frames; template: (N, 3); edges: (E, 2) vertex
-    index pairs (translation drops out of edge vectors). Steps per iteration: stack the
-    rotated edge vectors as the 3E x M matrix X~, append G_x X~, G_y X~, G_z X~ (eq 3.4),
-    take an SVD without mean subtraction, score each component by its weight in the last
-    3M columns over its total weight, keep the M least rotational components, project X~
-    onto them, rigidly align the mean projected edges with the template's, and take the
-    closest rotation from the original edges to the projected ones as the new R_t.
+    index pairs (translation drops out of edge vectors); edge_weights: (E,) >= 0 (e.g. 0 on
+    edges touching the eyeballs or teeth, which do not move with the skull).
+
+    Start: each frame's edges roughly aligned to the template's by Procrustes (R0_t). Each
+    iteration: remove the current R_t from the original edges (``R_t^T X~_t``), project onto
+    the rotation-suppressed basis (:func:`rotation_suppressed_projection`, eq 3.4), rigidly
+    align the mean projected edges with the template's edges (the basis "may itself contain a
+    global rotation") and apply that rotation to every frame, then take the closest rotation
+    from the original edges to the projected ones as the new R_t. It stops when no R_t moved
+    more than ``tol_deg`` (the seed observed 10-20 iterations; exactly rotated or smoothly
+    deforming meshes converge in a handful).
+
+    One deliberate difference from the seed's wording: each iteration re-derotates the
+    *original* edges with the current R_t (an exact rotation) instead of projecting the
+    previous projection again, so the linearisation error O(|r|^2) of the generators does
+    not accumulate in the shapes; the fixed point is the same.
+
+    A note on what "the" rotation of a deforming mesh is: a deformation whose edge vectors
+    have a component along ``G_a X~`` (a first-order rotation of the mean shape) is, to first
+    order, indistinguishable from a rotation, and the method assigns that component to R_t.
+    Deformations free of it (a jaw that opens without swinging the whole face) leave R_t
+    exact up to second-order terms.
     """
     where = "rotation_alignment()"
     X = np.asarray(meshes, dtype=np.float64)
     check(X.ndim == 3 and X.shape[2] == 3 and X.shape[0] >= 2, where, "meshes", "an (M >= 2, N, 3) array", X.shape)
+    check(bool(np.isfinite(X).all()), where, "meshes", "finite", "NaN/Inf")
     Y = _points(template, where, "template")
     check(Y.shape[0] == X.shape[1], where, "template", f"({X.shape[1]}, 3)", Y.shape)
     e = np.asarray(edges, dtype=np.int64)
     check(e.ndim == 2 and e.shape[1] == 2 and len(e) >= 2 and e.min() >= 0 and e.max() < X.shape[1],
           where, "edges", f"an (E >= 2, 2) array of indices < {X.shape[1]}", e.shape)
-    check(int(iterations) >= 1, where, "iterations", ">= 1", iterations)
-    M = X.shape[0]
+    if edge_weights is None:
+        w = np.ones(len(e))
+    else:
+        w = np.asarray(edge_weights, dtype=np.float64).reshape(-1)
+        check(w.shape == (len(e),) and bool(np.isfinite(w).all() and (w >= 0).all()) and np.count_nonzero(w) >= 2,
+              where, "edge_weights", f"({len(e)},) non-negative with >= 2 positive", w.shape)
+        nz = w > 0
+        e, w = e[nz], w[nz]
+    check(isinstance(iterations, (int, np.integer)) and iterations >= 1, where, "iterations", "an int >= 1", iterations)
+    check(tol_deg > 0, where, "tol_deg", "> 0", tol_deg)
     Xe = _edges(X, e)                     # (M, E, 3)
     Ye = _edges(Y, e)                     # (E, 3)
-    # rough Procrustes alignment: R0_t maps frame t's edges onto the template's
-    Rt = np.stack([Rotation.align_vectors(Ye, x)[0].as_matrix().T for x in Xe])  # meshes ~ Rt @ aligned
+    # rough Procrustes alignment: meshes ~ Rt @ aligned
+    Rt = _rotation_between(np.broadcast_to(Ye, Xe.shape), Xe, w)
     converged = False
     Xs = Xe
-    it = 0
-    for step in range(1, int(iterations) + 1):
-        it = step
-        cur = np.einsum("mji,mej->mei", Rt, Xe)            # R_t^T x : rotation removed
-        Xt = cur.reshape(M, -1).T                           # (3E, M), xyz interleaved
-        blocks = [Xt] + [np.einsum("ij,mej->mei", G, cur).reshape(M, -1).T for G in GENERATORS]
-        Xh = np.concatenate(blocks, axis=1)                 # (3E, 4M)
-        U, S, Vt = np.linalg.svd(Xh, full_matrices=False)
-        W = S[:, None] * Vt
-        data = (W[:, :M] ** 2).sum(1)
-        rot = (W[:, M:] ** 2).sum(1)
-        score = rot / np.maximum(data + rot, 1e-300)
-        keep = np.argsort(score, kind="stable")[:M]
-        B = U[:, keep]
-        Xs = (B @ (B.T @ Xt)).T.reshape(M, -1, 3)           # rotation-suppressed edges
-        Rg = Rotation.align_vectors(Ye, Xs.mean(0))[0].as_matrix()
+    changes = []
+    for _ in range(int(iterations)):
+        cur = np.einsum("mji,mej->mei", Rt, Xe)                            # R_t^T x : rotation removed
+        Xs, _ = rotation_suppressed_projection(cur, w)
+        Rg = _rotation_between(Xs.mean(0)[None], Ye[None], w)[0]           # mean projected edges -> template
         Xs = Xs @ Rg.T
-        Rnew = np.transpose(_rotation_between(Xe, Xs), (0, 2, 1))   # Xe ~ Rnew @ Xs
-        change = np.degrees(Rotation.from_matrix(np.einsum("mji,mjk->mik", Rnew, Rt)).magnitude()).max()
+        Rnew = _rotation_between(Xs, Xe, w)                                 # Xe ~ Rnew @ Xs
+        change = float(np.degrees(Rotation.from_matrix(np.einsum("mji,mjk->mik", Rnew, Rt)).magnitude()).max())
+        changes.append(change)
         Rt = Rnew
         if change < tol_deg:
             converged = True
             break
-    return RotationAlignment(Rt, Xs, it, converged)
+    return RotationAlignment(Rt, Xs, len(changes), converged, np.array(changes))
 
 
 @dataclass(frozen=True, eq=False)

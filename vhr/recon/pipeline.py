@@ -189,14 +189,28 @@ def _check_inputs(captures: Captures, template: Template) -> None:
 
 
 def reconstruct(captures: Captures, template: Template, config: PipelineConfig | None = None, *,
-                show_progress: bool = True) -> ReconResult:
-    """Reconstruct one frame in the template's topology (module docstring)."""
+                show_progress: bool = True, init: np.ndarray | None = None,
+                init_pivots: np.ndarray | None = None) -> ReconResult:
+    """Reconstruct one frame in the template's topology (module docstring).
+
+    init: (V, 3) metres, an estimate of this frame to start the warping from instead of steps
+    1-3 (seed 3.3.4: the denoised estimate of 3.3.3, warped from the personalized template;
+    or the previous frame's result for sequential tracking); the template is then
+    similarity-registered to it on the skin for the Laplacian's rest shape; init_pivots: its
+    eye pivots (2, 3) (default: the registered template's). The result's landmarks3d are NaN
+    and landmark_source is "init"."""
     from vhr.progress import progress
     from vhr.subject.landmarks import INNER, landmark_ids
     from vhr.subject.template import PARTS, load_template
 
     cfg = PipelineConfig() if config is None else config
     _check_inputs(captures, template)
+    if init is not None:
+        V = len(template.vertices)
+        check(np.shape(init) == (V, 3) and bool(np.isfinite(init).all()), "reconstruct()", "init",
+              f"a finite ({V}, 3) array (template topology)", np.shape(init))
+        check(init_pivots is None or (np.shape(init_pivots) == (2, 3) and bool(np.isfinite(init_pivots).all())),
+              "reconstruct()", "init_pivots", "a finite (2, 3) array", np.shape(init_pivots))
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     tpl = load_template()
@@ -207,47 +221,62 @@ def reconstruct(captures: Captures, template: Template, config: PipelineConfig |
     cams = captures.cameras
     Y = np.asarray(template.vertices, np.float64)
 
-    # 1. landmarks
-    t = time.perf_counter()
-    lm2d, source = detect_landmarks_2d(captures, cfg.landmarks)
-    thr = cfg.landmark_threshold_px * cams[0].sensor_size[0] / 512.0
-    tri = triangulate_robust(cams, lm2d, threshold_px=max(thr, 1.0), min_inliers=2)
-    L3 = tri.points.copy()
-    use = np.zeros(68, bool)
-    use[INNER] = True
-    if cfg.use_jaw:
-        use[:] = True
-    L3[~use] = np.nan
-    ids = landmark_ids()
-    ok = np.isfinite(L3).all(1)
-    if int(ok.sum()) < 6:
-        raise InputError(f"reconstruct(): 'captures' must show the face in >= 2 views with >= 6 consistent "
-                         f"landmarks, got {int(ok.sum())}")
-    timings["landmarks"] = time.perf_counter() - t
+    if init is None:
+        # 1. landmarks
+        t = time.perf_counter()
+        lm2d, source = detect_landmarks_2d(captures, cfg.landmarks)
+        thr = cfg.landmark_threshold_px * cams[0].sensor_size[0] / 512.0
+        tri = triangulate_robust(cams, lm2d, threshold_px=max(thr, 1.0), min_inliers=2)
+        tri_points = tri.points
+        L3 = tri.points.copy()
+        use = np.zeros(68, bool)
+        use[INNER] = True
+        if cfg.use_jaw:
+            use[:] = True
+        L3[~use] = np.nan
+        ids = landmark_ids()
+        ok = np.isfinite(L3).all(1)
+        if int(ok.sum()) < 6:
+            raise InputError(f"reconstruct(): 'captures' must show the face in >= 2 views with >= 6 consistent "
+                             f"landmarks, got {int(ok.sum())}")
+        timings["landmarks"] = time.perf_counter() - t
 
-    # 2. rigid (similarity) registration
-    t = time.perf_counter()
-    T = similarity_register(Y[ids], L3)
-    Yr = T.apply(Y)
-    piv_r = T.apply(template.eye_pivots)
-    stages = {"registered": Yr.copy()}
+        # 2. rigid (similarity) registration
+        t = time.perf_counter()
+        T = similarity_register(Y[ids], L3)
+        Yr = T.apply(Y)
+        piv_r = T.apply(template.eye_pivots)
+        stages = {"registered": Yr.copy()}
 
-    # 3. Laplacian deformation onto the landmarks
-    reg = Regularizer(Yr, faces, tpl.vertex_part, skin_faces, cfg.regularize)
-    a = float(cfg.landmark_anchor)
-    targets = Yr.copy()
-    conf = np.full(len(Yr), a)
-    targets[ids[ok]] = (L3[ok] + a * Yr[ids[ok]]) / (1.0 + a)
-    conf[ids[ok]] = 1.0 + a
-    if a == 0:
-        targets[conf == 0] = np.nan
-    X = reg.solve(targets, conf, Yr)
-    eyes = eye_model(Yr, tpl.vertex_part, piv_r, cfg.eye)
-    pivots = piv_r
-    if cfg.eyes:
-        X, pivots = update_eyes(eyes, Yr, X, np.full_like(X, np.nan), np.zeros(len(X)), cfg.eye)
-    stages["landmarks"] = X.copy()
-    timings["landmark_fit"] = time.perf_counter() - t
+        # 3. Laplacian deformation onto the landmarks
+        reg = Regularizer(Yr, faces, tpl.vertex_part, skin_faces, cfg.regularize)
+        a = float(cfg.landmark_anchor)
+        targets = Yr.copy()
+        conf = np.full(len(Yr), a)
+        targets[ids[ok]] = (L3[ok] + a * Yr[ids[ok]]) / (1.0 + a)
+        conf[ids[ok]] = 1.0 + a
+        if a == 0:
+            targets[conf == 0] = np.nan
+        X = reg.solve(targets, conf, Yr)
+        eyes = eye_model(Yr, tpl.vertex_part, piv_r, cfg.eye)
+        pivots = piv_r
+        if cfg.eyes:
+            X, pivots = update_eyes(eyes, Yr, X, np.full_like(X, np.nan), np.zeros(len(X)), cfg.eye)
+        stages["landmarks"] = X.copy()
+        timings["landmark_fit"] = time.perf_counter() - t
+
+    else:   # 3.3.4: start from the given (denoised) estimate instead of the landmark fit
+        t = time.perf_counter()
+        X = np.asarray(init, np.float64).copy()
+        T = similarity_register(Y[skin_ids], X[skin_ids])
+        Yr = T.apply(Y)
+        piv_r = T.apply(template.eye_pivots)
+        pivots = piv_r if init_pivots is None else np.asarray(init_pivots, np.float64).copy()
+        reg = Regularizer(Yr, faces, tpl.vertex_part, skin_faces, cfg.regularize)
+        eyes = eye_model(Yr, tpl.vertex_part, piv_r, cfg.eye)
+        tri_points, source = np.full((68, 3), np.nan), "init"
+        stages = {"init": X.copy()}
+        timings["init"] = time.perf_counter() - t
 
     # 4. warping iterations
     ucfg = cfg.update
@@ -317,7 +346,7 @@ def reconstruct(captures: Captures, template: Template, config: PipelineConfig |
         timings["eyes"] += time.perf_counter() - t
         X = Xn
         stages[name] = X.copy()
-    return ReconResult(X, stages, tri.points, source, pivots, timings, time.perf_counter() - t0, cues)
+    return ReconResult(X, stages, tri_points, source, pivots, timings, time.perf_counter() - t0, cues)
 
 
 def write_result(out_dir, result: ReconResult) -> None:

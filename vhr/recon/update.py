@@ -16,6 +16,17 @@ degrees apart (the seed does not give its layout), :class:`UpdateConfig` also ke
 view's ``min_partners`` nearest views (documented deviation; 0 restores the seed's rule).
 A Tukey biweight with a 1 cm cut (the seed's outlier constant) damps cues that move a vertex
 implausibly far in one step.
+
+Cost (``benchmarks/recon_frame.py``): the fields dominate a frame. :func:`compute_flows`
+shares each view's surface points among the pairs that use them, and by default computes
+each field in a window around the face (``flow_window_px``, 48 px at 512) with 3 DIS
+variational-refinement iterations instead of the MEDIUM preset's 5
+(``dis_refine_iterations``): DIS's results move by a few tenths of a pixel with any change of
+its input's extent (as much as with a one-pixel shift of both images), and on the
+development frames (seeds 8 and 9, not evaluated) both settings kept or lowered the surface
+and correspondence errors. ``flow_window_px=None, dis_refine_iterations=None`` restores the
+whole-image fields of the MEDIUM preset. ``flow_threads`` computes the fields of one call
+in parallel (the same fields), which helps a lone frame, not frames already run in parallel.
 """
 
 from __future__ import annotations
@@ -27,7 +38,7 @@ import cv2
 import numpy as np
 
 from vhr.errors import check
-from vhr.mesh import vertex_normals
+from vhr.mesh import face_normals, vertex_normals
 from vhr.recon import SEED_LENGTH_UNIT_M
 from vhr.recon.confidence import (
     KAPPA,
@@ -46,7 +57,9 @@ from vhr.recon.correspond import (
     Raster,
     coordinate_image,
     correspondence_field,
+    field_window,
     rasterize,
+    surface_points,
 )
 from vhr.recon.triangulation import CuePair, triangulate_cues
 from vhr.stage.camera import Camera
@@ -62,9 +75,17 @@ class UpdateConfig:
     flowed to each target view (the nearest by head rotation); blur_sigma_px: Gaussian blur of
     the warp field at 512 px (scaled with the image width); flow_method: "dis" or "deepflow";
     dis_finest_scale: DIS's finest pyramid level (0: full resolution; 1: the MEDIUM preset's
-    half resolution, :func:`vhr.recon.warp.compute_flow`);
+    half resolution, :func:`vhr.recon.warp.compute_flow`); dis_refine_iterations: DIS's
+    variational refinement iterations per level (3, module docstring; None: the MEDIUM
+    preset's 5);
+    flow_window_px: compute each field (hole fill, warp, flow, matching, round trip) only in
+    the bounding box of its first view's rasterised head grown by this margin at 512 px
+    (scaled with the width), which holds every pixel a cue reads (None: the whole image,
+    :func:`vhr.recon.correspond.correspondence_field`);
     tukey_m: the Tukey cut of the per-step displacement (1 cm); vis_tol_m: z-buffer tolerance;
-    image_gamma: exponent applied to the linear images before flow (1 / 2.2).
+    image_gamma: exponent applied to the linear images before flow (1 / 2.2);
+    flow_threads: threads computing the fields of one :func:`compute_flows` call (1; the
+    fields do not depend on it: each is computed alone, as with one thread).
     """
 
     kappa: float = KAPPA
@@ -75,10 +96,13 @@ class UpdateConfig:
     blur_sigma_px: float = 2.0
     flow_method: str = "dis"
     dis_finest_scale: int = 0
+    dis_refine_iterations: int | None = 3
+    flow_window_px: int | None = 48
     tukey_m: float = 0.01
     vis_tol_m: float = 2e-3
     image_gamma: float = 1.0 / 2.2
     unit_m: float = SEED_LENGTH_UNIT_M
+    flow_threads: int = 1
 
     def __post_init__(self) -> None:
         w = "UpdateConfig()"
@@ -88,6 +112,11 @@ class UpdateConfig:
         check(self.flow_method in ("dis", "deepflow"), w, "flow_method", "'dis' or 'deepflow'", self.flow_method)
         check(self.tukey_m > 0, w, "tukey_m", "> 0", self.tukey_m)
         check(int(self.dis_finest_scale) >= 0, w, "dis_finest_scale", ">= 0", self.dis_finest_scale)
+        check(int(self.flow_threads) >= 1, w, "flow_threads", ">= 1", self.flow_threads)
+        check(self.dis_refine_iterations is None or int(self.dis_refine_iterations) >= 0, w,
+              "dis_refine_iterations", "None or >= 0", self.dis_refine_iterations)
+        check(self.flow_window_px is None or int(self.flow_window_px) >= 0, w, "flow_window_px", "None or >= 0",
+              self.flow_window_px)
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,10 +149,11 @@ def head_rotation_matrix(cams_a: Sequence[Camera], X_a: np.ndarray, cams_b: Sequ
                          X_b: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """(A, B) relative head rotation (degrees) between mesh X_a in each camera of a and X_b in each of b."""
     A = np.zeros((len(cams_a), len(cams_b)))
+    pb = [cb.world_to_camera(X_b[ids]) for cb in cams_b]
     for i, ca in enumerate(cams_a):
         pa = ca.world_to_camera(X_a[ids])
-        for j, cb in enumerate(cams_b):
-            A[i, j] = relative_head_rotation_deg(pa, cb.world_to_camera(X_b[ids]))
+        for j in range(len(cams_b)):
+            A[i, j] = relative_head_rotation_deg(pa, pb[j])
     return A
 
 
@@ -188,6 +218,7 @@ def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np
     F = np.asarray(faces)
     width = cameras[0].sensor_size[0]          # the full sensor's: a face crop keeps its sampling
     blur = config.blur_sigma_px * width / 512.0
+    margin = int(np.ceil((config.flow_window_px or 0) * width / 512.0))
     ang = head_rotation_matrix(cameras, X, cameras, X, skin_ids)
     pairs = select_stereo_pairs(ang, config.max_pair_rotation_deg, config.min_partners)
     rang = head_rotation_matrix(t_cameras, Y, cameras, X, skin_ids)
@@ -200,27 +231,50 @@ def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np
         refs = []
     stereo, ref, back, rt = {}, {}, {}, {}
     jobs = [("s", a, b) for a, b in pairs] + [("r", j, k) for j, k in refs] + [("b", j, k) for j, k in refs]
-    def field(img_a, img_b, c, v):
-        return correspondence_field(img_a, img_b, c, v, blur_sigma_px=blur, flow_method=config.flow_method,
-                                    finest_scale=config.dis_finest_scale)
-
-    for kind, a, b in progress(jobs, desc="flows", disable=not show_progress):
+    # what a field needs of its views: (camera, raster, mesh, image) of view k, the same of view
+    # l, and the key of mesh l's surface points at view k's pixels ("x"/"t": a target/template
+    # raster; "X"/"Y": the estimate/the template), which every pair sharing them reuses
+    tgt = [(cameras[i], states[i].raster, X, images[i]) for i in range(len(cameras))]
+    tpl = [(t_cameras[j], t_states[j].raster, Y, t_images[j]) for j in range(len(t_cameras))]
+    spec = {}
+    for kind, a, b in jobs:
         if kind == "s":
-            c, v = coordinate_image(cameras[a], states[a].raster, X, cameras[b], states[b].raster, X, F,
-                                    tol_m=config.vis_tol_m)
-            stereo[(a, b)] = field(images[a], images[b], c, v)
+            spec[(kind, a, b)] = (tgt[a], tgt[b], ("x", a, "X"))
         elif kind == "r":   # template view a -> target view b
-            c, v = coordinate_image(t_cameras[a], t_states[a].raster, Y, cameras[b], states[b].raster, X, F,
-                                    tol_m=config.vis_tol_m)
-            ref[(a, b)] = field(t_images[a], images[b], c, v)
+            spec[(kind, a, b)] = (tpl[a], tgt[b], ("t", a, "X"))
         else:               # target view b -> template view a
-            c, v = coordinate_image(cameras[b], states[b].raster, X, t_cameras[a], t_states[a].raster, Y, F,
-                                    tol_m=config.vis_tol_m)
-            back[(a, b)] = field(images[b], t_images[a], c, v)
+            spec[(kind, a, b)] = (tgt[b], tpl[a], ("x", b, "Y"))
+    meshes = {"X": X, "Y": Y}
+    normals = {key: face_normals(np.asarray(v, np.float64), F) for key, v in meshes.items()}
+    points = {}
+    for view_k, _, key in spec.values():
+        if key not in points:
+            points[key] = surface_points(view_k[1], meshes[key[2]], F)
+
+    def run(job):
+        (cam_k, ras_k, _, img_k), (cam_l, ras_l, verts_l, img_l), key = spec[job]
+        c, v = coordinate_image(cam_k, ras_k, None, cam_l, ras_l, verts_l, F, tol_m=config.vis_tol_m,
+                                points_l=points[key], normals_l=normals[key[2]])
+        win = None if config.flow_window_px is None else field_window(ras_k.mask, margin)
+        return correspondence_field(img_k, img_l, c, v, blur_sigma_px=blur, flow_method=config.flow_method,
+                                    finest_scale=finest, window=win, flow_options=flow_options)
+
+    finest = config.dis_finest_scale
+    flow_options = {} if config.dis_refine_iterations is None else {"refine_iterations": config.dis_refine_iterations}
+    n_threads = min(int(config.flow_threads), len(jobs))
+    if n_threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(n_threads) as pool:
+            fields = list(progress(pool.map(run, jobs), total=len(jobs), desc="flows", disable=not show_progress))
+    else:
+        fields = [run(job) for job in progress(jobs, desc="flows", disable=not show_progress)]
+    for (kind, a, b), f in zip(jobs, fields):
+        {"s": stereo, "r": ref, "b": back}[kind][(a, b)] = f
     for (k, l), f in stereo.items():  # noqa: E741
-        rt[("s", k, l)] = round_trip_confidence(f.flow, stereo[(l, k)].flow, config.kappa)
+        rt[("s", k, l)] = round_trip_confidence(f.flow, stereo[(l, k)].flow, config.kappa, window=f.window)
     for (j, k), f in ref.items():
-        rt[("r", j, k)] = round_trip_confidence(f.flow, back[(j, k)].flow, config.kappa)
+        rt[("r", j, k)] = round_trip_confidence(f.flow, back[(j, k)].flow, config.kappa, window=f.window)
     return FlowSet(stereo, ref, back, rt, ang)
 
 

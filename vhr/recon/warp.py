@@ -72,8 +72,11 @@ def _laplace_fill(F: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out
 
 
-def _push_pull(F: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Masked pyramid fill: average down (premultiplied by the weights), fill up bilinearly."""
+def _push_pull(F: np.ndarray, w: np.ndarray, binary: bool = False) -> np.ndarray:
+    """Masked pyramid fill: average down (premultiplied by the weights), fill up bilinearly.
+
+    binary: the weights are all 0 or 1 (a mask), so the last blend is a selection (the same
+    values for finite fields)."""
     H, W, C = F.shape
     if min(H, W) <= 2 or w.min() > 0:
         if w.sum() == 0:
@@ -86,6 +89,8 @@ def _push_pull(F: np.ndarray, w: np.ndarray) -> np.ndarray:
     coarse = np.where(wp[..., None] > 0, Fp / np.maximum(wp, 1e-12)[..., None], 0.0)
     coarse = _push_pull(coarse.astype(np.float64), np.minimum(wp * 4.0, 1.0))
     up = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_LINEAR).reshape(H, W, C)
+    if binary:
+        return np.where(w[..., None] > 0, F, up)
     return w[..., None] * F + (1.0 - w[..., None]) * up
 
 
@@ -99,10 +104,12 @@ def _biharmonic_fill(F: np.ndarray, valid: np.ndarray, unknown: np.ndarray, eps:
     n = int(unknown.sum())
     idx = -np.ones(H * W, dtype=np.int64)
     idx[np.flatnonzero(unknown)] = np.arange(n)
-    u0 = _push_pull(F, valid.astype(np.float64))
-    yy, xx = np.mgrid[0:H, 0:W]
-    yy, xx = yy.ravel(), xx.ravel()
-    p = yy * W + xx
+    u0 = _push_pull(F, valid.astype(np.float64), binary=True)
+    # stencil anchors: only pixels whose stencil can reach an unknown one (within one pixel),
+    # in raster order, so the kept stencils, rows and matrix are those of the whole image
+    near = cv2.dilate(unknown.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    p = np.flatnonzero(near)
+    yy, xx = np.divmod(p, W)
     stencils = []
     sel = (xx > 0) & (xx < W - 1)                                      # u_xx
     stencils.append((np.stack([p - 1, p, p + 1], 1)[sel], np.array([1.0, -2.0, 1.0])))
@@ -133,7 +140,11 @@ def _biharmonic_fill(F: np.ndarray, valid: np.ndarray, unknown: np.ndarray, eps:
     kr, kv, kp = np.concatenate(krow_l), np.concatenate(kval_l), np.concatenate(kpix_l)
     b = -np.stack([np.bincount(kr, kv * Ff[kp, c], m) for c in range(C)], 1)
     M = (A.T @ A + eps * sp.identity(n)).tocsc()
-    sol = spla.splu(M).solve(A.T @ b + eps * u0[unknown])
+    # M is symmetric positive definite: a symmetric ordering without pivoting (SuperLU's
+    # recipe for symmetric matrices) factors it in about 3/4 of the default's time, the same
+    # solution to ~1e-13 relative (a float32 field differs in about 1 value in 400 000, by 1 ulp)
+    lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    sol = lu.solve(A.T @ b + eps * u0[unknown])
     out = F.copy()
     out[unknown] = sol
     return out
@@ -174,7 +185,7 @@ def fill_holes(field: np.ndarray, valid: np.ndarray, method: str = "auto", *,
     elif method == "laplace":
         out = _laplace_fill(F, m)
     elif method == "push-pull":
-        out = _push_pull(F, m.astype(np.float64))
+        out = _push_pull(F, m.astype(np.float64), binary=True)
     else:
         if method == "auto" and band_px is None and holes > max_laplace_unknowns:
             band_px = 8
@@ -186,7 +197,7 @@ def fill_holes(field: np.ndarray, valid: np.ndarray, method: str = "auto", *,
         out = _biharmonic_fill(F, m, unknown)
         rest = ~(m | unknown)
         if rest.any():
-            out = _push_pull(out, (~rest).astype(np.float64))
+            out = _push_pull(out, (~rest).astype(np.float64), binary=True)
     out = out.astype(np.float32)
     return out[..., 0] if squeeze else out
 
@@ -259,7 +270,8 @@ def to_uint8(image: np.ndarray, lo: float | None = None, hi: float | None = None
 
 
 def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
-                 preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, finest_scale: int | None = 0) -> np.ndarray:
+                 preset: int = cv2.DISOPTICAL_FLOW_PRESET_MEDIUM, finest_scale: int | None = 0,
+                 patch_stride: int | None = None, refine_iterations: int | None = None) -> np.ndarray:
     """(H, W, 2) float32 OpenCV flow with ``image0(p) ~ image1(p + flow(p))``.
 
     method: "dis" (``cv2.DISOpticalFlow``, ``preset`` one of its presets) or "deepflow"
@@ -268,7 +280,8 @@ def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
     level solved, 0 = full resolution (vhr's default); None keeps the preset's (1 for
     MEDIUM: solved at half resolution and upsampled). Full resolution follows flows that
     vary over a few pixels, at a higher cost per field (``benchmarks/recon_flow.py``
-    prints both).
+    prints both). patch_stride, refine_iterations (DIS): the patch stride and the variational
+    refinement's iterations per level (None: the preset's, 3 and 5 for MEDIUM).
     """
     where = "compute_flow()"
     check(method in FLOW_METHODS, where, "method", f"one of {FLOW_METHODS}", method)
@@ -286,6 +299,12 @@ def compute_flow(image0: np.ndarray, image1: np.ndarray, method: str = "dis", *,
         if finest_scale is not None:
             check(int(finest_scale) >= 0, where, "finest_scale", "an int >= 0 or None", finest_scale)
             algo.setFinestScale(int(finest_scale))
+        if patch_stride is not None:
+            check(int(patch_stride) >= 1, where, "patch_stride", "an int >= 1 or None", patch_stride)
+            algo.setPatchStride(int(patch_stride))
+        if refine_iterations is not None:
+            check(int(refine_iterations) >= 0, where, "refine_iterations", "an int >= 0 or None", refine_iterations)
+            algo.setVariationalRefinementIterations(int(refine_iterations))
     else:
         algo = cv2.optflow.createOptFlow_DeepFlow()
     return algo.calc(g0, g1, None).astype(np.float32)

@@ -383,6 +383,33 @@ def border_fade(res: int, chart: str = "face") -> np.ndarray:
     return smoothstep(dist, *BORDER_FADE_MM).astype(np.float32)
 
 
+#: stubble: the radius (mm) of a shaved hair's dark dot, and the share of follicles with a hair
+STUBBLE_DOT_MM = 0.22
+STUBBLE_SHARE = 0.85
+
+
+def stubble_dots(points_mm: np.ndarray, pores, seed: int) -> np.ndarray:
+    """(N,) bool: which template points (N, 3) mm lie on a shaved hair's dark dot.
+
+    Beard hair grows out of the pilosebaceous follicles whose openings are the pores
+    (:mod:`vhr.subject.pores`), so a hair's dot is centred on a pore: a
+    :data:`STUBBLE_SHARE` of the pores carry one, of radius :data:`STUBBLE_DOT_MM`. Where
+    there are no pore positions (``pores=None``: the head atlas, which has no pores), the
+    follicles are the feature points of a 0.8 mm jittered grid (:func:`worley_f1`)."""
+    from scipy.spatial import cKDTree
+
+    if len(points_mm) == 0:
+        return np.zeros(0, bool)
+    if pores is None:
+        return worley_f1(points_mm, 0.8, seed + 101) < STUBBLE_DOT_MM
+    hair = np.random.default_rng([int(seed), 101]).random(len(pores.position_mm)) < STUBBLE_SHARE
+    centres = pores.position_mm[hair]
+    if len(centres) == 0:
+        return np.zeros(len(points_mm), bool)
+    d, _ = cKDTree(centres).query(points_mm, distance_upper_bound=STUBBLE_DOT_MM, workers=2)
+    return d < STUBBLE_DOT_MM
+
+
 _PORES: dict = {}
 
 
@@ -455,14 +482,14 @@ def make_skin(seed: int, identity, expression: dict, res: int = 1024, spots: boo
     tone = np.median(alb.reshape(-1, 3)[fm], axis=0) if len(fm) else alb[sm.mask][::97].mean(0)
     brow_col = (tone * 0.12 + 0.01).astype(np.float32)
     alb += browa[..., None] * (brow_col - alb)
-    if identity.gender > 0.5:   # stubble: dark dots from a 3D cellular pattern on the beard area
+    if identity.gender > 0.5:   # stubble: a shaved hair's dark dot at the follicles of the beard area
         beard = up((_soft(-y, 38, 48) * _soft(-z, -60, -40) * (1 - _soft(ax, 55, 65))
                     + _bump(y, -50, 5) * (1 - _soft(ax, 20, 26)) * _soft(z, 20, 30)))
         beard *= (1 - lips) * (1 - mouth)
         beard = np.clip(beard, 0, 1) * (identity.gender - 0.5) * 2
         on = sm.mask & (beard > 0.01)
         dots = np.zeros(beard.shape, np.float32)
-        dots[on] = worley_f1(P[on], 0.8, seed + 101) < 0.22
+        dots[on] = stubble_dots(P[on], subject_pores(int(seed), identity) if chart == "face" else None, seed)
         sa = np.clip(beard * dots * 0.5, 0, 1)
         alb += sa[..., None] * ((tone * 0.15).astype(np.float32) - alb)
         del beard, dots, sa

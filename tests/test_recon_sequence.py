@@ -1,0 +1,153 @@
+"""Whole performances (vhr.recon.sequence): the eyes and gaze of phase 5, the frame split of
+the evaluation, and phases 2-5 on a tiny performance (plain loop vs Ray, resume, bad input)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vhr.errors import InputError
+from vhr.recon.evaluate_sequence import split
+from vhr.recon.sequence import SequenceConfig, eye_directions, finish, set_gaze
+from vhr.subject.sequence import make_named_sequence
+
+
+def _gt(n=8, seed=3):
+    fr = make_named_sequence(seed, "default", n)
+    g = [f.geometry(seed) for f in fr]
+    return fr, np.stack([x[0] for x in g]), np.stack([x[1] for x in g])
+
+
+def test_set_gaze_turns_each_eye_to_the_direction():
+    fr, X, P = _gt(4)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(4, 2, 3)) * 0.3 + np.array([0.0, 0.0, 1.0])
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    Y = set_gaze(X, P, d)
+    assert np.allclose(eye_directions(Y, P), d, atol=1e-9)
+    from vhr.subject.template import PARTS, load_template
+
+    t = load_template()
+    skin = t.vertex_part == PARTS.index("skin")
+    assert np.array_equal(Y[:, skin], X[:, skin])                       # only the eyes move
+    for e, name in enumerate(("eye-l", "eye-r")):                       # rigidly, about the pivot
+        vid = t.vertex_part == PARTS.index(name)
+        assert np.allclose(np.linalg.norm(Y[:, vid] - P[:, e:e + 1], axis=-1),
+                           np.linalg.norm(X[:, vid] - P[:, e:e + 1], axis=-1), atol=1e-12)
+
+
+def test_eye_directions_follow_the_ground_truth_gaze():
+    from vhr.subject.eyes import gaze_direction
+
+    fr, X, P = _gt(6)
+    gt = np.stack([[f.rotation @ gaze_direction(*f.gaze[e]) for e in (0, 1)] for f in fr])
+    ang = np.degrees(np.arccos(np.clip((eye_directions(X, P) * gt).sum(-1), -1, 1)))
+    assert ang.max() < 1.0, ang
+
+
+def test_finish_smooths_the_gaze_and_keeps_the_skin():
+    fr, X, P = _gt(10)
+    rng = np.random.default_rng(1)
+    tt = np.linspace(0, 1, 10)[:, None, None]      # a slow gaze in the head frame, then per-frame noise
+    g = np.concatenate([0.2 * np.sin(2 * tt) + 0 * P[..., :1], 0.1 * tt + 0 * P[..., :1], 1 + 0 * P[..., :1]], -1)
+    g /= np.linalg.norm(g, axis=-1, keepdims=True)
+    g = np.einsum("tij,tej->tei", np.stack([f.rotation for f in fr]), g)
+    X = set_gaze(X, P, g)
+    noisy = g + rng.normal(0, 0.05, g.shape)
+    Xn = set_gaze(X, P, noisy / np.linalg.norm(noisy, axis=-1, keepdims=True))
+    from vhr.recon.sequence_pose import phase3
+    from vhr.subject.template import PARTS, load_template
+
+    t = load_template()
+    w = (t.vertex_part == PARTS.index("skin")).astype(float)
+    p3 = phase3(Xn, t.faces, t.vertices, eye_pivots=P, weights=w)
+    raw, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0))
+    smooth, p5, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=1.5))
+
+    def err(Y):
+        piv = p5.world_pivots
+        return np.degrees(np.arccos(np.clip((eye_directions(Y, piv) * g).sum(-1), -1, 1))).mean()
+
+    assert err(smooth) < 0.8 * err(raw), (err(smooth), err(raw))
+    skin = t.vertex_part == PARTS.index("skin")
+    assert np.median(np.linalg.norm(smooth[:, skin] - X[:, skin], axis=-1)) < 1e-3   # the PCA keeps the face (m)
+
+
+def test_split_is_disjoint_and_covers_every_frame():
+    c, s = split(12)
+    assert c == (1, 5, 9) and set(c) | set(s) == set(range(12)) and not set(c) & set(s)
+
+
+def test_bad_config():
+    with pytest.raises(InputError, match="gaze_sigma_frames"):
+        SequenceConfig(gaze_sigma_frames=-1)
+    with pytest.raises(InputError, match="variance"):
+        SequenceConfig(variance_first=0)
+
+
+# ----------------------------------------------------------------------------- phases 2-5 on a tiny performance
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from vhr.recon.performance import write_performance
+
+    root = tmp_path_factory.mktemp("tiny-seq")
+    return write_performance(root / "perf", 3, "default", 3, width=96, views=(1, 2, 3), spp=2, texture_res=64,
+                             cluster="none", show_progress=False)
+
+
+def _cfg():
+    from vhr.recon.pipeline import PipelineConfig
+
+    return SequenceConfig(frame=PipelineConfig(iterations=1, polish=0))
+
+
+@pytest.mark.slow   # Ray's workers load vhr and Mitsuba first (about a minute on 2 cores); map_frames's own
+def test_ray_gives_the_plain_loops_meshes(tiny, tmp_path):   # Ray-vs-loop test is in the default suite
+    from vhr.recon.frames_parallel import map_frames
+    from vhr.recon.sequence import FrameJob, read_frame_result
+
+    out = {}
+    for cluster in ("none", "local"):
+        d = tmp_path / cluster
+        map_frames(FrameJob(str(tiny.path), str(d), _cfg().frame), range(3), out_dir=d, cluster=cluster, workers=2,
+                   show_progress=False)
+        out[cluster] = np.stack([read_frame_result(d / f"{i:04d}")[0] for i in range(3)])
+    assert np.array_equal(out["none"], out["local"])
+
+
+def test_run_sequence_resumes_and_loses_nothing(tiny, tmp_path):
+    import shutil
+
+    from vhr.recon.sequence import run_sequence
+
+    res = run_sequence(tiny.path, tmp_path / "rec", _cfg(), cluster="none", show_progress=False)
+    assert res.vertices.shape == (3, *tiny.ground_truth_vertices(0).shape)
+    assert (tmp_path / "rec" / "meshes" / "0002.obj").is_file() and (tmp_path / "rec" / "sequence.npz").is_file()
+    k = res.template_index
+    other = next(i for i in range(3) if i != k)
+    keep = next(i for i in range(3) if i not in (k, other))
+    kept = tmp_path / "rec" / "phase4" / f"{keep:04d}" / "result.npz"
+    stamp = kept.stat().st_mtime_ns
+    shutil.rmtree(tmp_path / "rec" / "phase4" / f"{other:04d}")           # as if killed before it finished
+    again = run_sequence(tiny.path, tmp_path / "rec", _cfg(), cluster="none", show_progress=False)
+    assert kept.stat().st_mtime_ns == stamp                                   # a finished frame is not redone
+    assert (tmp_path / "rec" / "phase4" / f"{other:04d}" / "result.npz").is_file()
+    assert np.allclose(again.vertices, res.vertices)
+    from vhr.recon.pipeline import PipelineConfig
+
+    with pytest.raises(InputError, match="other frame"):      # other settings would mix two runs' frames
+        run_sequence(tiny.path, tmp_path / "rec", SequenceConfig(frame=PipelineConfig(iterations=2, polish=0)),
+                     cluster="none", show_progress=False)
+
+
+def test_sequence_cli_bad_input(tiny, tmp_path, capsys):
+    import vhr.cli
+
+    rc = vhr.cli.main(["recon", "sequence", "--performance", str(tiny.path), "--template", str(tmp_path / "nope"),
+                       "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--template" in err[0]
+    rc = vhr.cli.main(["recon", "sequence", "--performance", str(tmp_path / "missing"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "performance" in err[0]
+    assert not (tmp_path / "o" / "sequence.npz").exists()

@@ -1,0 +1,368 @@
+"""``vhr recon evaluate-sequence``: a simulated performance, phases 2-6, scored against exact ground truth.
+
+Data: one simulated performance (:func:`vhr.recon.performance.write_performance`: subject
+seed 3, the "default" sequence of :mod:`vhr.subject.sequence`, the generic template seed 0)
+with exact poses, eye pivots, gaze and vertices. Split by frame: every fourth frame from
+frame 1 (1, 5, 9, ...) *chooses* the settings (the gaze filter's sigma; phase 6's
+high-pass width and scales, and the dark-is-deep baseline's); the other frames are only
+*scored*. Phase 5's optional rigid cut (:func:`vhr.recon.sequence_pose.phase5`; None, the
+seed's method, is a candidate) is chosen there too, by the rotation error. The PCA variances (95 % and 99 %) are the seed's and are not tuned. No ground
+truth reaches the reconstruction: it is used to choose the two settings above and to score.
+
+Methods and baselines, on the same performance and the same per-frame reconstructions:
+
+* phase 2 (per frame from the shared template), phase 3 (PCA at 95 %), phase 4 (from the
+  personalized template), phase 5 (final: registration, PCA at 99 %, smoothed gaze);
+* **Procrustes**: the rigid pose of each phase-2 mesh by Procrustes to the template (the
+  seed's fig. 3.9 comparison for the pose), with phase 5's robust re-weighting as an option
+  chosen on the same frames (:func:`robust_procrustes`);
+* **sequential tracking**: each frame warped from the previous frame's result and
+  photographs (:func:`vhr.recon.sequence.track_sequence`), the drift the seed avoids;
+* phase 6: "darker is deeper" against "dark is deep" and the zero map
+  (:mod:`vhr.meso.sequence_detail`, passed in by the command: recon does not import meso).
+
+Scores (mm, degrees; :mod:`vhr.recon.sequence_metrics`) over the scored frames: rigid
+rotation and translation error after the unknown fixed head-frame transform is removed;
+eye-pivot drift; jitter (the second difference in time of the error, on the visible face,
+at the scored frames); visible-face surface and correspondence medians
+(:func:`vhr.recon.evaluate.score`); the correspondence drift (slope over the scored frames,
+mm per 100 frames); seconds per frame: one worker's compute for phases 2-5 per frame (the
+mean phase-2 and phase-4 time of a frame, as each frame's completion marker keeps it, plus
+phases 3 and 5 over the frame count; the wall time with the run's workers is in the table).
+
+The last line: ``rot_err_deg= rot_err_procrustes_deg= trans_err_mm= jitter_mm=
+jitter_phase2_mm= corr_err_mm= drift_mm_per_100= drift_tracking_mm_per_100=
+seconds_per_frame=``. Before it, ``results.json``, the run's section of
+``docs/results.md`` (``recon-sequence`` / ``recon-sequence-fast``) and ``report.html``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from vhr.errors import check
+
+FULL = dict(seed=3, sequence="default", frames=40, width=512, views=None, spp=64, texture_res=1024)
+FAST = dict(seed=3, sequence="default", frames=12, width=256, views=(1, 2, 3, 4, 8, 9), spp=64, texture_res=1024)
+GAZE_SIGMAS = (0.0, 0.5, 1.0, 2.0, 3.0)
+RIGID_CUTS = (None, 0.002, 0.003, 0.005)
+TEXTURE_RES = 512
+
+
+def split(n_frames: int) -> tuple[tuple, tuple]:
+    """(choose, score) frame indices: every fourth frame from 1 chooses, the rest is scored."""
+    choose = tuple(i for i in range(n_frames) if i % 4 == 1)
+    return choose, tuple(i for i in range(n_frames) if i % 4 != 1)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def gaze_errors_deg(world_dirs: np.ndarray, perf) -> np.ndarray:
+    """(T, 2) angle between estimated world gaze directions (T, 2, 3) and the truth."""
+    from vhr.subject.eyes import gaze_direction
+
+    gt = np.stack([[perf.rotations[t] @ gaze_direction(*perf.gaze_deg[t, e]) for e in (0, 1)]
+                   for t in range(perf.n_frames)])
+    return _angle_deg(world_dirs, gt)
+
+
+def _jitter_at(est, gt, ids, frames) -> float:
+    from vhr.recon.sequence_metrics import jitter_mm
+
+    vals = [jitter_mm(est[t - 1:t + 2], gt[t - 1:t + 2], ids) for t in frames if 1 <= t <= len(est) - 2]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def score_meshes(name: str, X: np.ndarray, perf, gt: np.ndarray, face_ids: list, score_frames) -> dict:
+    """One row of the table: visible-face surface / correspondence medians over the scored
+    frames, the per-frame series, jitter and the correspondence drift."""
+    from vhr.recon.evaluate import score
+    from vhr.recon.sequence_metrics import drift_per_100
+
+    sc = [score(X[t], gt[t], face_ids[t], np.zeros(0, int)) for t in range(len(X))]
+    corr = np.array([s.face_corr for s in sc])
+    surf = np.array([s.face_median for s in sc])
+    ids = _common(face_ids)
+    sf = list(score_frames)
+    return {"name": name, "surface_mm": float(np.median(surf[sf])), "corr_mm": float(np.median(corr[sf])),
+            "jitter_mm": _jitter_at(X, gt, ids, sf), "drift_mm_per_100": drift_per_100(corr[sf], frames=sf),
+            "series_corr": corr, "series_surface": surf}
+
+
+def robust_procrustes(meshes: np.ndarray, template: np.ndarray, weights: np.ndarray, cut: float | None,
+                      rounds: int = 3):
+    """The Procrustes baseline (:func:`vhr.recon.sequence_pose.procrustes_baseline`) with the
+    option phase 5 has: ``cut`` (m) re-weights the vertices by a Tukey biweight of their RMS
+    distance from the mean head-frame shape, ``rounds`` times (None: plain Procrustes)."""
+    from vhr.recon.pca import tukey_biweight
+    from vhr.recon.sequence_pose import procrustes_baseline
+
+    p = procrustes_baseline(meshes, template, weights)
+    if cut is None:
+        return p
+    for _ in range(rounds - 1):
+        H = p.to_head(meshes)
+        dev = np.sqrt(np.square(H - H.mean(0)).sum(2).mean(0))
+        _, rw = tukey_biweight(dev, cut)
+        if np.count_nonzero(weights * rw) < 3:
+            break
+        p = procrustes_baseline(meshes, template, weights * rw)
+    return p
+
+
+def _common(face_ids: list) -> np.ndarray:
+    out = face_ids[0]
+    for f in face_ids[1:]:
+        out = np.intersect1d(out, f)
+    return out
+
+
+def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, sequence: str | None = None,
+        frames: int | None = None, width: int | None = None, views: Sequence[int] | None = None,
+        spp: int | None = None, cluster: str = "local", workers: int | None = None, retries: int = 2,
+        tracking: bool = True,
+        detail: Callable | None = None, show_progress: bool = True, printer=print) -> dict:
+    """Simulate, reconstruct and score a performance (module docstring); returns the results.
+
+    detail: phase 6, ``detail(textures (T, H, W, 3), template_index, gt_mm (T, H, W), mask
+    (T, H, W), choose=, score=)`` returning an object with ``l1`` {"darker_is_deeper",
+    "dark_is_deep", "zero"} (:func:`vhr.meso.sequence_detail.detail_sequence`); None skips it.
+    """
+    from vhr.io.results import write_results
+    from vhr.recon import sequence_metrics as sm
+    from vhr.recon.evaluate import regions
+    from vhr.recon.performance import read_performance, write_performance
+    from vhr.recon.sequence import (
+        PHASE2,
+        PHASE4,
+        SequenceConfig,
+        eye_directions,
+        finish,
+        run_sequence,
+        track_sequence,
+    )
+    from vhr.subject.template import PARTS, load_template
+
+    t_run = time.perf_counter()
+    base = dict(FAST if fast else FULL)
+    changed = {}
+    for k, v in (("seed", seed), ("sequence", sequence), ("frames", frames), ("width", width), ("views", views),
+                 ("spp", spp)):
+        if v is not None:
+            if (tuple(v) if isinstance(v, (list, tuple)) else v) != base[k]:
+                changed[k] = v
+            base[k] = tuple(v) if isinstance(v, (list, tuple)) else v
+    check(int(base["frames"]) >= 6, "recon evaluate-sequence", "frames", ">= 6 (choosing and scored frames)",
+          base["frames"])
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = f"seed{base['seed']}-{base['sequence']}-{base['frames']}f-{base['width']}"
+    perf_dir = out / f"perf-{tag}"
+    par = dict(cluster=cluster, workers=workers, retries=retries, show_progress=show_progress)
+    printer(f"# performance {perf_dir}: {base['frames']} frames, {base['width']} px, "
+            f"{'all 12' if base['views'] is None else len(base['views'])} views")
+    t = time.perf_counter()
+    write_performance(perf_dir, int(base["seed"]), base["sequence"], int(base["frames"]), width=int(base["width"]),
+                      views=base["views"], spp=int(base["spp"]), texture_res=int(base["texture_res"]), **par)
+    t_capture = time.perf_counter() - t
+    perf = read_performance(perf_dir)
+    T = perf.n_frames
+    choose, score_f = split(T)
+    rec = out / f"recon-{tag}"
+    cfg = SequenceConfig()
+    res = run_sequence(perf_dir, rec, cfg, **par)
+
+    tpl = load_template()
+    skin = tpl.vertex_part == PARTS.index("skin")
+    gt = perf.ground_truth_vertices()
+    face_ids = [regions(gt[i], perf.cameras)[0] for i in range(T)]
+
+    # the gaze filter's sigma, chosen on the choosing frames
+    X4, P4 = res.stages[PHASE4], res.stage_pivots[PHASE4]
+    choice_rows = []
+    fin = {}
+
+    def attempt(cut, sigma):
+        if (cut, sigma) not in fin:
+            Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(gaze_sigma_frames=sigma, rigid_cut=cut))
+            wd = eye_directions(Xs, p5.world_pivots if p5.world_pivots is not None else P4)
+            pe = sm.pose_errors(p5.rotations, p5.translations, perf.rotations, perf.translations)
+            fin[(cut, sigma)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
+        return fin[(cut, sigma)]
+
+    ch = list(choose)
+    for cut in RIGID_CUTS:          # phase 5's rigid cut by the rotation error on the choosing frames
+        e = float(attempt(cut, 1.0)[3][ch].mean())
+        choice_rows.append({"setting": "rigid_cut_m", "value": cut, "choose_error": e, "unit": "deg"})
+    cut = min((r for r in choice_rows if r["setting"] == "rigid_cut_m"), key=lambda r: r["choose_error"])["value"]
+    for s in GAZE_SIGMAS:           # then the gaze filter by the gaze error
+        e = float(attempt(cut, s)[2][ch].mean())
+        choice_rows.append({"setting": "gaze_sigma_frames", "value": s, "choose_error": e, "unit": "deg"})
+    sigma = min((r for r in choice_rows if r["setting"] == "gaze_sigma_frames"),
+                key=lambda r: r["choose_error"])["value"]
+    Xf, p5, gaze_err, _ = attempt(cut, sigma)
+    gaze_rows = choice_rows
+    printer(f"# phase 5: rigid_cut {cut} m, gaze sigma {sigma} frames (chosen on frames {ch})")
+
+    # baselines
+    X2 = res.stages[PHASE2]
+    w = skin.astype(np.float64)
+    Yt = np.asarray(perf.template().vertices, np.float64)
+    pro, pro_cut, best_e = None, None, np.inf
+    for c in RIGID_CUTS:            # the baseline gets the same robust option, chosen the same way
+        p = robust_procrustes(X2, Yt, w, c)
+        e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations, perf.translations).rotation_deg[ch].mean())
+        choice_rows.append({"setting": "procrustes_rigid_cut_m", "value": c, "choose_error": e, "unit": "deg"})
+        if e < best_e:
+            pro, pro_cut, best_e = p, c, e
+    tracked = None
+    t_track = float("nan")
+    if tracking:
+        t = time.perf_counter()
+        tracked = track_sequence(perf_dir, rec / "tracking", cfg.frame, first=rec / PHASE2 / perf.keys[0],
+                                 show_progress=show_progress)
+        t_track = time.perf_counter() - t
+
+    sf = list(score_f)
+
+    def pose_row(name, R, Tt):
+        pe = sm.pose_errors(R, Tt, perf.rotations, perf.translations)
+        return {"rot_err_deg": float(pe.rotation_deg[sf].mean()), "trans_err_mm": float(pe.translation_mm[sf].mean()),
+                "series_rot": pe.rotation_deg}
+
+    p3R, p3T = res.stage_poses["phase3"]
+    poses = {"procrustes": pose_row("procrustes", pro.rotations, pro.translations),
+             "phase3": pose_row("phase3", p3R, p3T), "phase5": pose_row("phase5", p5.rotations, p5.translations)}
+    meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
+    if tracked is not None:
+        meshes["tracking"] = tracked
+    rows = {k: score_meshes(k, v, perf, gt, face_ids, sf) for k, v in meshes.items()}
+    pivots = p5.world_pivots if p5.world_pivots is not None else P4
+    piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
+    piv_drift2 = sm.pivot_drift_mm(res.stage_pivots[PHASE2], perf.rotations, perf.translations)
+
+    # phase 6
+    detail_row = None
+    if detail is not None:
+        detail_row = _phase6(perf, perf_dir, rec, Xf, pivots, res.template_index, choose, score_f, detail, par)
+
+    sec2, sec4 = res.frame_seconds[PHASE2], res.frame_seconds[PHASE4]
+    # one worker's compute per frame, from the seconds each frame's marker keeps (a resumed
+    # run keeps its frames' own times; its wall time would count only what was left)
+    seconds_per_frame = float(sec2.mean() + sec4.sum() / max(T - 1, 1)
+                              + (res.timings["phase3"] + res.timings["phase5"]) / T)
+    wall = sum(res.timings.values()) / T
+    summary = sm.SequenceScore(
+        rot_err_deg=poses["phase5"]["rot_err_deg"], rot_err_procrustes_deg=poses["procrustes"]["rot_err_deg"],
+        trans_err_mm=poses["phase5"]["trans_err_mm"], jitter_mm=rows["phase5"]["jitter_mm"],
+        jitter_phase2_mm=rows["phase2"]["jitter_mm"], corr_err_mm=rows["phase5"]["corr_mm"],
+        drift_mm_per_100=rows["phase5"]["drift_mm_per_100"],
+        drift_tracking_mm_per_100=rows["tracking"]["drift_mm_per_100"] if tracked is not None else float("nan"),
+        seconds_per_frame=seconds_per_frame, pivot_drift_mm=piv_drift)
+    table = []
+    for k, r in rows.items():
+        p = poses.get(k, {})
+        table.append({"method": k, "rot err (deg)": p.get("rot_err_deg", ""), "trans err (mm)": p.get("trans_err_mm", ""),
+                      "surface (mm)": r["surface_mm"], "corr (mm)": r["corr_mm"], "jitter (mm)": r["jitter_mm"],
+                      "corr drift (mm/100 f)": r["drift_mm_per_100"]})
+    table.append({"method": "procrustes (phase-2 meshes)", "rot err (deg)": poses["procrustes"]["rot_err_deg"],
+                  "trans err (mm)": poses["procrustes"]["trans_err_mm"], "surface (mm)": "", "corr (mm)": "",
+                  "jitter (mm)": "", "corr drift (mm/100 f)": ""})
+    extra_rows = [{"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
+                  {"quantity": "eye-pivot drift, phase 2 (mm)", "value": piv_drift2},
+                  {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
+                  {"quantity": "gaze sigma chosen (frames)", "value": sigma},
+                  {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
+                  {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
+                  {"quantity": "personalized template frame", "value": int(res.template_index)},
+                  {"quantity": "phase 2 seconds per frame (one worker, mean)", "value": float(sec2.mean())},
+                  {"quantity": "phase 4 seconds per frame (one worker, mean)",
+                   "value": float(sec4.sum() / max(T - 1, 1))},
+                  {"quantity": "phases 2-5 seconds per frame (one worker)", "value": seconds_per_frame},
+                  {"quantity": "phases 2-5 wall seconds per frame, this run's workers (resumed: only the rest)",
+                   "value": wall},
+                  {"quantity": "tracking baseline wall seconds", "value": t_track},
+                  {"quantity": "capture seconds (this run; 0 when resumed)", "value": t_capture}]
+    if detail_row is not None:
+        extra_rows += [{"quantity": f"phase 6 L1 {k}, scored frames (mm)", "value": v}
+                       for k, v in detail_row["l1"].items()]
+    for r in table:
+        printer("  ".join(f"{k}={_f(v)}" for k, v in r.items()))
+    for r in extra_rows:
+        printer(f"  {r['quantity']}: {_f(r['value'])}")
+    name = "recon-sequence" + ("-fast" if fast else "") + "".join(f"-{k}" for k in sorted(changed))
+    cmd = "vhr recon evaluate-sequence" + (" --fast" if fast else "") + "".join(
+        f" --{k} {','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in sorted(changed.items()))
+    split_txt = (f"subject seed {base['seed']}, sequence {base['sequence']!r}, {T} frames at {base['width']} px, "
+                 f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes rigid cuts, gaze sigma, "
+                 f"phase-6 scales and the dark-is-deep baseline's) chosen on frames "
+                 f"{list(choose)}, scored on the other {len(sf)} frames; landmarks: dlib, else the ground-truth "
+                 "landmarks with 1 px noise (landmarks.json)")
+    results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,
+               "choose": list(choose), "score": sf}
+    notes = ("Rotation and translation: mean over the scored frames after the fixed head-frame transform is "
+             "removed; surface and correspondence: medians over the scored frames on the visible face; jitter: the "
+             "second difference in time of the error at the scored frames. More: "
+             + "; ".join(f"{r['quantity']} {_f(r['value'])}" for r in extra_rows) + ". Per-frame plots and a "
+             "looping side-by-side: report.html in the work folder.")
+    write_results(name, out, command=cmd, split=split_txt, table=table, summary=summary.to_dict(),
+                  config={**base, "cluster": cluster, "workers": workers, "tracking": tracking},
+                  seconds=time.perf_counter() - t_run, notes=notes,
+                  extra={"more": extra_rows, "choices": gaze_rows,
+                         "detail_params": None if detail_row is None else detail_row["params"]})
+    _report(out, perf, rows, poses, Xf, p5, gt, table, extra_rows, choose)
+    printer(summary.line())
+    return results
+
+
+def _f(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _phase6(perf, perf_dir, rec, Xf, pivots, k, choose, score_f, detail, par) -> dict:
+    """Textures of every frame from the final meshes, the exact displacement of each frame's
+    expression, and ``detail`` (phase 6) fitted on ``choose``, scored on ``score_f``."""
+    from vhr.recon.frames_parallel import map_frames
+    from vhr.recon.sequence import TextureJob, _digest, _fresh, _save_npz, read_texture
+    from vhr.subject import make
+    from vhr.subject.skin import surface_maps
+
+    final = _save_npz(rec / "final-meshes.npz", vertices=Xf, eye_pivots=pivots)
+    _fresh(rec / "textures", f"{_digest(final)} {TEXTURE_RES}")
+    T = perf.n_frames
+    map_frames(TextureJob(str(perf_dir), str(rec / "textures"), str(final), TEXTURE_RES), range(T),
+               out_dir=rec / "textures", desc="phase 6: textures", **par)
+    tex, seen = zip(*[read_texture(rec / "textures" / key) for key in perf.keys])
+    sm = surface_maps(TEXTURE_RES)
+    face = (sm.regions["face"] > 0.5) & sm.mask
+    gt = np.stack([make(int(perf.seed), perf.expressions[i], TEXTURE_RES).skin.displacement_mm for i in range(T)])
+    mask = np.stack(seen) & face[None]
+    r = detail(np.stack(tex), int(k), gt, mask, choose=choose, score=score_f)
+    return {"l1": dict(r.l1), "params": dict(vars(r.params))}
+
+
+def _report(out: Path, perf, rows, poses, Xf, p5, gt, table, extra_rows, choose) -> None:
+    from vhr.recon.sequence_report import series_figure, side_by_side_gif, write_page
+    from vhr.subject.template import load_template
+
+    img = out / "img"
+    img.mkdir(exist_ok=True)
+    t = perf.times
+    marks = np.isin(np.arange(perf.n_frames), choose)
+    figs = [series_figure(img / "corr.png", t, {k: r["series_corr"] for k, r in rows.items()},
+                          "correspondence error, visible face (median)", "mm", marks),
+            series_figure(img / "surface.png", t, {k: r["series_surface"] for k, r in rows.items()},
+                          "surface error, visible face (median)", "mm", marks),
+            series_figure(img / "rotation.png", t, {k: p["series_rot"] for k, p in poses.items()},
+                          "rigid rotation error", "degrees", marks)]
+    corr = np.linalg.norm(Xf - gt, axis=-1) * 1e3
+    figs.append(side_by_side_gif(img / "loop.gif", Xf, load_template().faces, p5.rotations, p5.translations,
+                                 ground_truth=gt, corr_mm=corr))
+    write_page(out, "vhr recon evaluate-sequence", {"methods (scored frames)": table, "more": extra_rows}, figs,
+               notes="Dots mark the frames that chose the settings; the others are only scored.")

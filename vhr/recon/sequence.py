@@ -1,0 +1,536 @@
+"""Whole performances: seed ch. 3 phases 2-5 over a sequence, frame-parallel and resumable.
+
+:func:`run_sequence` reconstructs a performance folder (:mod:`vhr.recon.performance`):
+
+* **phase 2** (3.3.1-3.3.2, 3.4): every frame from the shared template
+  (:func:`vhr.recon.pipeline.reconstruct`), one job per frame;
+* **phase 3** (3.3.3, 3.5.1-3.5.3): rotation alignment, translation alignment with one
+  pair of eye pivots for the sequence, weighted PCA keeping 95 % of the variance, and the
+  personalized template frame, the frame closest to the PCA mean
+  (:func:`vhr.recon.sequence_pose.phase3`);
+* **phase 4** (3.3.4): the shared template warped once more onto the personalized
+  template frame, starting from that frame's denoised estimate; the result, with that
+  frame's photographs, is the personalized template, warped onto every other frame from
+  its denoised estimate (``reconstruct(..., init=)``);
+* **phase 5** (3.3.5): final rigid registration and PCA at 99 %, gaze smoothed by a
+  Gaussian in time (:func:`vhr.recon.sequence_pose.phase5`); the eyes of the final meshes
+  are turned to the smoothed gaze.
+
+Phases 2 and 4 run through :func:`vhr.recon.frames_parallel.map_frames` (``cluster``:
+"none", "local" Ray, or a Ray address); each frame's result is kept on disk under
+``out/phase2/<key>`` and ``out/phase4/<key>``, so a killed run resumes. Phases 3 and 5 are
+a few seconds for the whole sequence and are recomputed on every run.
+
+The sequential-tracking baseline (:func:`track_sequence`, ``tracking=True``) initializes
+each frame from the previous frame's result and warps it with the flows between the two
+neighbouring frames (the previous frame's photographs and mesh as the template): the
+approach whose drift the seed's phases avoid. It runs in order, one frame after another
+(``out/tracking/<key>``, resumable too).
+
+Outputs (``out/``): ``sequence.npz`` (final vertices (T, V, 3) m, rotations (T, 3, 3),
+translations (T, 3) m, eye pivots (T, 2, 3) m, gaze directions (T, 2, 3) head frame, the
+phase 2-4 meshes, the personalized template index), ``meshes/<key>.obj`` (template
+topology), ``poses.json`` and ``timings.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vhr.errors import check
+from vhr.io.atomic import atomic_dir, atomic_path
+from vhr.recon.pipeline import PipelineConfig
+
+log = logging.getLogger(__name__)
+
+PHASE2, PHASE4, TRACKING = "phase2", "phase4", "tracking"
+PERSONAL = "personal-template"
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """Settings of :func:`run_sequence`.
+
+    frame: the per-frame warping of phases 2 and 4 (and of the tracking baseline);
+    variance_first / variance_final: the PCA variance kept in phases 3 (0.95) and 5 (0.99);
+    gaze_sigma_frames: the Gaussian's sigma (frames) smoothing the gaze in phase 5;
+    rigid_cut: phase 5's optional Tukey cut (m) down-weighting the vertices that move far from
+    the mean shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; None:
+    off, the seed's method).
+    """
+
+    frame: PipelineConfig = field(default_factory=PipelineConfig)
+    variance_first: float = 0.95
+    variance_final: float = 0.99
+    gaze_sigma_frames: float = 1.0
+    rigid_cut: float | None = None
+
+    def __post_init__(self) -> None:
+        w = "SequenceConfig()"
+        check(0 < self.variance_first <= 1 and 0 < self.variance_final <= 1, w, "variance_first/variance_final",
+              "shares in (0, 1]", (self.variance_first, self.variance_final))
+        check(self.gaze_sigma_frames >= 0, w, "gaze_sigma_frames", ">= 0", self.gaze_sigma_frames)
+        check(self.rigid_cut is None or self.rigid_cut > 0, w, "rigid_cut", "None or > 0 (metres)", self.rigid_cut)
+
+
+def _key(i: int) -> str:
+    return f"{int(i):04d}"
+
+
+def read_frame_result(folder) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3), eye pivots (2, 3)) of a ``write_result`` folder."""
+    with np.load(Path(folder) / "result.npz") as z:
+        return np.asarray(z["vertices"], np.float64), np.asarray(z["eye_pivots"], np.float64)
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """One frame's warping, picklable for Ray workers (:func:`map_frames`).
+
+    performance: the performance folder; out_dir: results go to ``out_dir/<key>``;
+    config: the warping settings; template_frame / template_mesh: a frame index and an npz
+    (vertices (V, 3), eye_pivots (2, 3)) making that frame's photographs and mesh the
+    template (None: the performance's shared template); init: an npz with ``vertices``
+    (T, V, 3) and ``eye_pivots`` (T, 2, 3), the estimates to start from (None: the
+    landmark initialization of phase 1); template_dir: a template folder used instead of the
+    performance's own (with ``template_frame`` None).
+    """
+
+    performance: str
+    out_dir: str
+    config: PipelineConfig
+    template_frame: int | None = None
+    template_mesh: str | None = None
+    init: str | None = None
+    template_dir: str | None = None
+
+    def template(self, perf):
+        from vhr.recon.captures import Template, read_template
+
+        if self.template_frame is None:
+            return perf.template() if self.template_dir is None else read_template(self.template_dir)
+        with np.load(self.template_mesh) as z:
+            return Template(perf.captures(int(self.template_frame)), np.asarray(z["vertices"], np.float64),
+                            np.asarray(z["eye_pivots"], np.float64))
+
+    def __call__(self, i: int) -> dict:
+        from vhr.recon.performance import read_performance
+        from vhr.recon.pipeline import reconstruct, write_result
+
+        perf = read_performance(self.performance,
+                                need_template=self.template_frame is None and self.template_dir is None)
+        init = pivots = None
+        if self.init is not None:
+            with np.load(self.init) as z:
+                init, pivots = np.asarray(z["vertices"][i], np.float64), np.asarray(z["eye_pivots"][i], np.float64)
+        res = reconstruct(perf.captures(int(i)), self.template(perf), self.config, show_progress=False, init=init,
+                          init_pivots=pivots)
+        with atomic_dir(Path(self.out_dir) / _key(i)) as d:
+            write_result(d, res)
+        return {"seconds": float(res.seconds), "timings": dict(res.timings), "landmark_source": res.landmark_source}
+
+
+def _jsonable(obj):
+    """A dataclass (nested) as plain JSON values."""
+    from dataclasses import asdict
+
+    return json.loads(json.dumps(asdict(obj), default=str))
+
+
+def _claim(out: Path, settings: dict) -> None:
+    """Record what ``out`` holds (``run.json``) on the first run; a rerun with another
+    performance, template or per-frame setting would mix frames of two runs: refused."""
+    from vhr.errors import InputError
+
+    p = out / "run.json"
+    if p.is_file():
+        old = json.loads(p.read_text())
+        diff = [k for k in settings if old.get(k) != settings[k]]
+        if diff:
+            raise InputError(f"run_sequence(): 'out_dir' {str(out)!r} holds a run with other {', '.join(diff)}; "
+                             "use another output folder (or remove it) to start over")
+        return
+    with atomic_path(p) as tmp:
+        tmp.write_text(json.dumps(settings, indent=1))
+
+
+def _digest(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _fresh(folder: Path, digest: str) -> None:
+    """Per-frame results in ``folder`` made from an input whose digest is not ``digest``
+    (other meshes) are stale: the folder is emptied before the frames are redone."""
+    import shutil
+
+    tag = folder / ".input"
+    if folder.is_dir() and (not tag.is_file() or tag.read_text() != digest):
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tag.write_text(digest)
+
+
+def _save_npz(path: Path, **arrays) -> Path:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+    return path
+
+
+def _collect(folder: Path, keys) -> tuple[np.ndarray, np.ndarray]:
+    out = [read_frame_result(folder / k) for k in keys]
+    return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
+
+
+# ----------------------------------------------------------------------------- eyes and gaze
+def _iris_ids() -> tuple[np.ndarray, np.ndarray]:
+    """Per eye, the template's iris vertices (the front of the eyeball, +Z in its rest pose)."""
+    from vhr.subject.template import PARTS, load_template
+
+    t = load_template()
+    out = []
+    for name in ("eye-l", "eye-r"):
+        vid = np.flatnonzero(t.vertex_part == PARTS.index(name))
+        p = t.vertices[vid]
+        d = p - p.mean(0)
+        out.append(vid[d[:, 2] > 0.8 * np.abs(d).max()])
+    return out[0], out[1]
+
+
+def eye_directions(vertices: np.ndarray, pivots: np.ndarray) -> np.ndarray:
+    """(T, 2, 3) unit world gaze directions of meshes (T, V, 3) with eye pivots (T, 2, 3):
+    from each pivot to its iris vertices' centroid."""
+    ids = _iris_ids()
+    d = np.stack([vertices[:, ids[e]].mean(1) - pivots[:, e] for e in (0, 1)], 1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking unit vector a to unit vector b (Rodrigues)."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    s = float(np.linalg.norm(v))
+    if s < 1e-12:
+        return np.eye(3)
+    k = v / s
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * K + (1 - c) * K @ K
+
+
+def set_gaze(vertices: np.ndarray, pivots: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Meshes (T, V, 3) with each eyeball turned about its pivot (T, 2, 3) to the world
+    directions (T, 2, 3)."""
+    from vhr.subject.template import PARTS, load_template
+
+    t = load_template()
+    out = np.array(vertices, np.float64, copy=True)
+    cur = eye_directions(out, pivots)
+    for e, name in enumerate(("eye-l", "eye-r")):
+        vid = np.flatnonzero(t.vertex_part == PARTS.index(name))
+        for f in range(len(out)):
+            R = _turn(cur[f, e], directions[f, e] / np.linalg.norm(directions[f, e]))
+            out[f, vid] = (out[f, vid] - pivots[f, e]) @ R.T + pivots[f, e]
+    return out
+
+
+# ----------------------------------------------------------------------------- the pipeline
+@dataclass(frozen=True, eq=False)
+class SequenceResult:
+    """The result of :func:`run_sequence`.
+
+    vertices: (T, V, 3) final meshes (m); rotations (T, 3, 3), translations (T, 3): the
+    rigid head poses of phase 5 (x_world = R x_head + t); eye_pivots (T, 2, 3) world;
+    gaze (T, 2, 3) unit directions, head frame (smoothed); stages: {"phase2", "phase3",
+    "phase4": (T, V, 3)}; template_index: the personalized template frame; timings:
+    {phase: seconds}; frame_seconds: {"phase2", "phase4": (T,) seconds per frame};
+    stage_pivots: {"phase2", "phase3", "phase4": (T, 2, 3)} eye pivots; stage_poses:
+    {"phase3": (rotations (T, 3, 3), translations (T, 3))}; personalized_head: (V, 3) the
+    personalized template's denoised shape in phase 3's head frame.
+    """
+
+    vertices: np.ndarray
+    rotations: np.ndarray
+    translations: np.ndarray
+    eye_pivots: np.ndarray
+    gaze: np.ndarray
+    stages: dict
+    template_index: int
+    timings: dict
+    frame_seconds: dict
+    stage_pivots: dict = field(default_factory=dict)
+    stage_poses: dict = field(default_factory=dict)
+    personalized_head: np.ndarray | None = None
+
+
+def _skin_weights() -> np.ndarray:
+    from vhr.subject.template import PARTS, load_template
+
+    t = load_template()
+    return (t.vertex_part == PARTS.index("skin")).astype(np.float64)
+
+
+def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, template=None,
+                 cluster: str = "local", workers: int | None = None, retries: int = 2,
+                 show_progress: bool = True) -> SequenceResult:
+    """Phases 2-5 of seed ch. 3 over a performance folder (module docstring); ``template``:
+    a template folder instead of the performance's ``template/``."""
+    from vhr.recon import sequence_pose as sp
+    from vhr.recon.frames_parallel import map_frames
+    from vhr.recon.performance import read_performance
+    from vhr.subject.template import load_template
+
+    cfg = SequenceConfig() if config is None else config
+    perf = read_performance(performance, need_template=template is None)
+    tdir = None if template is None else str(Path(template))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    T = perf.n_frames
+    keys = [_key(i) for i in range(T)]
+    timings: dict[str, float] = {}
+    par = dict(cluster=cluster, workers=workers, retries=retries, show_progress=show_progress)
+    faces = load_template().faces
+    w = _skin_weights()
+    _claim(out, {"performance": str(perf.path.resolve()), "template": tdir, "frame": _jsonable(cfg.frame)})
+
+    t = time.perf_counter()
+    r2 = map_frames(FrameJob(str(perf.path), str(out / PHASE2), cfg.frame, template_dir=tdir), range(T),
+                    out_dir=out / PHASE2,
+                    desc="phase 2: frames from the template", **par)
+    timings[PHASE2] = time.perf_counter() - t
+    X2, P2 = _collect(out / PHASE2, keys)
+
+    t = time.perf_counter()
+    Y = np.asarray((perf.template() if tdir is None else FrameJob("", "", cfg.frame, template_dir=tdir)
+                    .template(perf)).vertices, np.float64)
+    p3 = sp.phase3(X2, faces, Y, eye_pivots=P2, weights=w, variance=cfg.variance_first)
+    k = int(p3.template_index)
+    P3 = P2 if p3.world_pivots is None else p3.world_pivots
+    init = _save_npz(out / "phase3.npz", vertices=p3.meshes, eye_pivots=P3, rotations=p3.rotations,
+                     translations=p3.translations, template_index=k, personalized_head=p3.personalized_template)
+    timings["phase3"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    # 3.3.4: the shared template onto the personalized frame, from its denoised estimate ...
+    map_frames(FrameJob(str(perf.path), str(out / PERSONAL), cfg.frame, init=str(init), template_dir=tdir), [k],
+               out_dir=out / PERSONAL, desc="phase 4: personalized template", cluster="none",
+               show_progress=show_progress)
+    Xk, Pk = read_frame_result(out / PERSONAL / _key(k))
+    tmesh = _save_npz(out / "personal-template.npz", vertices=Xk, eye_pivots=Pk, frame=k)
+    # ... then the personalized template onto every other frame
+    others = [i for i in range(T) if i != k]
+    r4 = map_frames(FrameJob(str(perf.path), str(out / PHASE4), cfg.frame, template_frame=k, template_mesh=str(tmesh),
+                             init=str(init)), others, out_dir=out / PHASE4,
+                    desc="phase 4: frames from the personalized template", **par)
+    timings[PHASE4] = time.perf_counter() - t
+    X4 = np.empty_like(X2)
+    P4 = np.empty_like(P2)
+    for i in range(T):
+        X4[i], P4[i] = (Xk, Pk) if i == k else read_frame_result(out / PHASE4 / keys[i])
+
+    t = time.perf_counter()
+    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg)
+    timings["phase5"] = time.perf_counter() - t
+
+    sec2 = np.array([r["seconds"] for r in r2])
+    sec4 = np.array([0.0 if i == k else r4[others.index(i)]["seconds"] for i in range(T)])
+    res = SequenceResult(Xf, p5.rotations, p5.translations, _pivots(p5, P4), gaze,
+                         {PHASE2: X2, "phase3": p3.meshes, PHASE4: X4}, k, timings,
+                         {PHASE2: sec2, PHASE4: sec4}, {PHASE2: P2, "phase3": P3, PHASE4: P4},
+                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template)
+    write_sequence(out, res, keys)
+    return res
+
+
+def _pivots(p, fallback: np.ndarray) -> np.ndarray:
+    return fallback if p.world_pivots is None else p.world_pivots
+
+
+def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig):
+    """Phase 5 (3.3.5) on the phase-4 meshes (T, V, 3) and eye pivots (T, 2, 3): the final
+    registration and PCA (:func:`vhr.recon.sequence_pose.phase5`, ``template``: the
+    personalized template's head-frame shape, so phases 3 and 5 share a head frame), then
+    the eyes: each eyeball of phase 4 moved onto the sequence's consistent pivots and turned
+    to its gaze, smoothed by a Gaussian of ``cfg.gaze_sigma_frames`` in the head frame.
+    Returns (final meshes (T, V, 3), the Phase5Result, the smoothed gaze (T, 2, 3) head
+    frame)."""
+    from vhr.recon import sequence_pose as sp
+    from vhr.subject.template import PARTS, load_template
+
+    tpl = load_template()
+    p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=_skin_weights(), variance=cfg.variance_final,
+                   rigid_cut=cfg.rigid_cut)
+    R = p5.rotations
+    piv = _pivots(p5, P4)
+    g_head = np.einsum("tji,tej->tei", R, eye_directions(X4, P4))
+    g_head = sp.smooth_gaze(g_head, cfg.gaze_sigma_frames)
+    X = np.array(p5.meshes, np.float64, copy=True)
+    for e, name in enumerate(("eye-l", "eye-r")):
+        vid = np.flatnonzero(tpl.vertex_part == PARTS.index(name))
+        X[:, vid] = X4[:, vid] - P4[:, e:e + 1] + piv[:, e:e + 1]
+    X = set_gaze(X, piv, np.einsum("tij,tej->tei", R, g_head))
+    return X, p5, g_head
+
+
+def write_sequence(out: Path, res: SequenceResult, keys) -> None:
+    """``sequence.npz``, ``meshes/<key>.obj``, ``poses.json``, ``timings.json`` (atomically)."""
+    from vhr.subject.template import load_template
+
+    faces = load_template().faces
+    _save_npz(out / "sequence.npz", vertices=res.vertices, rotations=res.rotations, translations=res.translations,
+              eye_pivots=res.eye_pivots, gaze=res.gaze, template_index=res.template_index,
+              **{f"stage_{k}": v for k, v in res.stages.items()})
+    flines = "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces)
+    with atomic_dir(out / "meshes") as d:
+        for key, X in zip(keys, res.vertices):
+            (d / f"{key}.obj").write_text("# vhr recon sequence: template topology, metres\n"
+                                          + "\n".join(f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in X)
+                                          + "\n" + flines + "\n")
+    poses = [{"frame": k, "rotation": R.tolist(), "translation_m": t.tolist(), "eye_pivots_m": p.tolist(),
+              "gaze_head": g.tolist()} for k, R, t, p, g in zip(keys, res.rotations, res.translations,
+                                                               res.eye_pivots, res.gaze)]
+    with atomic_path(out / "poses.json") as tmp:
+        tmp.write_text(json.dumps({"template_index": res.template_index, "frames": poses}, indent=1))
+    with atomic_path(out / "timings.json") as tmp:
+        tmp.write_text(json.dumps({"phases_s": res.timings,
+                                   "frame_seconds": {k: v.tolist() for k, v in res.frame_seconds.items()}},
+                                  indent=1))
+
+
+# ----------------------------------------------------------------------------- baseline
+@dataclass(frozen=True)
+class TrackStep:
+    """One step of sequential tracking: frame ``i`` from frame ``i - 1``'s photographs and
+    result (``out_dir/<key of i-1>``), started from that result."""
+
+    performance: str
+    out_dir: str
+    config: PipelineConfig
+
+    def __call__(self, i: int) -> dict:
+        from vhr.recon.captures import Template
+        from vhr.recon.performance import read_performance
+        from vhr.recon.pipeline import reconstruct, write_result
+
+        perf = read_performance(self.performance, need_template=False)
+        Xp, Pp = read_frame_result(Path(self.out_dir) / _key(i - 1))
+        res = reconstruct(perf.captures(int(i)), Template(perf.captures(int(i) - 1), Xp, Pp), self.config,
+                          show_progress=False, init=Xp, init_pivots=Pp)
+        with atomic_dir(Path(self.out_dir) / _key(i)) as d:
+            write_result(d, res)
+        return {"seconds": float(res.seconds)}
+
+
+def track_sequence(performance, out_dir, config: PipelineConfig | None = None, *, first=None,
+                   show_progress: bool = True) -> np.ndarray:
+    """The sequential-tracking baseline (module docstring): (T, V, 3) meshes. ``first``: the
+    folder of frame 0's result to start from (default: frame 0 from the shared template,
+    as phase 2 makes it)."""
+    import shutil
+
+    from vhr.progress import progress
+    from vhr.recon.frames_parallel import map_frames, read_done
+    from vhr.recon.performance import read_performance
+
+    cfg = PipelineConfig() if config is None else config
+    perf = read_performance(performance, need_template=first is None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    T = perf.n_frames
+    if not (out / _key(0) / "result.npz").is_file():
+        if first is not None:
+            with atomic_dir(out / _key(0)) as d:
+                shutil.copy2(Path(first) / "result.npz", d / "result.npz")
+        else:
+            map_frames(FrameJob(str(perf.path), str(out), cfg), [0], out_dir=out, cluster="none", show_progress=False)
+    job = TrackStep(str(perf.path), str(out), cfg)
+    bar = progress(total=T, initial=1, desc="tracking baseline", disable=not show_progress)
+    for i in range(1, T):       # in order: each frame needs the one before
+        if not read_done(out / _key(i))[0]:
+            map_frames(job, [i], out_dir=out, cluster="none", show_progress=False)
+        bar.update(1)
+    bar.close()
+    return _collect(out, [_key(i) for i in range(T)])[0]
+
+
+# ----------------------------------------------------------------------------- textures (phase 6's input)
+def mesh_parts(vertices: np.ndarray, eye_pivots: np.ndarray):
+    """Render parts (:class:`vhr.mesh.RenderPart`) of a template-topology mesh (V, 3) with
+    its eye pivots (2, 3): the face chart's UVs and geometry only (the materials are a plain
+    stand-in; texture extraction reads the geometry)."""
+    from dataclasses import replace
+
+    from vhr.subject import make
+
+    carrier = make(0, "neutral", 64)        # the template's topology, UVs and parts at the smallest maps
+    return replace(carrier, vertices=np.asarray(vertices, np.float64),
+                   eye_pivots=np.asarray(eye_pivots, np.float64)).render_parts()
+
+
+@dataclass(frozen=True)
+class TextureJob:
+    """Frame ``i``'s face-chart texture from its photographs and a mesh (seed 3.3.6's
+    "texture maps for each frame"), picklable for :func:`map_frames`: meshes: an npz with
+    ``vertices`` (T, V, 3) and ``eye_pivots`` (T, 2, 3); writes ``out_dir/<key>/texture.npz``
+    (texture (res, res, 3) float32 linear, seen (res, res) bool)."""
+
+    performance: str
+    out_dir: str
+    meshes: str
+    res: int = 512
+
+    def __call__(self, i: int) -> dict:
+        from vhr.recon.performance import read_performance
+        from vhr.render.texture import extract_texture
+
+        perf = read_performance(self.performance, need_template=False)
+        cap = perf.captures(int(i))
+        with np.load(self.meshes) as z:
+            X, P = np.asarray(z["vertices"][i], np.float64), np.asarray(z["eye_pivots"][i], np.float64)
+        parts = mesh_parts(X, P)
+        face = next(p for p in parts if p.name == "face")
+        imgs = [np.repeat(np.asarray(im, np.float32)[..., None], 3, axis=2) for im in cap.images]
+        ex = extract_texture(imgs, cap.cameras, face, int(self.res), occluders=parts)
+        with atomic_dir(Path(self.out_dir) / _key(i)) as d:
+            _save_npz(d / "texture.npz", texture=ex.texture.astype(np.float32), seen=ex.seen)
+        return {"seen_share": float(ex.seen[ex.covered].mean()) if ex.covered.any() else 0.0}
+
+
+def read_texture(folder) -> tuple[np.ndarray, np.ndarray]:
+    """(texture (res, res, 3), seen (res, res)) written by :class:`TextureJob`."""
+    with np.load(Path(folder) / "texture.npz") as z:
+        return np.asarray(z["texture"], np.float32), np.asarray(z["seen"], bool)
+
+
+def write_detail(performance, out_dir, res: SequenceResult, detail, *, res_px: int = 512, cluster: str = "local",
+                 workers: int | None = None, retries: int = 2, show_progress: bool = True) -> list:
+    """Phase 6's maps for ``vhr recon sequence``: every frame's face-chart texture from the
+    final meshes (:class:`TextureJob`), then ``detail(texture, template_texture)`` (a dict
+    of (H, W) mm maps ``medium``, ``high``, ``total``: :func:`vhr.meso.darkdeep.
+    darker_is_deeper` with its scales, passed in by the command) against the personalized
+    template frame's texture; writes ``displacement/<key>.npz``. Returns the paths."""
+    from vhr.recon.frames_parallel import map_frames
+
+    out = Path(out_dir)
+    T = len(res.vertices)
+    final = _save_npz(out / "final-meshes.npz", vertices=res.vertices, eye_pivots=res.eye_pivots)
+    _fresh(out / "textures", f"{_digest(final)} {int(res_px)}")
+    map_frames(TextureJob(str(Path(performance)), str(out / "textures"), str(final), int(res_px)), range(T),
+               out_dir=out / "textures", desc="phase 6: textures", cluster=cluster, workers=workers,
+               retries=retries, show_progress=show_progress)
+    ref, _ = read_texture(out / "textures" / _key(res.template_index))
+    (out / "displacement").mkdir(exist_ok=True)
+    paths = []
+    for i in range(T):
+        tex, seen = read_texture(out / "textures" / _key(i))
+        d = detail(tex, ref)
+        paths.append(_save_npz(out / "displacement" / f"{_key(i)}.npz", medium=d["medium"], high=d["high"],
+                               total=d["total"], seen=seen))
+    return paths
