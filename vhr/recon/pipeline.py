@@ -32,7 +32,11 @@ keep lowering the error until it levels off after a few iterations (chosen on de
 frames not in the evaluation: seeds 8 and 9, smile and jaw-open, 512 px, 12 views). A polish iteration skips the template flows (gamma = 1 does not use
 them). DIS is solved at full resolution (``UpdateConfig.dis_finest_scale = 0``) rather than
 OpenCV's MEDIUM preset as it is (finest pyramid level 1), which follows the fine flows of
-a face less well (``benchmarks/recon_flow.py``).
+a face less well (``benchmarks/recon_flow.py``), with 3 variational refinement iterations
+instead of the preset's 5 (``dis_refine_iterations``), and every field is computed only in
+a window around the head (``flow_window_px``, 48 px at 512): both chosen on the development
+frames (seeds 8 and 9), where they cost about half the time and do not lose accuracy
+(``benchmarks/recon_frame.py``).
 
 The dense UV-grid mesh of 3.4.3 (``dense_grid``, :func:`vhr.recon.dense_mesh.dense_targets`)
 is in the loop but off by default: the same flows update the grid's vertices, a surface

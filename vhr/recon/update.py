@@ -251,16 +251,16 @@ def compute_flows(images: Sequence[np.ndarray], cameras: Sequence[Camera], X: np
         if key not in points:
             points[key] = surface_points(view_k[1], meshes[key[2]], F)
 
+    flow_options = {} if config.dis_refine_iterations is None else {"refine_iterations": config.dis_refine_iterations}
+
     def run(job):
         (cam_k, ras_k, _, img_k), (cam_l, ras_l, verts_l, img_l), key = spec[job]
         c, v = coordinate_image(cam_k, ras_k, None, cam_l, ras_l, verts_l, F, tol_m=config.vis_tol_m,
                                 points_l=points[key], normals_l=normals[key[2]])
         win = None if config.flow_window_px is None else field_window(ras_k.mask, margin)
         return correspondence_field(img_k, img_l, c, v, blur_sigma_px=blur, flow_method=config.flow_method,
-                                    finest_scale=finest, window=win, flow_options=flow_options)
+                                    finest_scale=config.dis_finest_scale, window=win, flow_options=flow_options)
 
-    finest = config.dis_finest_scale
-    flow_options = {} if config.dis_refine_iterations is None else {"refine_iterations": config.dis_refine_iterations}
     n_threads = min(int(config.flow_threads), len(jobs))
     if n_threads > 1:
         from concurrent.futures import ThreadPoolExecutor
