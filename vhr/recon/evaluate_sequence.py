@@ -38,6 +38,7 @@ seconds_per_frame=``. Before it, ``results.json``, the run's section of
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 from typing import Callable, Sequence
@@ -79,7 +80,7 @@ def _jitter_at(est, gt, ids, frames) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def score_meshes(name: str, X: np.ndarray, perf, gt: np.ndarray, face_ids: list, score_frames) -> dict:
+def score_meshes(X: np.ndarray, gt: np.ndarray, face_ids: list, score_frames) -> dict:
     """One row of the table: visible-face surface / correspondence medians over the scored
     frames, the per-frame series, jitter and the correspondence drift."""
     from vhr.recon.evaluate import score
@@ -88,9 +89,9 @@ def score_meshes(name: str, X: np.ndarray, perf, gt: np.ndarray, face_ids: list,
     sc = [score(X[t], gt[t], face_ids[t], np.zeros(0, int)) for t in range(len(X))]
     corr = np.array([s.face_corr for s in sc])
     surf = np.array([s.face_median for s in sc])
-    ids = _common(face_ids)
+    ids = functools.reduce(np.intersect1d, face_ids)     # seen in every frame
     sf = list(score_frames)
-    return {"name": name, "surface_mm": float(np.median(surf[sf])), "corr_mm": float(np.median(corr[sf])),
+    return {"surface_mm": float(np.median(surf[sf])), "corr_mm": float(np.median(corr[sf])),
             "jitter_mm": _jitter_at(X, gt, ids, sf), "drift_mm_per_100": drift_per_100(corr[sf], frames=sf),
             "series_corr": corr, "series_surface": surf}
 
@@ -114,13 +115,6 @@ def robust_procrustes(meshes: np.ndarray, template: np.ndarray, weights: np.ndar
             break
         p = procrustes_baseline(meshes, template, weights * rw)
     return p
-
-
-def _common(face_ids: list) -> np.ndarray:
-    out = face_ids[0]
-    for f in face_ids[1:]:
-        out = np.intersect1d(out, f)
-    return out
 
 
 def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, sequence: str | None = None,
@@ -231,18 +225,18 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
 
     sf = list(score_f)
 
-    def pose_row(name, R, Tt):
+    def pose_row(R, Tt):
         pe = sm.pose_errors(R, Tt, perf.rotations, perf.translations)
         return {"rot_err_deg": float(pe.rotation_deg[sf].mean()), "trans_err_mm": float(pe.translation_mm[sf].mean()),
                 "series_rot": pe.rotation_deg}
 
     p3R, p3T = res.stage_poses["phase3"]
-    poses = {"procrustes": pose_row("procrustes", pro.rotations, pro.translations),
-             "phase3": pose_row("phase3", p3R, p3T), "phase5": pose_row("phase5", p5.rotations, p5.translations)}
+    poses = {"procrustes": pose_row(pro.rotations, pro.translations),
+             "phase3": pose_row(p3R, p3T), "phase5": pose_row(p5.rotations, p5.translations)}
     meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
     if tracked is not None:
         meshes["tracking"] = tracked
-    rows = {k: score_meshes(k, v, perf, gt, face_ids, sf) for k, v in meshes.items()}
+    rows = {k: score_meshes(v, gt, face_ids, sf) for k, v in meshes.items()}
     pivots = p5.world_pivots if p5.world_pivots is not None else P4
     piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
     piv_drift2 = sm.pivot_drift_mm(res.stage_pivots[PHASE2], perf.rotations, perf.translations)

@@ -283,6 +283,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     """Phases 2-5 of seed ch. 3 over a performance folder (module docstring); ``template``:
     a template folder instead of the performance's ``template/``."""
     from vhr.recon import sequence_pose as sp
+    from vhr.recon.captures import read_template
     from vhr.recon.frames_parallel import map_frames
     from vhr.recon.performance import read_performance
     from vhr.subject.template import load_template
@@ -308,8 +309,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     X2, P2 = _collect(out / PHASE2, keys)
 
     t = time.perf_counter()
-    Y = np.asarray((perf.template() if tdir is None else FrameJob("", "", cfg.frame, template_dir=tdir)
-                    .template(perf)).vertices, np.float64)
+    Y = np.asarray((perf.template() if tdir is None else read_template(tdir)).vertices, np.float64)
     p3 = sp.phase3(X2, faces, Y, eye_pivots=P2, weights=w, variance=cfg.variance_first)
     k = int(p3.template_index)
     P3 = P2 if p3.world_pivots is None else p3.world_pivots

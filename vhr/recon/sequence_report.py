@@ -13,6 +13,7 @@ Everything is drawn from arrays; nothing is read back from the page.
 
 from __future__ import annotations
 
+import functools
 import html
 from pathlib import Path
 
@@ -181,9 +182,7 @@ def performance_page(out_dir, perf, res) -> Path:
     if has_gt:
         gt = perf.ground_truth_vertices()
         ids = [regions(gt[i], perf.cameras)[0] for i in range(T)]
-        common = ids[0]
-        for f in ids[1:]:
-            common = np.intersect1d(common, f)
+        common = functools.reduce(np.intersect1d, ids)     # seen in every frame
         series_c, series_s = {}, {}
         for name, X in [*res.stages.items(), ("final", res.vertices)]:
             sc = [score(X[i], gt[i], ids[i], np.zeros(0, int)) for i in range(T)]
