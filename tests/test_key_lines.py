@@ -46,13 +46,16 @@ def test_validate_skin(tmp_path):
     """``vhr validate skin`` at a tiny configuration: the table, then its key line last (the
     numbers at 256 px face maps mean little; the 4K run is in docs/skin.md's note)."""
     rc, lines = run_merged(["validate", "skin", "--texture-res", "256", "--spp", "4", "--size", "96",
-                            "--json", str(tmp_path / "s.json")], tmp_path)
+                            "--json", str(tmp_path / "s.json"), "--out", str(tmp_path / "o")], tmp_path)
     assert rc == 0, "\n".join(lines[-20:])
+    rec = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert rec["name"] == "skin-seed0-textureres256-spp4-size96"
     kv = key_values(lines[-1])
     assert list(kv) == ["face_mm_per_texel", "pore_recall", "pore_precision", "flow_epe_ratio"]
     assert 0.9 < float(kv["face_mm_per_texel"]) < 1.4          # 16x the 4K texel (0.07 mm)
     assert all(0.0 <= float(kv[k]) <= 1.0 for k in ("pore_recall", "pore_precision"))
     assert float(kv["flow_epe_ratio"]) > 0
+    assert abs(rec["summary"]["pore_precision"] - float(kv["pore_precision"])) < 1e-3
     data = json.loads((tmp_path / "s.json").read_text())
     assert data["val_seed"] == 1000 and len(data["seams"]) == 2
     rc, lines = run_merged(["validate", "skin", "--texture-res", "1000"], tmp_path)

@@ -77,3 +77,31 @@ def test_blob_detector_and_matching():
     top = det[:3, :2]
     m = K.match(top, np.array([[20.0, 20.0], [40.0, 30.0], [25.0, 45.0]]), np.full(3, 1.5))
     assert sorted(m.tolist()) == [0, 1, 2]
+
+
+def _dark_blobs(size, blobs):
+    img = np.ones((size, size, 3), np.float32)
+    yy, xx = np.mgrid[0:size, 0:size]
+    for x, y, s, a in blobs:
+        img *= 1 - a * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * s ** 2))[..., None]
+    return img
+
+
+def test_blob_detector_subpixel_position():
+    det = K.detect_blobs(_dark_blobs(48, [(20.3, 25.7, 1.4, 0.3)]))
+    assert np.hypot(det[0, 0] - 20.3, det[0, 1] - 25.7) < 0.2
+    det0 = K.detect_blobs(_dark_blobs(48, [(20.3, 25.7, 1.4, 0.3)]), edge_ratio=None, overlap=None)
+    assert len(det0) >= len(det)
+
+
+def test_blob_detector_rejects_lines_and_prunes_overlaps():
+    img = np.ones((64, 64, 3), np.float32)
+    yy, xx = np.mgrid[0:64, 0:64]
+    img *= 1 - 0.3 * np.exp(-((xx - 0.3 * yy - 20) ** 2) / (2 * 1.2 ** 2))[..., None]   # a crease
+    strong = lambda d: d[d[:, 3] > 0.2 * K.detect_blobs(_dark_blobs(64, [(32, 32, 1.4, 0.3)]))[0, 3]]
+    assert len(strong(K.detect_blobs(img, edge_ratio=None, overlap=None))) > 5
+    assert len(strong(K.detect_blobs(img))) == 0
+    two = _dark_blobs(64, [(30, 32, 2.0, 0.3), (33.5, 32, 1.0, 0.3)])                 # a blob on a blob's edge
+    near = lambda d: d[(np.hypot(d[:, 0] - 31, d[:, 1] - 32) < 5) & (d[:, 3] > 0.01)]
+    assert len(near(K.detect_blobs(two, edge_ratio=None, overlap=None))) >= 2
+    assert len(near(K.detect_blobs(two))) == 1

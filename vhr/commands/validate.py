@@ -43,6 +43,9 @@ def register(sub, groups: dict) -> None:
     q.add_argument("--spp", type=int, default=256, help="samples per pixel of the close-ups and head renders")
     q.add_argument("--size", type=int, default=256, help="close-up side in pixels (0.1 mm per pixel)")
     q.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    q.add_argument("--out", default=None,
+                   help="folder for results.json (default: a vhr-validate-skin-seedN folder in the temp dir); the "
+                        "section skin-seedN of docs/results.md is written too (VHR_RESULTS_MD= to skip it)")
 
 
 def cmd_validate_skin(args) -> int:
@@ -62,9 +65,37 @@ def cmd_validate_skin(args) -> int:
         from vhr.io.atomic import write_text
 
         write_text(args.json, json.dumps({k: v[k] for k in v if k != "rows"}, indent=1, default=float))
+    _skin_results(args, v)
     print(f"face_mm_per_texel={v['face_mm_per_texel']:.4f} pore_recall={v['pore_recall']:.3f} "
           f"pore_precision={v['pore_precision']:.3f} flow_epe_ratio={v['flow_epe_ratio']:.3f}")
     return 0
+
+
+def _skin_results(args, v: dict) -> None:
+    """results.json in ``--out`` and the section ``skin-seedN`` (with a suffix per setting
+    that differs from the defaults) of docs/results.md."""
+    import os
+    import tempfile
+
+    from vhr.io.results import write_results
+
+    name = f"skin-seed{args.seed}"
+    defaults = {"val_seed": None, "texture_res": 4096, "spp": 256, "size": 256}
+    extra = [f"{k.replace('_', '')}{getattr(args, k)}" for k, d in defaults.items() if getattr(args, k) != d]
+    name = "-".join([name, *extra])
+    out = args.out or os.path.join(tempfile.gettempdir(), f"vhr-validate-{name}")
+    os.makedirs(out, exist_ok=True)
+    cmd = " ".join(["vhr validate skin", f"--seed {args.seed}",
+                    *[f"--{k.replace('_', '-')} {getattr(args, k)}" for k, d in defaults.items() if getattr(args, k) != d]])
+    split = (f"test subject seed {v['seed']} scored once; the blob detector's threshold chosen on the validation "
+             f"subject seed {v['val_seed']} (best F1 of its cheek and nose close-ups); the detector's other settings "
+             "(radii, background, edge ratio, overlap pruning, sub-pixel step) chosen on the validation subjects "
+             "1000-1002")
+    summary = {k: round(float(v[k]), 4) for k in ("face_mm_per_texel", "pore_recall", "pore_precision", "flow_epe_ratio")}
+    write_results(name, out, command=cmd, split=split, table=v["rows"], summary=summary,
+                  config={"texture_res": args.texture_res, "spp": args.spp, "size": args.size},
+                  notes="Recall over the pores of at least 0.25 mm in view, precision over all detections; flow: "
+                        "DIS end-point error on the new skin over the legacy skin's, same warp, same run.")
 
 
 def cmd_validate_stage(args) -> int:

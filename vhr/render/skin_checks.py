@@ -101,14 +101,25 @@ def pore_pixels(subject, camera: Camera, parts=None) -> tuple[np.ndarray, np.nda
     return px[ids], ids
 
 
-def detect_blobs(img: np.ndarray, radii_px=(1.0, 3.0), levels: int = 6, background_px: float = 12.0) -> np.ndarray:
+def detect_blobs(img: np.ndarray, radii_px=(1.0, 3.0), levels: int = 6, background_px: float = 12.0,
+                 edge_ratio: float | None = 3.0, overlap: float | None = 0.1) -> np.ndarray:
     """Dark blobs in a linear image: (K, 4) rows (x, y, radius px, response), strongest first.
 
     Scale-normalized Laplacian of Gaussian (Lindeberg 1998) of the log luminance (contrast
     independent of the albedo), sigma = r / sqrt(2) over ``levels`` radii; a blob is a local
     maximum over space and scale. ``background_px``: the low-pass removed first (shading).
+    Then, as in Lowe 2004 (SIFT, sections 4-4.1): maxima on lines (a crease, a wrinkle) are
+    rejected by the ratio of the principal curvatures of the Hessian at the blob's scale
+    (kept where tr^2 / det < (edge_ratio + 1)^2 / edge_ratio and det > 0; None: no test),
+    and each position is refined to sub-pixel by a quadratic fit of the response along x
+    and along y. Last, as skimage's ``blob_log`` prunes: of two blobs whose discs (radius
+    sqrt(2) r) overlap by more than ``overlap`` of the smaller disc's area, the weaker goes
+    (None: no pruning). Written here rather than calling skimage (not a dependency) because
+    the checks need the response of every blob, for a threshold chosen on validation.
     The radii (1-3 px), the background and the sample count of ``vhr validate skin`` (256)
-    were chosen on the validation subject (seed 1000) alone, by the best F1 of its patches."""
+    were chosen on the validation subject (seed 1000) alone, by the best F1 of its patches;
+    ``edge_ratio``, ``overlap`` and the sub-pixel step on the validation subjects 1000-1002
+    (the best mean F1 of a grid), never on the scored seeds."""
     from scipy import ndimage
 
     L = np.log(np.maximum(luminance(img), 1e-4)).astype(np.float64)
@@ -117,9 +128,80 @@ def detect_blobs(img: np.ndarray, radii_px=(1.0, 3.0), levels: int = 6, backgrou
     stack = np.stack([(r * r / 2.0) * ndimage.gaussian_laplace(L, r / np.sqrt(2.0)) for r in radii])  # dark: > 0
     peak = ndimage.maximum_filter(stack, size=(3, 3, 3), mode="nearest")
     s, y, x = np.nonzero((stack == peak) & (stack > 0))
+    if edge_ratio is not None:
+        s, y, x = _not_edges(L, radii, s, y, x, float(edge_ratio))
     resp = stack[s, y, x]
+    xf, yf = _subpixel(stack, s, y, x)
     order = np.argsort(-resp)
-    return np.c_[x[order], y[order], radii[s[order]], resp[order]]
+    out = np.c_[xf[order], yf[order], radii[s[order]], resp[order]]
+    if overlap is not None and len(out):
+        out = out[_prune_overlaps(out[:, :2], out[:, 2] * np.sqrt(2.0), float(overlap))]
+    return out
+
+
+def _not_edges(L: np.ndarray, radii: np.ndarray, s, y, x, edge_ratio: float):
+    """The maxima (s, y, x) whose Hessian at their scale is blob-like (Lowe 2004, 4.1)."""
+    from scipy import ndimage
+
+    ok = np.zeros(len(s), bool)
+    for k, r in enumerate(radii):
+        m = s == k
+        if not m.any():
+            continue
+        sg = r / np.sqrt(2.0)
+        hxx = ndimage.gaussian_filter(L, sg, order=(0, 2))[y[m], x[m]]
+        hyy = ndimage.gaussian_filter(L, sg, order=(2, 0))[y[m], x[m]]
+        hxy = ndimage.gaussian_filter(L, sg, order=(1, 1))[y[m], x[m]]
+        tr, det = hxx + hyy, hxx * hyy - hxy * hxy
+        ok[m] = (det > 0) & (tr * tr < det * (edge_ratio + 1.0) ** 2 / edge_ratio)
+    return s[ok], y[ok], x[ok]
+
+
+def _subpixel(stack: np.ndarray, s, y, x) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) refined by a parabola through each maximum and its two neighbours, per axis,
+    clipped to half a pixel."""
+    _, H, W = stack.shape
+    c = stack[s, y, x]
+
+    def step(lo, hi):
+        d, dd = (hi - lo) / 2.0, hi + lo - 2.0 * c
+        return np.clip(np.where(dd < 0, -d / np.where(dd < 0, dd, -1.0), 0.0), -0.5, 0.5)
+
+    ox = step(stack[s, y, np.maximum(x - 1, 0)], stack[s, y, np.minimum(x + 1, W - 1)])
+    oy = step(stack[s, np.maximum(y - 1, 0), x], stack[s, np.minimum(y + 1, H - 1), x])
+    return x + ox, y + oy
+
+
+def _disc_overlap(d: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Area of the intersection of two discs (centre distance d, radii r1, r2) over the
+    smaller disc's area."""
+    out = np.zeros(len(d))
+    inside = d <= np.abs(r1 - r2)
+    out[inside] = 1.0
+    part = ~inside & (d < r1 + r2)
+    dd, a, b = d[part], r1[part], r2[part]
+    t1 = np.arccos(np.clip((dd ** 2 + a ** 2 - b ** 2) / (2 * dd * a), -1, 1))
+    t2 = np.arccos(np.clip((dd ** 2 + b ** 2 - a ** 2) / (2 * dd * b), -1, 1))
+    area = a * a * t1 + b * b * t2 - 0.5 * np.sqrt(np.abs((-dd + a + b) * (dd - a + b) * (dd + a - b) * (dd + a + b)))
+    out[part] = area / (np.pi * np.minimum(a, b) ** 2)
+    return out
+
+
+def _prune_overlaps(xy: np.ndarray, radius: np.ndarray, overlap: float) -> np.ndarray:
+    """(K,) keep mask: strongest first (the rows' order), a blob goes when its disc overlaps a
+    kept stronger one's by more than ``overlap`` of the smaller area."""
+    from scipy.spatial import cKDTree
+
+    keep = np.ones(len(xy), bool)
+    pairs = cKDTree(xy).query_pairs(2.0 * float(radius.max()), output_type="ndarray")
+    if len(pairs):
+        i, j = pairs.min(1), pairs.max(1)
+        f = _disc_overlap(np.linalg.norm(xy[i] - xy[j], axis=1), radius[i], radius[j])
+        hit = f > overlap
+        for a, b in sorted(zip(i[hit].tolist(), j[hit].tolist())):
+            if keep[a]:
+                keep[b] = False
+    return keep
 
 
 def match(det_xy: np.ndarray, gt_xy: np.ndarray, tol_px: np.ndarray) -> np.ndarray:
