@@ -9,8 +9,8 @@ result into a Dr.Jit local-memory array (``dr.alloc_local``) that is read out as
 RGB AOV group per condition.
 
 Estimator, per camera sample and condition c with bank B_c of |B_c| LEDs: pick an LED
-j in B_c with probability p_j, sample a point on it with the emitter's own
-``sample_direction`` (weight = L_e / pdf), evaluate the BSDF, and add
+j in B_c with probability p_j, sample a point on it (as the emitter's own
+``sample_direction`` does; weight = L_e / pdf), evaluate the BSDF, and add
 ``weight * f(wi, wo) cos / p_j`` if the point is visible. With ``mis`` (default), one
 BSDF-sampled ray per camera sample is shared by all conditions: if it hits an LED, its
 light goes to that LED's condition, and both strategies get balance-heuristic weights
@@ -21,8 +21,9 @@ every LED that can contribute; here p_j > 0 for every LED.
 - ``led_sampling="cosine"`` (default): p_j is tabulated per condition and per bin of
   the surface normal (an octahedral map of ``normal_bins`` x ``normal_bins`` bins of the
   shading normal, flipped to the side the camera sees): proportional to the LED's
-  solid angle from the subject's centre times the largest cosine to any normal of the
-  bin (plus a margin for the subject's extent and the LED's size), mixed with a
+  solid angle from the subject's centre times the largest cosine between a normal of
+  the bin (a cone about the bin's centre normal) and the LED's direction (widened by a
+  margin for the subject's extent and the LED's size), mixed with a
   ``defensive`` fraction of the uniform choice, so that every LED keeps p_j >= defensive
   / |B_c| (bounded weights, unbiased for any BSDF, normal-mapped ones included). LEDs
   below the horizon are then rarely picked, and the bank's light is sampled by its
@@ -30,10 +31,23 @@ every LED that can contribute; here p_j > 0 for every LED.
 - ``led_sampling="uniform"``: p_j = 1 / |B_c| (the estimator of Mitsuba's ``direct``
   when the bank's LEDs are the scene's emitters).
 
+Analytic disks (``analytic_disks``, default on, used when every LED is an ``area``
+emitter of uniform radiance on a ``disk``, as vhr's domes build them): the LEDs' centre,
+semi-axes, front normal, area and radiance are read once per render (one call per
+emitter method over all LEDs) into tables, and the loop samples a uniform point on the
+picked LED's disk from them (the same point Mitsuba's disk draws from the same random
+numbers: radiance x area x cos / d^2 for the front side, zero behind) instead of a call
+to each of the scene's emitters; the MIS ray is a preliminary intersection, the LED
+known from the shape it hits (solid-angle pdf t^2 / (area cos)). Otherwise the emitters'
+own ``sample_direction``, ``pdf_direction`` and ``eval``. The ``cosine`` tables are kept
+for the last few distinct inputs (renders of the same dome and subject reuse them).
+
 Shadow rays are traced only where they can matter: the BSDF is evaluated first and the
 visibility test is made only where ``weight * f`` is non-zero, i.e. not for LEDs the
 BSDF zeroes (below the horizon of the shading frame, or of the normal map's perturbed
-frame, exactly as the BSDF decides), nor for zero-radiance LEDs or conditions.
+frame, exactly as the BSDF decides), nor for zero-radiance LEDs or conditions; the ray
+query sits in a symbolic branch, so a packet of lanes none of which needs a shadow ray
+skips it, and camera rays that miss the subject leave the loop at once.
 LEDs are not visible to the camera (the subject is rendered, not the dome).
 
 Parameters
@@ -57,6 +71,9 @@ Parameters
      - |bool| — one shared BSDF-sampled ray per camera sample, combined with the light
        samples by multiple importance sampling (default true; off when an emitter is
        listed in two banks).
+   * - analytic_disks
+     - |bool| — sample uniform ``area`` disks from tables rather than through the
+       emitters (default true; the emitters' calls where any LED is not such a disk).
    * - hide_emitters
      - |bool| — ignored (always hidden), accepted for symmetry with ``direct``.
 
@@ -69,11 +86,15 @@ Example::
 
 from __future__ import annotations
 
+import hashlib
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 _SAMPLINGS = ("cosine", "uniform")
+_CDF_CACHE: dict[bytes, np.ndarray] = {}  # insertion-ordered: the oldest entry goes first
+_CDF_CACHE_SIZE = 4
 
 
 def _octahedral_normals(m: int, k: int) -> np.ndarray:
@@ -91,6 +112,18 @@ def _octahedral_normals(m: int, k: int) -> np.ndarray:
     y2 = np.where(neg, (1.0 - np.abs(x)) * np.sign(y), y)
     n = np.stack([x2, y2, z], axis=-1)
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def _octahedral_bin_cones(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(m * m, 3) unit centre normals of the m x m octahedral bins and (m * m,) each
+    bin's angular radius about it (the largest angle to a 5 x 5 grid over the bin, edges
+    included, plus the grid spacing's half-diagonal as a margin)."""
+    k = 5
+    n = _octahedral_normals(m, k)  # (m*m, k*k, 3)
+    centre = n[:, (k * k) // 2]
+    cos = np.clip((n * centre[:, None, :]).sum(-1), -1.0, 1.0)
+    step = np.arccos(np.clip((n[:, 0] * n[:, 1]).sum(-1), -1.0, 1.0))  # one grid step along a row
+    return centre, (np.arccos(cos).max(axis=1) + np.sqrt(2.0) * step).astype(np.float32)
 
 
 def _octahedral_bin(n: mi.Vector3f, m: int) -> mi.UInt32:
@@ -121,6 +154,7 @@ class OLATIntegrator(mi.SamplingIntegrator):
         if not 1 <= self.normal_bins <= 256:
             raise ValueError(f"vhr_olat: 'normal_bins' must be in [1, 256], got {self.normal_bins}")
         self.mis = bool(props.get("mis", True))
+        self.analytic = bool(props.get("analytic_disks", True))
         self.defensive = float(props.get("defensive", 0.1))
         if not 0.0 < self.defensive <= 1.0:
             raise ValueError(f"vhr_olat: 'defensive' must be in (0, 1], got {self.defensive}")
@@ -155,28 +189,31 @@ class OLATIntegrator(mi.SamplingIntegrator):
         Built once per render (when :meth:`sample` is traced); no scene is kept."""
         return self._build_pmf(scene)
 
-    def _cdf(self, scene: mi.Scene) -> mi.Float:
-        pmf = self.led_pmf_table(scene)
-        cdf = np.cumsum(pmf, axis=-1)
-        for c, s in enumerate(self._sizes):  # exactly 1 at (and after) each bank's last LED
-            cdf[c, :, s - 1:] = 1.0
-        return mi.Float(cdf.astype(np.float32).ravel())
+    def _cdf(self, scene: mi.Scene, leds: dict | None = None) -> mi.Float:
+        """The ``cosine`` tables' CDFs, flat float32; kept for the last few distinct
+        inputs (LED geometry and weights, subject sphere, bins, banks, ``defensive``), so
+        renders of the same dome and subject (other cameras, other seeds) reuse them."""
+        g = leds if leds is not None else self._led_geometry(scene)
+        sphere = self._subject_sphere(scene)
+        h = hashlib.sha1()
+        for a in (g["pos"], g["nrm"], g["area"], g["power"], g["has_shape"], sphere, self._sizes):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(repr((self.normal_bins, self._width, self.defensive)).encode())
+        key = h.digest()
+        cdf = _CDF_CACHE.pop(key, None)
+        if cdf is None:
+            cdf = np.cumsum(self._build_pmf(scene, g, sphere), axis=-1)
+            for c, s in enumerate(self._sizes):  # exactly 1 at (and after) each bank's last LED
+                cdf[c, :, s - 1:] = 1.0
+            cdf = cdf.astype(np.float32).ravel()
+        _CDF_CACHE[key] = cdf
+        while len(_CDF_CACHE) > _CDF_CACHE_SIZE:
+            _CDF_CACHE.pop(next(iter(_CDF_CACHE)))
+        return mi.Float(cdf)
 
-    def _build_pmf(self, scene: mi.Scene) -> np.ndarray:
-        m, w = self.normal_bins, self._width
-        C = self.n_conditions
-        n_led = len(self._ids)
-        # every LED at once (one kernel): centre, normal and area of its shape, its weight
-        em = dr.gather(mi.EmitterPtr, scene.emitters_dr(), mi.UInt32(self._ids))
-        has_shape = np.asarray(dr.reinterpret_array(mi.UInt32, em.get_shape())) != 0
-        ps, _ = em.sample_position(0.0, mi.Point2f(0.5, 0.5), mi.Bool(True))
-        pos = np.asarray(ps.p, dtype=np.float64).reshape(3, n_led).T
-        nrm = np.asarray(ps.n, dtype=np.float64).reshape(3, n_led).T
-        pdf = np.asarray(ps.pdf, dtype=np.float64).reshape(n_led)
-        power = np.asarray(em.sampling_weight(), dtype=np.float64).reshape(n_led)
-        has_shape &= np.isfinite(pos).all(1) & np.isfinite(nrm).all(1) & (pdf > 0) & np.isfinite(pdf)
-        area = np.where(has_shape, 1.0 / np.where(pdf > 0, pdf, 1.0), 0.0)
-        # the subject: every non-emitter shape
+    @staticmethod
+    def _subject_sphere(scene: mi.Scene) -> np.ndarray:
+        """(centre x, y, z, radius): the bounding sphere of every non-emitter shape's box."""
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
         for sh in scene.shapes():
             if sh.is_emitter():
@@ -186,29 +223,82 @@ class OLATIntegrator(mi.SamplingIntegrator):
             hi = np.maximum(hi, np.asarray(bb.max, dtype=np.float64).reshape(3))
         if not np.isfinite(lo).all():
             lo = hi = np.zeros(3)
-        centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+        return np.append(0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)))
+
+    def _led_geometry(self, scene: mi.Scene) -> dict:
+        """Every LED at once (bank order; one kernel per emitter method): its shape's
+        centre, normal and area (from ``sample_position``; area 0 without a shape),
+        sampling weight, and, for the analytic disk path, the disk's two semi-axes (the
+        images of the concentric map's (1, 0) and (0, 1)) and front-side radiance."""
+        n_led = len(self._ids)
+        em = dr.gather(mi.EmitterPtr, scene.emitters_dr(), mi.UInt32(self._ids))
+        shape_reg = np.asarray(dr.reinterpret_array(mi.UInt32, em.get_shape()), dtype=np.int64)
+        has_shape = shape_reg != 0
+        u = mi.Point2f(np.tile([0.5, 1.0, 0.5], n_led).astype(np.float32),
+                       np.tile([0.5, 0.5, 1.0], n_led).astype(np.float32))
+        em3 = dr.gather(mi.EmitterPtr, scene.emitters_dr(), mi.UInt32(np.repeat(self._ids, 3)))
+        ps, _ = em3.sample_position(0.0, u, mi.Bool(True))
+        p3 = np.asarray(ps.p, dtype=np.float64).reshape(3, n_led, 3)  # (xyz, LED, sample)
+        pos = p3[:, :, 0].T
+        nrm = np.asarray(ps.n, dtype=np.float64).reshape(3, n_led, 3)[:, :, 0].T
+        pdf = np.asarray(ps.pdf, dtype=np.float64).reshape(n_led, 3)[:, 0]
+        power = np.asarray(em.sampling_weight(), dtype=np.float64).reshape(n_led)
+        has_shape &= np.isfinite(pos).all(1) & np.isfinite(nrm).all(1) & (pdf > 0) & np.isfinite(pdf)
+        area = np.where(has_shape, 1.0 / np.where(pdf > 0, pdf, 1.0), 0.0)
+        out = {"pos": pos, "nrm": nrm, "area": area, "power": power, "has_shape": has_shape, "disks": False,
+               "shape_reg": shape_reg}
+        if self.analytic and self._all_uniform_disks(scene):
+            a, b = p3[:, :, 1].T - pos, p3[:, :, 2].T - pos
+            ab = np.cross(a, b)
+            out.update(axis_u=a, axis_v=b, disk_area=np.pi * np.linalg.norm(ab, axis=1), disks=True)
+            si = dr.zeros(mi.SurfaceInteraction3f, n_led)
+            si.wi = mi.Vector3f(0.0, 0.0, 1.0)
+            out["radiance"] = np.asarray(em.eval(si, mi.Bool(True)), dtype=np.float64).reshape(3, n_led).T
+        return out
+
+    def _all_uniform_disks(self, scene: mi.Scene) -> bool:
+        """Whether every LED is an ``area`` emitter of uniform radiance on a ``disk``."""
+        ems = scene.emitters()
+        for i in np.unique(self._ids):
+            e = ems[int(i)]
+            sh = e.get_shape()
+            if (sh is None or e.class_name() != "AreaLight" or sh.class_name() != "Disk"
+                    or mi.has_flag(e.flags(), mi.EmitterFlags.SpatiallyVarying)):
+                return False
+        return True
+
+    def _build_pmf(self, scene: mi.Scene, leds: dict | None = None,
+                   sphere: np.ndarray | None = None) -> np.ndarray:
+        m, w = self.normal_bins, self._width
+        C = self.n_conditions
+        g = leds if leds is not None else self._led_geometry(scene)
+        pos, nrm, area, power, has_shape = g["pos"], g["nrm"], g["area"], g["power"], g["has_shape"]
+        sphere = self._subject_sphere(scene) if sphere is None else sphere
+        centre, radius = sphere[:3], float(sphere[3])
         d = pos - centre
         dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
         u = d / dist[:, None]
         solid = area * np.abs((nrm * u).sum(1)) / dist**2 * np.maximum(power, 0.0)
         # margin: directions from any point of the subject to any point of the LED
         margin = np.arcsin(np.clip(radius / dist, 0.0, 1.0)) + np.arcsin(np.clip(np.sqrt(area / np.pi) / dist, 0.0, 1.0))
-        normals = _octahedral_normals(m, 3)  # (m*m, 9, 3): corners, edge midpoints, centre
-        cmax_all = (normals.reshape(-1, 3) @ u.T).reshape(m * m, 9, n_led).max(axis=1)  # (m*m, LEDs)
-        cmax_all = np.minimum(cmax_all + np.sin(np.minimum(margin, np.pi / 2))[None, :], 1.0)
-        pmf = np.zeros((C, m * m, w))
-        for c in range(C):
-            s, o = int(self._sizes[c]), int(self._offsets[c])
-            sl = slice(o, o + s)
-            uniform = np.full(s, 1.0 / s)
-            if not has_shape[sl].all():
-                pmf[c, :, :s] = uniform
-                continue
-            wt = solid[sl][None, :] * np.maximum(cmax_all[:, sl], 0.0)
-            tot = wt.sum(1, keepdims=True)
-            p = np.where(tot > 0, wt / np.where(tot > 0, tot, 1.0), uniform[None, :])
-            pmf[c, :, :s] = (1.0 - self.defensive) * p + self.defensive * uniform[None, :]
-        return pmf
+        # largest cosine between a normal of the bin (within its angular radius of the
+        # bin's centre normal) and a direction within the margin of the LED's
+        ctr_n, rad_b = _octahedral_bin_cones(m)
+        ang = np.arccos(np.clip(ctr_n.astype(np.float32) @ u.T.astype(np.float32), -1.0, 1.0))  # (m*m, LEDs)
+        gap = ang - rad_b[:, None] - margin[None, :].astype(np.float32)
+        cmax_all = np.maximum(np.cos(np.clip(gap, 0.0, np.pi / 2)), 0.0)
+        # every bank at once: LED k of bank cond[k] in slot k - offset[cond[k]]
+        cond = np.repeat(np.arange(C), self._sizes)
+        slot = np.arange(len(cond)) - self._offsets[cond]
+        uniform = 1.0 / self._sizes[cond]  # (LEDs,)
+        wt = solid.astype(np.float32)[None, :] * cmax_all  # (m*m, LEDs)
+        tot = np.add.reduceat(wt.astype(np.float64), self._offsets, axis=1)  # (m*m, C)
+        shaped = np.logical_and.reduceat(has_shape, self._offsets)  # banks whose LEDs all have a shape
+        good = (tot > 0) & shaped[None, :]
+        p = np.where(good[:, cond], wt / np.where(good, tot, 1.0)[:, cond], uniform[None, :])
+        pmf = np.zeros((m * m, C, w))
+        pmf[:, cond, slot] = (1.0 - self.defensive) * p + self.defensive * uniform[None, :]
+        return np.ascontiguousarray(pmf.transpose(1, 0, 2))
 
     # -- one light sample per condition ------------------------------------------------
     def _pick(self, c, u, nbin, cdf, active):
@@ -253,58 +343,101 @@ class OLATIntegrator(mi.SamplingIntegrator):
             slot[reg[self._ids[o:o + n]]] = np.arange(n, dtype=np.uint32)
         return mi.UInt32(cond), mi.UInt32(slot)
 
-    def bsdf_sample(self, scene, si, bsdf, sampler, nbin, cdf, active):
+    def _disk(self, tab: "_Tables", k, si: mi.SurfaceInteraction3f, u2, active):
+        """A uniform point on LED ``k``'s disk (analytic path): (point, unit direction,
+        radiance / solid-angle pdf, solid-angle pdf, mask of the disk's front side)."""
+        ctr = dr.gather(mi.Point3f, tab.ctr, k, active)
+        q = mi.warp.square_to_uniform_disk_concentric(u2)
+        pt = dr.fma(dr.gather(mi.Vector3f, tab.axis_u, k, active), q.x,
+                    dr.fma(dr.gather(mi.Vector3f, tab.axis_v, k, active), q.y, ctr))
+        d = pt - si.p
+        dist2 = dr.squared_norm(d)
+        wdir = d * dr.rsqrt(dist2)
+        cos_l = -dr.dot(dr.gather(mi.Vector3f, tab.nrm, k, active), wdir)
+        ok = active & (cos_l > 0.0) & (dist2 > 0.0)
+        g = cos_l * dr.gather(mi.Float, tab.area, k, active) / dist2  # = 1 / pdf
+        weight = dr.select(ok, dr.gather(mi.Color3f, tab.radiance, k, active) * g, mi.Color3f(0.0))
+        return pt, wdir, weight, dr.select(ok, dr.rcp(g), 0.0), ok
+
+    def bsdf_sample(self, scene, si, bsdf, sampler, nbin, tab, active):
         """The BSDF-sampled half of the MIS estimator, shared by all conditions:
-        (condition hit, mask, contribution). Traces one ray per camera sample."""
+        (condition hit, mask, contribution). Traces one ray per camera sample (on the
+        analytic disk path a preliminary intersection: the LED is known from the shape hit)."""
         ctx = mi.BSDFContext()
         bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
         ok = active & (bs.pdf > 0.0) & dr.any(mi.Color3f(bw) != 0.0)
-        si_b = scene.ray_intersect(si.spawn_ray(si.to_world(bs.wo)), ok)
-        em = si_b.emitter(scene, ok)
-        ok &= si_b.is_valid() & (dr.reinterpret_array(mi.UInt32, em) != 0)
-        cond_of, slot_of = self._emitter_maps(scene)
-        reg = dr.reinterpret_array(mi.UInt32, em)
-        cb = dr.gather(mi.UInt32, cond_of, reg, ok)
-        ok &= cb != 0xFFFFFFFF
-        slot = dr.gather(mi.UInt32, slot_of, reg, ok)
-        size = dr.gather(mi.UInt32, self.bank_sizes, cb, ok)
-        ds = mi.DirectionSample3f(scene, si_b, si)
-        p_l = self._pmf(cb, slot, size, nbin, cdf, ok) * em.pdf_direction(si, ds, ok)
+        ray = si.spawn_ray(si.to_world(bs.wo))
+        if tab.disks:  # the disk's front side: radiance, solid-angle pdf t^2 / (A cos)
+            pi = scene.ray_intersect_preliminary(ray, ok)
+            reg = dr.reinterpret_array(mi.UInt32, pi.shape)
+            ok &= pi.is_valid() & (reg < tab.n_shape_ids)
+            k = dr.gather(mi.UInt32, tab.led_of_shape, reg, ok)
+            ok &= k != 0xFFFFFFFF
+            cb = dr.gather(mi.UInt32, tab.cond_of_led, k, ok)
+            slot = k - dr.gather(mi.UInt32, self.bank_offsets, cb, ok)
+            cos_l = -dr.dot(dr.gather(mi.Vector3f, tab.nrm, k, ok), ray.d)
+            ok &= cos_l > 0.0
+            size = dr.gather(mi.UInt32, self.bank_sizes, cb, ok)
+            p_l = self._pmf(cb, slot, size, nbin, tab.cdf, ok) * dr.square(pi.t) \
+                / (dr.gather(mi.Float, tab.area, k, ok) * cos_l)
+            le = dr.gather(mi.Color3f, tab.radiance, k, ok)
+        else:
+            si_b = scene.ray_intersect(ray, ok)
+            em = si_b.emitter(scene, ok)
+            ok &= si_b.is_valid() & (dr.reinterpret_array(mi.UInt32, em) != 0)
+            cond_of, slot_of = self._emitter_maps(scene)
+            reg = dr.reinterpret_array(mi.UInt32, em)
+            cb = dr.gather(mi.UInt32, cond_of, reg, ok)
+            ok &= cb != 0xFFFFFFFF
+            slot = dr.gather(mi.UInt32, slot_of, reg, ok)
+            size = dr.gather(mi.UInt32, self.bank_sizes, cb, ok)
+            ds = mi.DirectionSample3f(scene, si_b, si)
+            p_l = self._pmf(cb, slot, size, nbin, tab.cdf, ok) * em.pdf_direction(si, ds, ok)
+            le = em.eval(si_b, ok)
         delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
         w = dr.select(delta, 1.0, bs.pdf / (bs.pdf + p_l))
-        le = em.eval(si_b, ok)
         val = dr.select(ok, mi.Color3f(bw * le) * w, mi.Color3f(0.0))
         ok &= dr.any(val != 0.0)
         return cb, ok, val
 
     def light_sample(self, scene: mi.Scene, si: mi.SurfaceInteraction3f, bsdf, sampler: mi.Sampler, c,
-                     nbin, cdf, active):
+                     nbin, tab, active):
         """(shadow ray, trace mask, contribution if visible) of condition ``c``: the shadow
         ray is needed only where the mask is set (non-zero BSDF x emitted light)."""
         offset = dr.gather(mi.UInt32, self.bank_offsets, c, active)
-        pick, size, p = self._pick(c, sampler.next_1d(active), nbin, cdf, active)
-        eid = dr.gather(mi.UInt32, self.emitter_ids, offset + pick, active)
-        emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), eid, active)
-        ds, weight = emitter.sample_direction(si, sampler.next_2d(active), active)
-        ok = active & (ds.pdf > 0.0) & (p > 0.0)
-        wo = si.to_local(ds.d)
+        pick, size, p = self._pick(c, sampler.next_1d(active), nbin, tab.cdf, active)
+        if tab.disks:
+            pt, wdir, weight, pdf, ok = self._disk(tab, offset + pick, si, sampler.next_2d(active), active)
+            ok &= p > 0.0
+            delta = False
+        else:
+            eid = dr.gather(mi.UInt32, self.emitter_ids, offset + pick, active)
+            emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), eid, active)
+            ds, weight = emitter.sample_direction(si, sampler.next_2d(active), active)
+            ok = active & (ds.pdf > 0.0) & (p > 0.0)
+            pt, wdir, pdf, delta = ds.p, ds.d, ds.pdf, ds.delta
+        wo = si.to_local(wdir)
         if self._use_mis():
             f, pdf_b = bsdf.eval_pdf(mi.BSDFContext(), si, wo, ok)
-            p_l = p * ds.pdf
-            mis = dr.select(ds.delta, 1.0, p_l / (p_l + pdf_b))
+            p_l = p * pdf
+            mis = dr.select(delta, 1.0, p_l / (p_l + pdf_b))
         else:
             f, mis = bsdf.eval(mi.BSDFContext(), si, wo, ok), mi.Float(1.0)
         val = mi.Color3f(weight * f) * dr.select(ok, mis / p, 0.0)
         ok &= dr.any(val != 0.0)
-        return si.spawn_ray_to(ds.p), ok, val
+        return si.spawn_ray_to(pt), ok, val
 
     def prepare(self, scene: mi.Scene, si: mi.SurfaceInteraction3f):
-        """(normal bin, CDF table) for :meth:`light_sample` (placeholders when unused)."""
+        """(normal bin, per-render tables) for :meth:`light_sample`: the CDF tables
+        (placeholders when unused) and, where every LED is a uniform ``area`` disk (and
+        ``analytic_disks``), the LEDs' geometry and radiance, sampled without a call to
+        each emitter."""
+        leds = self._led_geometry(scene) if (self._uses_table() or self.analytic) else None
         if not self._uses_table():
-            return mi.UInt32(0), mi.Float(0.0)
+            return mi.UInt32(0), _Tables(mi.Float(0.0), leds, self._sizes)
         n = si.sh_frame.n
         n = dr.select(mi.Frame3f.cos_theta(si.wi) < 0.0, -n, n)
-        return _octahedral_bin(n, self.normal_bins), self._cdf(scene)
+        return _octahedral_bin(n, self.normal_bins), _Tables(self._cdf(scene, leds), leds, self._sizes)
 
     def sample(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.RayDifferential3f,
                medium=None, active=True):
@@ -312,18 +445,25 @@ class OLATIntegrator(mi.SamplingIntegrator):
         si = scene.ray_intersect(ray, active)
         active = mi.Bool(active) & si.is_valid()
         bsdf = si.bsdf(ray)
-        nbin, cdf = self.prepare(scene, si)
+        nbin, tab = self.prepare(scene, si)
 
         out = dr.alloc_local(mi.Color3f, n, mi.Color3f(0.0))
         c = mi.UInt32(0)
         total = mi.Color3f(0.0)
 
         def cond(c, sampler, out, total):
-            return c < n
+            return (c < n) & active  # camera rays that miss the subject: no iteration
+
+        def occluded(sray, ok):
+            return scene.ray_test(sray, ok)
+
+        def unoccluded(sray, ok):
+            return mi.Bool(False)
 
         def body(c, sampler, out, total):
-            sray, ok, val = self.light_sample(scene, si, bsdf, sampler, c, nbin, cdf, active)
-            ok &= ~scene.ray_test(sray, ok)
+            sray, ok, val = self.light_sample(scene, si, bsdf, sampler, c, nbin, tab, active)
+            # a symbolic branch: packets of lanes that need no shadow ray make no ray query
+            ok &= ~dr.if_stmt(args=(sray, ok), cond=ok, true_fn=occluded, false_fn=unoccluded)
             val = dr.select(ok, val, mi.Color3f(0.0))
             out[c] = val
             total += val
@@ -334,7 +474,7 @@ class OLATIntegrator(mi.SamplingIntegrator):
             state=(c, sampler, out, total), cond=cond, body=body, labels=("c", "sampler", "out", "total"))
 
         if self._use_mis():  # the BSDF-sampled direction, added to the condition whose LED it hits
-            cb, hit, val_b = self.bsdf_sample(scene, si, bsdf, sampler, nbin, cdf, active)
+            cb, hit, val_b = self.bsdf_sample(scene, si, bsdf, sampler, nbin, tab, active)
             cb = dr.select(hit, cb, 0)
             out.write(out.read(cb, hit) + val_b, cb, hit)
             total += val_b
@@ -344,6 +484,35 @@ class OLATIntegrator(mi.SamplingIntegrator):
             v = out[k]
             aovs.extend([v.x, v.y, v.z])
         return mi.Spectrum(total), active, aovs
+
+
+class _Tables:
+    """Per-render arrays of :class:`OLATIntegrator`: ``cdf`` (the ``cosine`` tables) and,
+    for the analytic disk path (``disks``), per LED in bank order its centre, semi-axes,
+    unit front normal, area and radiance, its condition, and the LED of each shape
+    (by registry id; 0xFFFFFFFF: none)."""
+
+    def __init__(self, cdf: mi.Float, leds: dict | None, sizes: np.ndarray):
+        self.cdf = cdf
+        self.disks = bool(leds is not None and leds["disks"])
+        if self.disks:
+            n = np.where(((leds["nrm"] * np.cross(leds["axis_u"], leds["axis_v"])).sum(1) < 0)[:, None], -1.0, 1.0) \
+                * np.cross(leds["axis_u"], leds["axis_v"])
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+            def flat(a):
+                return mi.Float(np.asarray(a, dtype=np.float32).ravel())
+
+            self.ctr, self.axis_u, self.axis_v = flat(leds["pos"]), flat(leds["axis_u"]), flat(leds["axis_v"])
+            self.nrm = flat(n)
+            self.area = flat(leds["disk_area"])
+            self.radiance = flat(leds["radiance"])
+            reg = leds["shape_reg"]
+            led_of_shape = np.full(int(reg.max(initial=0)) + 1, 0xFFFFFFFF, dtype=np.uint32)
+            led_of_shape[reg] = np.arange(len(reg), dtype=np.uint32)  # an LED listed twice: MIS is off
+            self.n_shape_ids = len(led_of_shape)
+            self.led_of_shape = mi.UInt32(led_of_shape)
+            self.cond_of_led = mi.UInt32(np.repeat(np.arange(len(sizes), dtype=np.uint32), sizes))
 
 
 def register() -> None:

@@ -12,7 +12,12 @@ selection tables, and the shadow-ray mask.
   least ``defensive / |B|``;
 - the mask: no shadow ray for a bank below the horizon, and rays only where the BSDF x
   emitted light is non-zero;
-- MIS on a glossy sphere: same mean as without MIS, lower variance.
+- MIS on a glossy sphere: same mean as without MIS, lower variance;
+- the analytic disk path (LEDs sampled from tables, the MIS ray a preliminary
+  intersection) gives the images of the emitters' own calls from the same random
+  numbers; the LED tables hold the disks' known geometry; a scene with a non-disk LED
+  (or ``analytic_disks=False``) takes the emitters' calls; the ``cosine`` tables are
+  reused for equal inputs and rebuilt for others.
 
 Measured (this machine, 16x16 px, 64 spp): known-answer errors 0.03-0.46 % (uniform and
 cosine, with and without MIS); the cosine tables' pixel variance on bank 0 is 0.35 x
@@ -240,3 +245,58 @@ def test_bad_properties(mi):
         mi.load_dict(dict(base, normal_bins=0))
     with pytest.raises(Exception, match="defensive"):
         mi.load_dict(dict(base, defensive=0.0))
+
+
+def test_analytic_disks_equal_the_emitter_calls(mi):
+    """The analytic disk path (LEDs sampled from per-LED tables, the MIS ray a preliminary
+    intersection) draws the same points as Mitsuba's disk emitters from the same random
+    numbers: the images agree to float rounding, with and without MIS."""
+    scene, ids, sizes, _ = _plane_scene(mi, res=8, spp=16)
+    for mis in (False, True):
+        img = {a: _render(mi, scene, _integrator(mi, ids, sizes, mis=mis, analytic_disks=a), seed=3, spp=16)
+               for a in (True, False)}
+        np.testing.assert_allclose(img[True], img[False], rtol=1e-4, atol=1e-6 * img[False].max())  # measured 3.5e-6
+        assert img[True].max() > 0
+
+
+def test_led_geometry_of_the_disks(mi):
+    import drjit as dr
+
+    scene, ids, sizes, banks = _plane_scene(mi, res=4, spp=1)
+    integ = _integrator(mi, ids, sizes)
+    g = integ._led_geometry(scene)
+    assert g["disks"]
+    dirs = np.concatenate(banks)
+    np.testing.assert_allclose(g["pos"], R_DOME * dirs, atol=1e-5)
+    np.testing.assert_allclose(g["nrm"], -dirs, atol=1e-5)  # facing the centre
+    np.testing.assert_allclose(g["disk_area"], np.pi * R_LED**2, rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(g["axis_u"], axis=1), R_LED, rtol=1e-5)
+    np.testing.assert_allclose((g["axis_u"] * g["axis_v"]).sum(1), 0.0, atol=1e-7)
+    np.testing.assert_allclose(g["radiance"], L_LED, rtol=1e-6)
+    # not every LED a uniform area disk (here: one rectangle): the emitter calls
+    d = {"type": "scene", "sensor": {"type": "perspective"},
+         "led0": {"type": "disk", "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}}},
+         "led1": {"type": "rectangle", "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}}}}
+    two = mi.load_dict(d)
+    integ = _integrator(mi, [0, 1], [2])
+    assert not integ._led_geometry(two)["disks"]
+    si = dr.zeros(mi.SurfaceInteraction3f, 1)
+    assert not integ.prepare(two, si)[1].disks
+    assert not _integrator(mi, ids, sizes, analytic_disks=False).prepare(scene, si)[1].disks
+
+
+def test_cosine_tables_are_reused(mi):
+    from vhr.plugins import olat_integrator as P
+
+    scene, ids, sizes, _ = _plane_scene(mi, res=4, spp=1)
+    a = np.asarray(_integrator(mi, ids, sizes)._cdf(scene))
+    n = len(P._CDF_CACHE)
+    b = np.asarray(_integrator(mi, ids, sizes)._cdf(scene))  # a new integrator, same inputs: a hit
+    assert len(P._CDF_CACHE) == n and np.array_equal(a, b)
+    c = np.asarray(_integrator(mi, ids, sizes, defensive=0.5)._cdf(scene))
+    assert not np.array_equal(a, c) and len(P._CDF_CACHE) == min(n + 1, P._CDF_CACHE_SIZE)
+    pmf = _integrator(mi, ids, sizes, defensive=0.5).led_pmf_table(scene)
+    cdf = np.cumsum(pmf, axis=-1)
+    for k, s in enumerate(sizes):
+        cdf[k, :, s - 1:] = 1.0
+    np.testing.assert_allclose(c, cdf.astype(np.float32).ravel(), rtol=0, atol=0)
