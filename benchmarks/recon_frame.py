@@ -1,14 +1,16 @@
 """Benchmark: the per-frame cost of ``vhr.recon.pipeline.reconstruct`` (seed ch. 3, phases 1-2)
-before and after the flow speedups, on the same development frames in the same run.
+before and after the flow and Laplacian-solver speedups, on the same development frames in
+the same run.
 
-"Old" is the working tree with the flow modules (``vhr/recon/{update,correspond,warp,
-confidence,flow_pairs}.py``) as they were at ``--baseline-rev`` (the commit before the
-speedups), run with that revision's defaults; "new" is the working tree as it is, with
-``PipelineConfig()`` (plus ``--new-config``). Each run is its own process (the old one with
-a copy of the ``vhr`` package whose flow modules are replaced, first on ``PYTHONPATH``), old
-and new alternating ``--reps`` times per frame; the time is ``reconstruct``'s own (imports
-and reading the captures excluded). Single-threaded flows unless ``--flow-threads``; the
-machine's other work shares the cores, so only the ratio of side-by-side runs means much.
+"Old" is the working tree with the flow modules and the eq 3.3 solver (``vhr/recon/{update,
+correspond,warp,confidence,flow_pairs,laplacian}.py``) as they were at ``--baseline-rev``
+(the commit before the speedups), run with that revision's defaults; "new" is the working
+tree as it is, with ``PipelineConfig()`` (plus ``--new-config``). Each run is its own process
+(the old one with a copy of the ``vhr`` package whose modules above are replaced, first on
+``PYTHONPATH``), old and new alternating ``--reps`` times per frame; the time is
+``reconstruct``'s own (imports and reading the captures excluded). Single-threaded flows
+unless ``--flow-threads``; the machine's other work shares the cores, so only the ratio of
+side-by-side runs means much.
 
 Frames: development frames only (not the evaluation's, :mod:`vhr.recon.evaluate`), made
 like the evaluation makes its captures when missing under ``--work``: the template (seed 0
@@ -42,7 +44,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 BASELINE_REV = "fb6f5a6353f0e0302b01e8ba69e318461390af93"
-FLOW_MODULES = ("update", "correspond", "warp", "confidence", "flow_pairs")
+BASELINE_MODULES = ("update", "correspond", "warp", "confidence", "flow_pairs", "laplacian")
 
 
 def parse_args(argv=None):
@@ -52,7 +54,7 @@ def parse_args(argv=None):
     ap.add_argument("--reps", type=int, default=1, help="old/new runs per frame (alternating)")
     ap.add_argument("--work", default=os.path.join(tempfile.gettempdir(), "vhr-recon-frame"),
                     help="folder of the captures (made when missing)")
-    ap.add_argument("--baseline-rev", default=BASELINE_REV, help="git revision of the old flow modules")
+    ap.add_argument("--baseline-rev", default=BASELINE_REV, help="git revision of the old flow and solver modules")
     ap.add_argument("--new-config", default="{}",
                     help='JSON overrides of PipelineConfig for the new run, "update" for UpdateConfig')
     ap.add_argument("--flow-threads", type=int, default=1, help="UpdateConfig.flow_threads of the new run")
@@ -108,10 +110,10 @@ def make_captures(work: Path, width: int, todo: list[tuple[int, str]]) -> tuple[
 
 
 def baseline_package(rev: str, into: Path) -> Path:
-    """A copy of the working tree's ``vhr`` package with the flow modules at ``rev``."""
+    """A copy of the working tree's ``vhr`` package with :data:`BASELINE_MODULES` at ``rev``."""
     dst = into / "vhr"
     shutil.copytree(REPO / "vhr", dst, ignore=shutil.ignore_patterns("__pycache__"))
-    for m in FLOW_MODULES:
+    for m in BASELINE_MODULES:
         rel = f"vhr/recon/{m}.py"
         r = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:{rel}"], capture_output=True, text=True)
         if r.returncode != 0:

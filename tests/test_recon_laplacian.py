@@ -122,3 +122,82 @@ def test_surface_only_deformer_and_errors():
         d.solve(m.vertices[:5], np.ones(5))
     with pytest.raises(InputError, match="LaplacianSettings\\(\\): 'sigma'"):
         LaplacianSettings(sigma=0)
+
+
+def _reference_arap(d, targets, confidence, initial=None):
+    """Eq 3.3 with ARAP rotations as vhr solved it before the kept-ordering factoriser and the
+    Newton polar step: a dense solve per iteration and SVD rotations with bincount covariances."""
+    from scipy.linalg import cho_factor, cho_solve
+
+    from vhr.recon.laplacian import _rotations_svd
+
+    s = d.settings
+    ok = np.isfinite(targets).all(1) & np.isfinite(confidence) & d.surface
+    a = np.where(ok, s.sigma * confidence, 0.0)
+    Tz = np.where(ok[:, None], targets, 0.0)
+    A = cho_factor(d.Q.toarray() + np.diag(a))
+    n = len(d.rest)
+    i, j, w = d._ei, d._ej, d._ew
+
+    def rotations(X):
+        ey, ex = d.rest[j] - d.rest[i], X[j] - X[i]
+        S = np.zeros((n, 3, 3))
+        for p in range(3):
+            for q in range(3):
+                v = w * ey[:, p] * ex[:, q]
+                S[:, p, q] = np.bincount(i, v, n) + np.bincount(j, v, n)
+        R = _rotations_svd(S)
+        R[np.abs(S).sum((1, 2)) == 0] = np.eye(3)
+        return R
+
+    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy() if initial is None else rotations(initial)
+    for it in range(s.arap_iterations):
+        rhs = d.Ls.T @ np.einsum("nij,nj->ni", R, d.e) + s.beta * (d.Lv.T @ np.einsum("nij,nj->ni", R, d.d)) \
+            + a[:, None] * Tz
+        X = cho_solve(A, rhs)
+        if it + 1 < s.arap_iterations:
+            R = rotations(X)
+    return X
+
+
+@pytest.mark.parametrize("solver", ["auto", "splu", "cholespy"])
+def test_solves_with_changing_weights_match_a_dense_reference(sphere_volume, solver):
+    """Every weight vector is a new factorisation (splu: on the ordering kept from the first);
+    the meshes equal the dense-solve, SVD-rotation reference to 1e-9 m."""
+    if solver == "cholespy":
+        pytest.importorskip("cholespy")
+    m, X, T = sphere_volume
+    rng = np.random.default_rng(5)
+    d = LaplacianDeformer(X, m.faces, T, LaplacianSettings(beta=0.3, solver=solver))
+    Q = Rotation.from_rotvec([0.2, -0.4, 0.1]).as_matrix()
+    target = X @ Q.T + 0.01 * np.sin(7 * X[:, [1, 2, 0]])       # rotated and bent
+    target[rng.random(len(X)) < 0.1] = np.nan                    # some targets missing
+    est = X.copy()
+    for k in range(4):
+        c = np.zeros(len(X))
+        c[: len(m.vertices)] = rng.uniform(0.0, 3.0, len(m.vertices)) * (rng.random(len(m.vertices)) < 0.6)
+        res = d.solve(target, c, initial=None if k == 0 else est)
+        ref = _reference_arap(d, target, c, None if k == 0 else est)
+        assert res.factored and d.factorizations == k + 1
+        assert np.abs(res.vertices - ref).max() < 1e-9
+        assert np.abs(res.vertices - X).max() > 1e-3               # it moved: the check can fail
+        est = res.vertices
+
+
+def test_newton_rotations_equal_the_svd_ones():
+    """The polar-factor rotations equal the SVD ones (reflections and near-singular
+    covariances included, where the SVD is used) to 1e-12."""
+    from vhr.recon.laplacian import _rotations_from_cov, _rotations_svd
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    S = np.einsum("nij,njk->nik", Rotation.random(n, random_state=4).as_matrix(),
+                  np.einsum("ni,ij->nij", rng.uniform(0.01, 2.0, (n, 3)), np.eye(3)))
+    S = np.einsum("nij,njk->nik", S, Rotation.random(n, random_state=5).as_matrix())
+    S[:50, :, 2] *= -1                                           # reflections: det < 0
+    S[50:60, :, 2] = S[50:60, :, 1]                              # rank 2
+    S[60:70] = 1e-6 * rng.standard_normal((10, 3, 3))            # small scale: still fine
+    R, Rs = _rotations_from_cov(S), _rotations_svd(S)
+    assert np.abs(R - Rs).max() < 1e-12
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    assert np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max() < 1e-12

@@ -14,11 +14,20 @@ as-rigid-as-possible modelling (Sorkine & Alexa 2007), 10 iterations.
 - :func:`tetrahedralize`: tetrahedra over given surface vertices plus interior points
   (scipy Delaunay, kept where the generalised winding number of the centroid exceeds 1/2),
   which keeps the template's surface vertices, unlike TetWild's remeshing.
-- :class:`LaplacianDeformer`: the eq 3.3 normal equations (symmetric positive definite),
-  factored once per distinct constraint-weight vector with ``cholespy`` (sparse Cholesky,
-  the ``[geometry]`` extra; faster than ``splu`` on large grids) or
-  ``scipy.sparse.linalg.splu``, and reused by every ARAP iteration (only the right-hand
-  side changes with the rotations). The seed solves with Ceres' sparse normal Cholesky.
+- :class:`LaplacianDeformer`: the eq 3.3 normal equations ``(Q + diag(a)) X = b``
+  (symmetric positive definite; Q fixed per rest pose), factored once per distinct
+  constraint-weight vector and reused by every ARAP iteration (only the right-hand side
+  changes with the rotations). The default factoriser is ``scipy.sparse.linalg.splu`` in
+  symmetric mode without pivoting (valid for SPD matrices), with one fill-reducing ordering
+  (minimum degree on A^T + A) computed at the first factorisation and kept, since the
+  sparsity pattern of ``Q + diag(a)`` does not depend on a; ``cholespy`` (CHOLMOD's
+  simplicial Cholesky, the ``[geometry]`` extra) is the alternative. The seed solves with
+  Ceres' sparse normal Cholesky.
+- The ARAP local step takes each vertex's rotation as the orthogonal polar factor of its
+  3x3 edge covariance, by Higham's scaled Newton iteration vectorised over the vertices
+  (numpy and scipy have no batched polar decomposition, and the batched SVD calls LAPACK
+  once per 3x3 matrix); covariances with det <= 0 or near-singular ones, where the closest
+  rotation is not the polar factor or the iteration is ill-conditioned, use the SVD.
 """
 
 from __future__ import annotations
@@ -139,38 +148,73 @@ def tetrahedralize(surface_vertices: np.ndarray, faces: np.ndarray, interior_poi
 
 
 class _Factor:
-    """A factored SPD matrix with ``solve(rhs (n, k)) -> (n, k)``."""
+    """A factored SPD matrix with ``solve(rhs (n, k)) -> (n, k)``.
 
-    def __init__(self, A: sp.spmatrix, solver: str) -> None:
-        self.backend = "splu"
-        if solver in ("auto", "cholespy"):
-            try:
-                from cholespy import CholeskySolverD, MatrixType
-            except ImportError:
-                check(solver == "auto", "LaplacianDeformer()", "solver",
-                      "'splu' or 'auto' without cholespy (pip install 'vhr[geometry]')", solver)
-            else:
-                C = sp.coo_matrix(A)
-                self._chol = CholeskySolverD(C.shape[0], C.row.astype(np.int32), C.col.astype(np.int32),
-                                             C.data.astype(np.float64), MatrixType.COO)
-                self.backend = "cholespy"
-                return
-        self._lu = spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A")
+    ``lu``: a SuperLU object of the symmetrically permuted matrix ``A[inv][:, inv]`` (``inv``
+    None: of A itself), or ``chol``: a cholespy solver of A.
+    """
+
+    def __init__(self, *, lu=None, inv: np.ndarray | None = None, chol=None) -> None:
+        self.backend = "cholespy" if chol is not None else "splu"
+        self._lu, self._inv, self._chol = lu, inv, chol
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         b = np.ascontiguousarray(rhs, dtype=np.float64)
-        if self.backend == "splu":
+        if self._chol is not None:
+            x = np.zeros_like(b)
+            self._chol.solve(b, x)
+            return x
+        if self._inv is None:
             return self._lu.solve(b)
-        x = np.zeros_like(b)
-        self._chol.solve(b, x)
+        x = np.empty_like(b)
+        x[self._inv] = self._lu.solve(b[self._inv])
         return x
 
 
-def _factorize(A: sp.spmatrix, solver: str) -> _Factor:
-    return _Factor(A, solver)
+_SPD_OPTIONS = dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
-def _rotations_from_cov(S: np.ndarray) -> np.ndarray:
+class _Factorizer:
+    """Factors ``Q + diag(a)`` (SPD) for varying a with a fixed sparsity pattern (seed 3.4.4).
+
+    solver "splu" (or "auto"): SuperLU in symmetric mode, no pivoting; the first call picks
+    the minimum-degree ordering, later calls factor the matrix pre-permuted by it with the
+    natural ordering (the same elimination order, without recomputing it). "cholespy":
+    CHOLMOD's simplicial Cholesky (nested-dissection ordering on every call).
+    """
+
+    def __init__(self, Q: sp.spmatrix, solver: str) -> None:
+        self.Q = sp.csc_matrix(Q)
+        self.backend = "splu"
+        if solver == "cholespy":
+            try:
+                import cholespy  # noqa: F401
+            except ImportError:
+                check(False, "LaplacianDeformer()", "solver",
+                      "'splu' or 'auto' without cholespy (pip install 'vhr[geometry]')", solver)
+            self.backend = "cholespy"
+        self._inv: np.ndarray | None = None
+        self._Qp: sp.csc_matrix | None = None
+
+    def factor(self, a: np.ndarray) -> _Factor:
+        if self.backend == "cholespy":
+            from cholespy import CholeskySolverD, MatrixType
+
+            C = sp.coo_matrix(self.Q + sp.diags(a))
+            return _Factor(chol=CholeskySolverD(C.shape[0], C.row.astype(np.int32), C.col.astype(np.int32),
+                                                C.data.astype(np.float64), MatrixType.COO))
+        if self._inv is None:
+            lu = spla.splu(sp.csc_matrix(self.Q + sp.diags(a)), **_SPD_OPTIONS)
+            self._inv = np.argsort(lu.perm_c)
+            self._Qp = sp.csc_matrix(self.Q[self._inv][:, self._inv])
+            return _Factor(lu=lu)
+        Ap = sp.csc_matrix(self._Qp + sp.diags(a[self._inv]))
+        lu = spla.splu(Ap, permc_spec="NATURAL", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+        return _Factor(lu=lu, inv=self._inv)
+
+
+def _rotations_svd(S: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations R = V U^T closest to S^T, S = U s V^T (reflections fixed)."""
     U, _, Vt = np.linalg.svd(S)
     R = np.einsum("nji,nkj->nik", Vt, U)        # V U^T
     neg = np.linalg.det(R) < 0
@@ -181,14 +225,57 @@ def _rotations_from_cov(S: np.ndarray) -> np.ndarray:
     return R
 
 
+def _rotations_from_cov(S: np.ndarray, *, tol: float = 1e-13, max_iter: int = 30,
+                        min_det: float = 1e-9) -> np.ndarray:
+    """(n, 3, 3) rotations maximising ``tr(R S)`` per vertex: the polar factor of S^T.
+
+    Scaled Newton (Higham 1986): ``M <- (g M + M^-T / g) / 2``, ``g = sqrt(|M^-1|_F / |M|_F)``,
+    on the 9 components as arrays (``M^-T`` = cofactors / det). Matrices with
+    ``det <= min_det |M|_F^3`` (reflections, near-singular) or not converged to ``tol`` in
+    ``max_iter`` iterations are done by :func:`_rotations_svd`.
+    """
+    n = len(S)
+    M = np.ascontiguousarray(np.swapaxes(S, 1, 2).reshape(n, 9).T)   # rows: S^T row-major
+    a, b, c, d, e, f, g, h, i = M
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    good = det > min_det * np.einsum("ij,ij->j", M, M) ** 1.5
+    idx = np.flatnonzero(good)
+    M = M[:, idx]
+    C = np.empty_like(M)
+    step = np.full(len(idx), np.inf)
+    for _ in range(max_iter):
+        a, b, c, d, e, f, g, h, i = M
+        C[0], C[1], C[2] = e * i - f * h, f * g - d * i, d * h - e * g        # cofactors
+        C[3], C[4], C[5] = c * h - b * i, a * i - c * g, b * g - a * h
+        C[6], C[7], C[8] = b * f - c * e, c * d - a * f, a * e - b * d
+        dt = a * C[0] + b * C[1] + c * C[2]
+        gam = np.sqrt(np.sqrt(np.einsum("ij,ij->j", C, C) / np.einsum("ij,ij->j", M, M)) / dt)
+        Mn = 0.5 * (gam * M + C / (gam * dt))
+        dM = np.abs(Mn - M)
+        M = Mn
+        if len(idx) == 0 or dM.max() < tol:
+            step = np.zeros(len(idx))
+            break
+        step = dM.max(0)
+    done = step < tol
+    R = np.empty((n, 3, 3))
+    R[idx] = M.T.reshape(-1, 3, 3)
+    slow = np.ones(n, dtype=bool)
+    slow[idx[done]] = False
+    if slow.any():
+        R[slow] = _rotations_svd(S[slow])
+    return R
+
+
 @dataclass(frozen=True)
 class LaplacianSettings:
     """Settings of :class:`LaplacianDeformer` (seed 3.4.4).
 
     sigma: constraint weight (a_i = sigma * confidence_i), 15; beta: weight of the volume
     term; arap_iterations: local-rotation iterations, 10 (1 and ``rotate=False``: a plain
-    linear Laplacian solve); rotate: fit ARAP rotations; solver: "cholespy", "splu" or
-    "auto" (cholespy when installed).
+    linear Laplacian solve); rotate: fit ARAP rotations; solver: "splu" (SuperLU, symmetric
+    mode, one kept ordering), "cholespy" or "auto" (splu, the faster on the pipeline's
+    volumetric systems).
     """
 
     sigma: float = SIGMA
@@ -244,10 +331,17 @@ class LaplacianDeformer:
         self.d = self.Lv @ self.rest
         b = settings.beta
         self.Q = (self.Ls.T @ self.Ls + b * (self.Lv.T @ self.Lv)).tocsc()
+        self._LsT, self._LvT = self.Ls.T.tocsr(), self.Lv.T.tocsr()
         # neighbourhoods for the rotation fit: positive edge weights of both Laplacians
         Wadj = abs(self.Ls) + abs(self.Lv)
         Wadj = sp.triu(Wadj, k=1).tocoo()
         self._ei, self._ej, self._ew = Wadj.row, Wadj.col, Wadj.data
+        m = len(self._ei)
+        # covariance S_i = sum_j w_ij (y_j - y_i)(x_j - x_i)^T over both ends of every edge
+        self._edge_sum = sp.csr_matrix((np.ones(2 * m), (np.concatenate([self._ei, self._ej]),
+                                                         np.tile(np.arange(m), 2))), shape=(n, m))
+        self._wey = self._ew[:, None] * (self.rest[self._ej] - self.rest[self._ei])
+        self._factorizer = _Factorizer(self.Q, settings.solver)
         self._cache: dict[str, _Factor] = {}
         self.factorizations = 0
 
@@ -257,31 +351,27 @@ class LaplacianDeformer:
             return self._cache[key], False
         if len(self._cache) >= 4:
             self._cache.pop(next(iter(self._cache)))
-        lu = _factorize((self.Q + sp.diags(a)), self.settings.solver)
+        lu = self._factorizer.factor(a)
         self._cache[key] = lu
         self.factorizations += 1
         return lu, True
 
     def fit_rotations(self, X: np.ndarray) -> np.ndarray:
         """(N, 3, 3) per-vertex rotations taking rest-pose edges onto those of X (ARAP local step)."""
-        i, j, w = self._ei, self._ej, self._ew
-        ey = self.rest[j] - self.rest[i]
-        ex = X[j] - X[i]
-        n = len(self.rest)
-        S = np.zeros((n, 3, 3))
-        for a in range(3):
-            for b in range(3):
-                v = w * ey[:, a] * ex[:, b]
-                S[:, a, b] = np.bincount(i, v, n) + np.bincount(j, v, n)
+        ex = X[self._ej] - X[self._ei]
+        m = len(ex)
+        S = np.asarray(self._edge_sum @ (self._wey[:, :, None] * ex[:, None, :]).reshape(m, 9)).reshape(-1, 3, 3)
         R = _rotations_from_cov(S)
         lonely = np.abs(S).sum((1, 2)) == 0
         R[lonely] = np.eye(3)
         return R
 
     def energy(self, X: np.ndarray, targets: np.ndarray, a: np.ndarray, R: np.ndarray) -> float:
+        """Eq 3.3 energy of X (N, 3) for targets (N, 3), weights a (N,) and rotations R (N, 3, 3)."""
         t = np.where(a[:, None] > 0, targets, 0.0)
-        re = np.einsum("nij,nj->ni", R, self.e)
-        rd = np.einsum("nij,nj->ni", R, self.d)
+        return self._energy(X, t, a, np.einsum("nij,nj->ni", R, self.e), np.einsum("nij,nj->ni", R, self.d))
+
+    def _energy(self, X: np.ndarray, t: np.ndarray, a: np.ndarray, re: np.ndarray, rd: np.ndarray) -> float:
         return float((a * ((X - t) ** 2).sum(1)).sum() + ((self.Ls @ X - re) ** 2).sum()
                      + self.settings.beta * ((self.Lv @ X - rd) ** 2).sum())
 
@@ -313,9 +403,9 @@ class LaplacianDeformer:
         for it in range(iters):
             re = np.einsum("nij,nj->ni", R, self.e)
             rd = np.einsum("nij,nj->ni", R, self.d)
-            rhs = self.Ls.T @ re + b * (self.Lv.T @ rd) + a[:, None] * Tz
+            rhs = self._LsT @ re + b * (self._LvT @ rd) + a[:, None] * Tz
             X = lu.solve(rhs)
-            energies.append(self.energy(X, Tz, a, R))
+            energies.append(self._energy(X, Tz, a, re, rd))
             if self.settings.rotate and it + 1 < iters:
                 R = self.fit_rotations(X)
         return DeformResult(X, R, np.array(energies), factored)
