@@ -16,4 +16,7 @@ def register() -> None:
     from vhr.plugins.olat_integrator import register as register_olat
 
     register_olat()
+    from vhr.plugins.polarized_sphere import register as register_polarized_sphere
+
+    register_polarized_sphere()
     _REGISTERED.add(key)

@@ -1,5 +1,6 @@
 """``vhr validate stage``: linearity and HDRI convergence of the simulated stage;
-``vhr validate skin``: the digital human's skin carries what the seed's methods need."""
+``vhr validate skin``: the digital human's skin carries what the seed's methods need;
+``vhr validate polarization``: the polarized capture against the unpolarized renderer."""
 
 from __future__ import annotations
 
@@ -46,6 +47,64 @@ def register(sub, groups: dict) -> None:
     q.add_argument("--out", default=None,
                    help="folder for results.json (default: a vhr-validate-skin-seedN folder in the temp dir); the "
                         "section skin-seedN of docs/results.md is written too (VHR_RESULTS_MD= to skip it)")
+    _register_polarization(gs)
+
+
+def _register_polarization(gs) -> None:
+    r = add_leaf(gs, "polarization", "polarized capture: sum rule, mirror-sphere cross image, sheets vs emitter",
+                 cmd_validate_polarization,
+                 "Every camera of the rig under the full-on sphere, LED polarizers in the given arrangement "
+                 "(ghosh2011: lines of longitude, fixed vertical/horizontal analysers; ma2007: Ma et al. 2007's "
+                 "pattern re-derived per camera; circular: circular polarizers and analysers), analysers applied in "
+                 "post to one Stokes render. Sum rule: "
+                 "parallel + cross vs the unpolarized render x the polarizers' transmission, on a diffuse + ideal "
+                 "conductor sphere (and the physical deviation of a pplastic skin sphere). Mirror sphere: cross / "
+                 "parallel per camera. Emitter plugin vs polarizer sheets in front of the LED disks; the polarized "
+                 "variant's slowdown. The last line is machine-readable: pol_sum_rel_err= cross_specular_frac=")
+    r.add_argument("--res", type=int, default=96, help="image width in pixels")
+    r.add_argument("--spp", type=int, default=16, help="samples per pixel")
+    r.add_argument("--rig", default="mvs-12", help="camera rig preset")
+    r.add_argument("--stage", default="capture-sphere", help="stage preset (its LED radiance scale)")
+    r.add_argument("--arrangement", default="ghosh2011", choices=("ghosh2011", "ma2007", "circular"),
+                   help="LED polarizer arrangement")
+    r.add_argument("--timing-subject", default="sphere",
+                   help="subject of the slowdown measurement (sphere, default = the digital human, seed:N)")
+    r.add_argument("--views", default=None, help="comma-separated camera indices of the rig (default all)")
+    r.add_argument("--seed", type=int, default=0, help="random seed")
+    r.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+
+
+def cmd_validate_polarization(args) -> int:
+    from vhr.render.polarized_validate import validate_polarization
+
+    check_positive("spp", args.spp)
+    check(args.res >= 8, "vhr validate polarization", "--res", ">= 8 pixels", args.res)
+    views = None
+    if args.views:
+        try:
+            views = [int(x) for x in args.views.split(",")]
+        except ValueError:
+            check(False, "vhr validate polarization", "--views", "comma-separated integers", args.views)
+    parts = None
+    if args.timing_subject != "sphere":
+        from vhr.render.subjects import resolve_subject
+
+        parts, _ = resolve_subject(args.timing_subject, texture_res=256)
+    v = validate_polarization(res=args.res, spp=args.spp, rig=args.rig, stage=args.stage, arrangement=args.arrangement,
+                              seed=args.seed, timing_parts=parts, views=views, show_progress=progress_enabled(args))
+    if args.json:
+        from vhr.io.atomic import write_text
+
+        write_text(args.json, json.dumps({
+            "pol_sum_rel_err": v.pol_sum_rel_err, "sum_noise": v.sum_noise, "skin_sum_ratio": v.skin_sum_ratio,
+            "cross_specular_frac": v.cross_specular_frac, "cross_frac": dict(zip(v.cameras, v.cross_frac.tolist())),
+            "cross_frac_centre": dict(zip(v.cameras, v.cross_frac_centre.tolist())),
+            "ma2007_frac": dict(zip(v.cameras, v.ma2007_frac.tolist())), "sheets_rel_diff": v.sheets_rel_diff,
+            "slowdown": v.slowdown, "arrangement": v.arrangement, "res": v.res, "spp": v.spp,
+            "seconds": v.seconds}, indent=1))
+    print(v.table())
+    print(v.last_line())
+    return 0
 
 
 def cmd_validate_skin(args) -> int:
