@@ -100,7 +100,8 @@ def init(variant: str | None = None):
             mi.set_variant(variant)
         except Exception as exc:  # noqa: BLE001
             raise BackendError(f"could not set Mitsuba variant {variant!r}: {exc}; {_LLVM_HINT}") from exc
-        log.info("Mitsuba variant %s", variant)
+        # the first variant of the process at INFO; later switches (polarized renders and back) at DEBUG
+        (log.info if cur is None else log.debug)("Mitsuba variant %s", variant)
     _register()
     return mi
 
