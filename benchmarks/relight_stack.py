@@ -2,15 +2,21 @@
 
 :func:`vhr.render.relighting.relight` with 41 scalar weights and with 41 RGB weights,
 against ``dst.copy_(src)`` of the same stack in torch with 2 threads (a memory-bandwidth
-yardstick measured in the same run). Each time is the median of ``--reps`` repetitions
-after one warm-up. The last line printed is exactly ``ratio=<relight_time/torch_copy_time>``
-for 41 weights, one per condition (the issue's case; goal: at most 0.6); the RGB-weight
-ratio is printed on the line above it.
+yardstick measured in the same run), and two earlier per-channel paths for comparison
+(one matrix product per channel over the strided views; blocks of pixels times the
+weights tiled over them). The paths are timed interleaved, one call of each per round
+after one warm-up round, so that a load on the machine falls on all of them alike; each
+time is the median of ``--reps`` rounds. The copy and the two ``relight`` paths form one
+group, the earlier paths a second group with its own copy (their temporaries would
+otherwise change what the cache holds for the first group); each ratio is against the
+copy of its group. The last line printed is exactly
+``ratio=<scalar relight / torch copy> ratio_rgb=<RGB relight / torch copy>`` (goal: both
+at most 0.6).
 
 Usage::
 
     python benchmarks/relight_stack.py              # (41, 512, 512, 3)
-    python benchmarks/relight_stack.py --res 256 --reps 5
+    python benchmarks/relight_stack.py --res 256 --reps 9
 """
 
 from __future__ import annotations
@@ -19,18 +25,32 @@ import argparse
 import sys
 
 import numpy as np
-from _timing import median_time  # benchmarks/_timing.py
+from _timing import interleaved_medians  # benchmarks/_timing.py
 
 
-def relight_rgb_before(stack, w, power):
-    """The per-channel path of ``relight()`` before this benchmark (one matrix product per
-    channel over the strided (C, H*W) views), kept for the before/after comparison."""
+def relight_rgb_strided(stack, w, power):
+    """One matrix product per channel over the strided (C, H*W) views (the first per-channel path)."""
     C = stack.shape[0]
     w = (w / power[:, None]).astype(stack.dtype)
     flat = stack.reshape(C, -1, 3)
     out = np.empty(flat.shape[1:], dtype=stack.dtype)
     for k in range(3):
         out[:, k] = w[:, k] @ flat[:, :, k]
+    return out.reshape(stack.shape[1:])
+
+
+def relight_rgb_tiled(stack, w, power, block: int = 1024):
+    """Blocks of pixels, each times the weights tiled over its pixels (the second per-channel path)."""
+    C = stack.shape[0]
+    w = (w / power[:, None]).astype(stack.dtype)
+    flat = stack.reshape(C, -1)
+    n = flat.shape[1]
+    step = min(n, block * 3)
+    tiled = np.repeat(w[:, None, :], step // 3, axis=1).reshape(C, step)
+    out = np.empty(n, dtype=stack.dtype)
+    for i in range(0, n, step):
+        m = min(step, n - i)
+        np.einsum("cp,cp->p", flat[:, i:i + m], tiled[:, :m], out=out[i:i + m])
     return out.reshape(stack.shape[1:])
 
 
@@ -61,19 +81,23 @@ def main(argv=None) -> int:
 
     src = torch.from_numpy(stack)
     dst = torch.empty_like(src)
-    t_copy = median_time(lambda: dst.copy_(src), a.reps)
-    t_scalar = median_time(lambda: relight(stack, w1, power), a.reps)
-    t_rgb = median_time(lambda: relight(stack, w3, power), a.reps)
-    t_before = median_time(lambda: relight_rgb_before(stack, w3, power), max(3, a.reps // 3))
+    t = interleaved_medians({"copy": lambda: dst.copy_(src),
+                             "scalar": lambda: relight(stack, w1, power),
+                             "rgb": lambda: relight(stack, w3, power)}, a.reps)
+    tb = interleaved_medians({"copy": lambda: dst.copy_(src),
+                              "tiled": lambda: relight_rgb_tiled(stack, w3, power),
+                              "strided": lambda: relight_rgb_strided(stack, w3, power)}, max(3, a.reps // 3))
     mb = stack.nbytes / 1e6
-    print(f"# stack {stack.shape} float32 ({mb:.0f} MB), median of {a.reps}, numpy {np.__version__}, "
-          f"torch {torch.__version__} threads={torch.get_num_threads()}")
-    print(f"torch copy_      : {1000 * t_copy:7.2f} ms ({2 * mb / 1000 / t_copy:5.1f} GB/s read+write)")
-    print(f"relight (C,)     : {1000 * t_scalar:7.2f} ms ({mb / 1000 / t_scalar:5.1f} GB/s read)  ratio={t_scalar / t_copy:.3f}")
-    print(f"relight (C, 3)   : {1000 * t_rgb:7.2f} ms ({mb / 1000 / t_rgb:5.1f} GB/s read)  ratio={t_rgb / t_copy:.3f}")
-    print(f"relight (C, 3) before the blocked path: {1000 * t_before:7.2f} ms  ratio={t_before / t_copy:.3f}")
-    # the issue's figure: 41 weights, one per condition (the per-channel path is reported above)
-    print(f"ratio={t_scalar / t_copy:.3f}")
+    print(f"# stack {stack.shape} float32 ({mb:.0f} MB), median of {a.reps} interleaved rounds, "
+          f"numpy {np.__version__}, torch {torch.__version__} threads={torch.get_num_threads()}")
+    for tt, rows in ((t, (("scalar", "relight (C,)"), ("rgb", "relight (C, 3)"))),
+                     (tb, (("tiled", "(C, 3) tiled blocks (before)"), ("strided", "(C, 3) strided per channel")))):
+        print(f"torch copy_                    : {1000 * tt['copy']:7.2f} ms "
+              f"({2 * mb / 1000 / tt['copy']:5.1f} GB/s read+write)")
+        for key, label in rows:
+            print(f"{label:31s}: {1000 * tt[key]:7.2f} ms ({mb / 1000 / tt[key]:5.1f} GB/s read)  "
+                  f"ratio={tt[key] / tt['copy']:.3f}")
+    print(f"ratio={t['scalar'] / t['copy']:.3f} ratio_rgb={t['rgb'] / t['copy']:.3f}")
     return 0
 
 

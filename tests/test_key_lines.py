@@ -60,3 +60,18 @@ def test_validate_skin(tmp_path):
     assert data["val_seed"] == 1000 and len(data["seams"]) == 2
     rc, lines = run_merged(["validate", "skin", "--texture-res", "1000"], tmp_path)
     assert rc == 2 and "power of two" in lines[-1]
+
+
+def test_relight_evaluate(tmp_path):
+    """``vhr relight evaluate`` in its smallest configuration (--fast at 32 px, 2 video frames,
+    2 spp, 2 epochs; it renders, trains and scores for real): the table, then the key line
+    last, after the ``evaluate took`` log line."""
+    rc, lines = run_merged(["relight", "evaluate", "--fast", "--size", "32", "--frames", "2", "--spp", "2",
+                            "--epochs", "2", "--out", str(tmp_path / "o")], tmp_path)
+    assert rc == 0, "\n".join(lines[-20:])
+    assert any(ln.startswith("INFO vhr.relight: evaluate took") for ln in lines), "\n".join(lines[-20:])
+    kv = key_values(lines[-1])
+    assert list(kv) == ["psnr_olat", "psnr_relit", "psnr_sh", "psnr_nearest"]
+    assert all(np.isfinite(float(v)) and 0 < float(v) < 100 for v in kv.values())
+    rec = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert rec["name"] == "relight-fast-size32-frames2-spp2-epochs2" and rec["key_line"] == lines[-1]

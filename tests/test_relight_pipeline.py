@@ -131,6 +131,52 @@ def test_sh_baseline_exact_on_lambertian():
     assert np.allclose(e, irradiance(src_map, n), rtol=2e-3)
 
 
+def test_sh_baseline_with_the_matched_lighting_on_lambertian():
+    """The SH baseline relit with the SH projection of the stage's 41-condition version of an
+    HDRI (as the ground truth is relit, eq. 5.3: each condition its LEDs) matches that ground
+    truth on a Lambertian surface up to the order-2 truncation, and closer than with the
+    HDRI's own SH."""
+    from vhr.render.envmap import downsample, env_weights
+    from vhr.stage.presets import load_stage
+
+    dome = load_stage("ndt-931")
+    power = np.asarray(dome.condition_power, np.float64).reshape(-1)
+    act = dome.active_leds
+    led_d, led_c = np.asarray(dome.led_directions)[act], np.asarray(dome.condition_of_led)[act]
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(40, 40, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    albedo = rng.uniform(0.2, 0.9, size=(40, 40, 3))
+    src = bl.sh_project_lights(np.array([[0.2, 0.9, 0.3], [0.0, -1.0, 0.0]]), np.array([[1.0, 0.9, 0.8], [0.5] * 3]))
+    src[0] += 1.0 / 0.282095                      # ambient: the interview irradiance stays positive
+    frame = albedo / np.pi * bl.sh_irradiance(src, n)
+    # each condition's unit-power irradiance: the mean over its LEDs of max(0, n . d)
+    cos = np.clip(np.einsum("hwk,lk->lhw", n, led_d), 0, None)
+    unit = np.stack([cos[led_c == c].mean(0) for c in range(dome.n_conditions)])
+    cond_sh = bl.condition_sh(dome)
+
+    def psnr(a, g):
+        return 10 * np.log10(g.max() ** 2 / np.mean((a - g) ** 2))
+
+    for h in ("courtyard", "forest", "sunset"):
+        w = env_weights(dome, downsample(h, 256)) / power[:, None]
+        b = 1.0 / w.max()
+        w = w * b                                  # as scoring.hdri_weights: normalized by the powers, scaled
+        truth = albedo / np.pi * np.einsum("ck,chw->hwk", w * power[:, None], unit)   # the 41 OLATs relit
+        matched = bl.sh_relight(frame, n, src, bl.sh_project_conditions(cond_sh, w, power))
+        own = bl.sh_relight(frame, n, src, b * bl.sh_project_latlong(downsample(h, 64)))
+        assert psnr(matched, truth) > 38, h
+        assert psnr(matched, truth) > psnr(own, truth) + 1.0, h
+    # (C, 3) directions: each condition one point light
+    dirs = np.asarray(dome.condition_directions)
+    np.testing.assert_allclose(bl.sh_project_conditions(dirs, w[:, 0], power),
+                               bl.sh_project_lights(dirs, w[:, :1] * power[:, None] * np.ones((1, 3))))
+    np.testing.assert_allclose(bl.sh_project_conditions(bl.sh_basis(dirs), w, power),
+                               bl.sh_project_conditions(dirs, w, power), rtol=1e-12)
+    with pytest.raises(InputError, match="weights"):
+        bl.sh_project_conditions(cond_sh, w[:5], power)
+
+
 def test_sh_olat_matches_point_light_projection():
     n = np.zeros((2, 2, 3))
     n[..., 2] = 1.0

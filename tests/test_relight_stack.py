@@ -87,3 +87,37 @@ def test_relight_bad_weights_raise(w):
 def test_relight_bad_power_raises(p):
     with pytest.raises(InputError, match="relight\\(\\): 'power'"):
         relight(np.zeros((4, 5, 6, 3), np.float32), np.ones(4), p)
+
+
+@pytest.mark.parametrize("block", [1, 7, 2048])
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("chunk", [2, 41])
+def test_relight_rgb_blocks_and_threads(monkeypatch, block, workers, chunk):
+    """The per-channel path over several blocks (with a partial last block) and chunks of
+    conditions, split between threads, equals the weighted sum; float64 stacks stay float64,
+    integer stacks become float32."""
+    import vhr.render.relighting as rl
+
+    monkeypatch.setattr(rl, "_BLOCK_PIXELS", block)
+    monkeypatch.setattr(rl, "_BLOCK_CONDITIONS", chunk)
+    monkeypatch.setattr(rl, "_workers", lambda: workers)
+    s = _stack(C=5, H=9, W=11, seed=5)  # 99 pixels: 14 blocks of 7 and one of 1
+    rng = np.random.default_rng(6)
+    w, p = rng.random((5, 3)), rng.uniform(0.5, 2.0, 5)
+    np.testing.assert_allclose(relight(s, w, p), _ref(s, w, p), rtol=2e-6, atol=1e-6)
+    out64 = relight(s.astype(np.float64), w, p)
+    assert out64.dtype == np.float64
+    np.testing.assert_allclose(out64, _ref(s, w, p), rtol=1e-12)
+    si = (s * 255).astype(np.uint8)
+    out8 = relight(si, w)
+    assert out8.dtype == np.float32
+    np.testing.assert_allclose(out8, _ref(si.astype(np.float32), w), rtol=2e-6, atol=1e-4)
+
+
+def test_relight_rgb_equals_scalar_path_on_grey_weights():
+    """RGB weights whose channels differ only by a factor give that factor times the scalar result."""
+    s = _stack(C=6, H=40, W=60, seed=7)
+    w = np.random.default_rng(8).random(6)
+    scale = np.array([1.0, 0.5, 2.0])
+    out = relight(s, w[:, None] * scale)
+    np.testing.assert_allclose(out, relight(s, w) * scale, rtol=1e-5, atol=1e-6)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -116,3 +117,78 @@ def test_head_kernel_one_is_cheaper_and_loads_back(tmp_path):
     assert load_unet(tmp_path / "b.pt").config.head_kernel == 1
     with pytest.raises(InputError, match="head_kernel"):
         load_unet(tmp_path / "b.pt", config=a.config)
+
+
+@pytest.mark.parametrize("output", ["olat", "ratio"])
+def test_relit_and_inference_copy_equal_the_network(output):
+    """UNet.relit is the weighted sum of forward's OLAT set (shared and per-image weights), and
+    inference_copy (batch norm folded, channels-last) computes the same function."""
+    from vhr.relight.unet import inference_copy
+
+    torch.manual_seed(1)
+    net = UNet(UNetConfig(depth=3, base_width=4, max_width=8, output=output, ratio_max=1.5))
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.3, 0.3)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.2, 0.2)
+    net.eval()
+    x = torch.rand(2, 3, 16, 20)
+    w = torch.rand(2, 41, 3)
+    fast = inference_copy(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    assert all(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules() if "BatchNorm" in type(m).__name__)
+    with torch.inference_mode():
+        olat = net(x)
+        ref = torch.einsum("bik,bikhw->bkhw", w, olat)
+        torch.testing.assert_close(net.relit(x, w), ref, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(net.relit(x, w[0]), torch.einsum("ik,bikhw->bkhw", w[0], olat), rtol=1e-5,
+                                   atol=1e-6)
+        xc = x.contiguous(memory_format=torch.channels_last)
+        torch.testing.assert_close(fast(xc), olat, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(fast.relit(xc, w), ref, rtol=1e-5, atol=1e-6)
+    with pytest.raises(InputError, match="weights"):
+        net.relit(x, torch.rand(40, 3))
+
+
+def test_relighter_relit_frames_equals_predict_then_sum():
+    from vhr.relight.infer import Relighter
+
+    torch.manual_seed(2)
+    rl = Relighter(UNet(UNetConfig(depth=3, base_width=4, max_width=8, output="ratio")).eval(), None)
+    rng = np.random.default_rng(0)
+    f = rng.uniform(0, 1, (3, 16, 16, 3)).astype(np.float32)
+    m = (rng.uniform(size=(3, 16, 16)) > 0.3).astype(np.float32)
+    w = rng.uniform(0, 0.05, (3, 41, 3)).astype(np.float32)
+    ref = np.einsum("tck,tchwk->thwk", w, rl.predict(f, m, batch=2))
+    np.testing.assert_allclose(rl.relit_frames(f, m, w), ref, rtol=1e-5, atol=1e-7)
+    out16 = rl.relit_frames(f, m, w, bf16=True)
+    assert out16.dtype == np.float32
+    np.testing.assert_allclose(out16, ref, rtol=0, atol=3e-2 * np.abs(ref).max())
+
+
+def test_relit_frames_onnx_backend_matches_torch(monkeypatch):
+    """The ONNX Runtime backend (vhr[onnx]) computes what the torch path computes, at any batch size;
+    without the extra the error names it."""
+    import sys
+
+    from vhr.relight.infer import Relighter
+
+    torch.manual_seed(3)
+    rl = Relighter(UNet(UNetConfig(depth=3, base_width=4, max_width=8, output="ratio", ratio_max=1.3)).eval(), None)
+    rng = np.random.default_rng(1)
+    f = rng.uniform(0, 1, (3, 16, 16, 3)).astype(np.float32)
+    m = np.ones((3, 16, 16), np.float32)
+    w = rng.uniform(0, 0.05, (3, 41, 3)).astype(np.float32)
+    ref = rl.relit_frames(f, m, w)
+    with pytest.raises(InputError, match="torch backend"):
+        rl.relit_frames(f, m, w, bf16=True, backend="onnx")
+    with monkeypatch.context() as mp:
+        mp.setitem(sys.modules, "onnxruntime", None)
+        with pytest.raises(InputError, match=r"pip install 'vhr\[onnx\]'"):
+            rl.relit_frames(f, m, w, backend="onnx")
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnx")
+    np.testing.assert_allclose(rl.relit_frames(f, m, w, backend="onnx"), ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rl.relit_frames(f[:1], m[:1], w[0], backend="onnx"), ref[:1], rtol=1e-5, atol=1e-6)

@@ -41,15 +41,23 @@ def register(sub, groups: dict) -> None:
         p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
         return p
 
-    p = leaf("video", "relight interview frames with a trained network and an HDRI", cmd_video,
+    p = leaf("video", "relight interview frames or a video file with a trained network and an HDRI", cmd_video,
              "Predict each frame's OLAT set with a trained U-Net (its directory holds final.pt and "
-             "calibration.json) and relight it with an HDRI, batch by batch; writes relit_<t>.exr/.png.")
+             "calibration.json) and relight it with an HDRI, batch by batch; writes relit_<t>.exr/.png, or an "
+             "MP4 when --out ends in .mp4. Video files in and out need PyAV: pip install 'vhr[video]'.")
     p.add_argument("--model", required=True, help="final.pt of 'vhr relight train' (or its directory)")
-    p.add_argument("--frames", required=True, help="directory of frames (PNG/JPEG camcorder images or linear EXR)")
+    p.add_argument("--frames", required=True, help="directory of frames (PNG/JPEG camcorder images or linear EXR), "
+                   "or a video file (MP4, MOV, MKV, ...)")
     p.add_argument("--hdri", default="courtyard", help="built-in HDRI name or an EXR/HDR lat-long path")
     p.add_argument("--rotate-per-frame", type=float, default=0.0, help="rotate the HDRI by this many degrees per frame")
     p.add_argument("--batch", type=int, default=4, help="frames per network batch")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--fps", type=float, default=None, help="frame rate of an MP4 output (None: the input "
+                   "video's, else 30)")
+    p.add_argument("--bf16", action="store_true", help="run the network in bfloat16 (faster on CPUs with "
+                   "bfloat16 matrix units, e.g. AMX; results differ by bfloat16 rounding)")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="run the network in torch, or "
+                   "exported to ONNX Runtime (pip install 'vhr[onnx]')")
+    p.add_argument("--out", required=True, help="output directory, or an .mp4 file (H.264)")
 
     p = leaf("train", "train the relighting U-Net on a data set directory", cmd_train,
              "Fit the dual gamma on the exemplars and train the U-Net with the semi-supervised schedule "
@@ -200,9 +208,10 @@ def cmd_video(args) -> int:
     _threads(args.threads)
     rl = load_relighter(args.model)
     t0 = time.perf_counter()
-    files = relight_video(rl, args.frames, args.hdri, args.out, rotate_per_frame=args.rotate_per_frame,
-                          batch=args.batch, show_progress=progress_enabled(args))
+    res = relight_video(rl, args.frames, args.hdri, args.out, rotate_per_frame=args.rotate_per_frame,
+                        batch=args.batch, show_progress=progress_enabled(args), fps=args.fps,
+                        bf16=args.bf16, backend=args.backend)
     dt = time.perf_counter() - t0
-    print(f"relit {len(files)} frames under {args.hdri} -> {args.out} in {dt:.1f} s "
-          f"({len(files) / max(dt, 1e-9):.2f} frames/s)")
+    print(f"relit {res.frames} frames under {args.hdri} -> {args.out} in {dt:.1f} s "
+          f"({res.frames / max(dt, 1e-9):.2f} frames/s)")
     return 0

@@ -15,6 +15,7 @@ loaded on first attribute access and need the ``vhr[torch]`` extra):
 - :mod:`vhr.relight.train`        the semi-supervised schedule of 5.2.3
 - :mod:`vhr.relight.variants`     the evaluation's trained variants on a data set
 - :mod:`vhr.relight.infer`        OLAT prediction and video relighting (5.2.4)
+- :mod:`vhr.relight.video_io`     video files in and out through PyAV (``vhr[video]``)
 - :mod:`vhr.relight.baselines`    nearest exemplar + flow; Lambertian SH (5.3)
 - :mod:`vhr.relight.metrics`      masked PSNR, masked SSIM, feature distance
 - :mod:`vhr.relight.scoring`      predictions against the held-out ground truth

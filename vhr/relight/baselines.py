@@ -7,8 +7,11 @@
 2. **Lambertian + 2nd-order spherical harmonics** (:func:`sh_relight`, :func:`sh_olat`)
    with the ground-truth shading normals of the frame: albedo = frame / E_src(n) with
    E_src the SH irradiance of the interview lighting (the light probe's lat-long map),
-   relit = albedo x E_dst(n) with E_dst the SH irradiance of the target (an HDRI's SH
-   projection). Irradiance from the 9 coefficients L_lm is
+   relit = albedo x E_dst(n) with E_dst the SH irradiance of the target lighting. In the
+   evaluation the target is the stage's band-limited version of an HDRI, the 41
+   conditions weighted as in the ground truth's relighting (eq. 5.3), and its SH is
+   :func:`sh_project_conditions` of :func:`condition_sh` (each condition its LEDs, point
+   lights of its power), not the HDRI's own. Irradiance from the 9 coefficients L_lm is
    E(n) = sum_lm A_l L_lm Y_lm(n), A = (pi, 2 pi / 3, pi / 4) (Ramamoorthi & Hanrahan
    2001); exact for lighting band-limited to order 2 and a Lambertian surface.
 
@@ -25,7 +28,9 @@ import numpy as np
 from vhr.errors import check
 from vhr.render.envmap import latlong_directions
 
-__all__ = ["sh_basis", "sh_project_latlong", "sh_project_lights", "sh_irradiance", "sh_relight",
+__all__ = ["sh_basis", "sh_project_latlong", "sh_project_lights", "condition_sh", "sh_project_conditions",
+           "sh_irradiance",
+           "sh_relight",
            "sh_olat", "thumbnail", "nearest_exemplar", "dis_flow", "warp_olat", "nearest_olat", "SH_BAND"]
 
 SH_BAND = np.array([np.pi] + [2 * np.pi / 3] * 3 + [np.pi / 4] * 5)
@@ -63,6 +68,40 @@ def sh_project_lights(dirs, intensity) -> np.ndarray:
     check(d.ndim == 2 and i.shape == (len(d), 3), "sh_project_lights()", "intensity",
           f"of shape ({len(d)}, 3) or ({len(d)},)", i.shape)
     return sh_basis(d).T @ i
+
+
+def condition_sh(dome) -> np.ndarray:
+    """(C, 9) SH coefficients of each condition's lighting at unit power: the mean of
+    :func:`sh_basis` over its LEDs' directions (each LED a point light of equal power, as the
+    stage's conditions are lit)."""
+    act = np.asarray(dome.active_leds)
+    cond = np.asarray(dome.condition_of_led)[act]
+    y = sh_basis(np.asarray(dome.led_directions, dtype=np.float64)[act])
+    out = np.zeros((dome.n_conditions, 9))
+    np.add.at(out, cond, y)
+    return out / np.maximum(np.bincount(cond, minlength=dome.n_conditions), 1)[:, None]
+
+
+def sh_project_conditions(conditions, weights, power) -> np.ndarray:
+    """(9, 3) SH coefficients of the lighting ``sum_i weights[i] OLAT_i`` (eq. 5.3).
+
+    conditions: (C, 9) per-condition SH at unit power (:func:`condition_sh`), or (C, 3)
+    directions (each condition a point light, as in :func:`sh_olat`). weights (C, 3) or
+    (C,), normalized by the powers as the relighting weights are; power (C,). Condition i
+    contributes ``weights[i] * power[i]`` times its unit-power SH."""
+    c = np.asarray(conditions, dtype=np.float64)
+    check(c.ndim == 2 and c.shape[1] in (3, 9), "sh_project_conditions()", "conditions",
+          "of shape (C, 9) or (C, 3)", c.shape)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim == 1:
+        w = np.repeat(w[:, None], 3, axis=1)
+    p = np.asarray(power, dtype=np.float64).reshape(-1)
+    check(w.shape == (len(c), 3), "sh_project_conditions()", "weights", f"of shape ({len(c)}, 3) or ({len(c)},)",
+          w.shape)
+    check(p.shape == (len(c),), "sh_project_conditions()", "power", f"of shape ({len(c)},)", p.shape)
+    if c.shape[1] == 3:
+        return sh_project_lights(c, w * p[:, None])
+    return c.T @ (w * p[:, None])
 
 
 def sh_irradiance(coeffs, normals) -> np.ndarray:

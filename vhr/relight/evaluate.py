@@ -7,7 +7,9 @@ the video frames and score them against the held-out ground truth, and the frame
 under three HDRIs (:mod:`vhr.relight.scoring`: masked PSNR / SSIM with the exact alpha
 mask, + the feature distance of the relit frames), for the full method, two ablations
 (supervised only: no video epochs; no dual gamma: a single gamma 2.2) and two baselines
-(:mod:`vhr.relight.baselines`). The report and the results record:
+(:mod:`vhr.relight.baselines`; the SH baseline is relit with the order-2 SH projection of
+the same 41-condition lighting the ground truth is relit with, so it is not charged for
+the HDRI's detail that the stage's conditions cannot reproduce). The report and the results record:
 :mod:`vhr.relight.report`.
 
 Units: see :mod:`vhr.relight.capture` (normalized OLATs; the relit ground truth is the
@@ -30,7 +32,7 @@ from vhr.relight.capture import build_dataset
 from vhr.relight.config import EvalConfig, cache_root
 from vhr.relight.dataset import load_dataset, load_heldout
 from vhr.relight.scoring import hdri_weights, image_scores, olat_scores, relit
-from vhr.render.envmap import downsample
+from vhr.stage.presets import load_stage
 
 torch = require_torch()
 
@@ -97,14 +99,15 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     times["predict"] = time.perf_counter() - t1
 
     t1 = time.perf_counter()
-    ws, bs = hdri_weights(ds, cfg.hdris)
+    ws, _ = hdri_weights(ds, cfg.hdris)
+    cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
     rows = {}
     for name in METHODS:
         r = {"olat": olat_scores(preds[name], gt, alpha), "relit": {}}
         for h in cfg.hdris:
             g = np.clip(relit(gt, ws[h]), 0, 1)
-            if name == "sh-lambert":   # the HDRI's own SH projection, as the baseline prescribes
-                dst = bs[h] * bl.sh_project_latlong(downsample(h, 64))
+            if name == "sh-lambert":   # the SH projection of the 41-condition lighting the ground truth uses
+                dst = bl.sh_project_conditions(cond_sh, ws[h], ds.condition_power)
                 p = np.stack([bl.sh_relight(lin[t], ds.video_normals[t], src, dst) for t in range(ds.n_frames)])
             else:
                 p = relit(preds[name], ws[h])

@@ -37,7 +37,7 @@ torch = require_torch()
 nn = torch.nn
 F = torch.nn.functional
 
-__all__ = ["UNetConfig", "UNet", "BlurPool2d", "save_unet", "load_unet", "CHECKPOINT_KIND"]
+__all__ = ["UNetConfig", "UNet", "BlurPool2d", "save_unet", "load_unet", "inference_copy", "CHECKPOINT_KIND"]
 
 CHECKPOINT_KIND = "vhr.relight.unet"
 CHECKPOINT_FORMAT = 1
@@ -175,7 +175,8 @@ class UNet(nn.Module):
               f"of H and W divisible by 2^(depth-1) = {cfg.multiple} for depth {cfg.depth} "
               f"(pad or crop the input)", tuple(x.shape))
 
-    def forward(self, x):
+    def _decode(self, x):
+        """The decoder's last activation (B, 2 * widths[0], H, W), the head's input."""
         self.check_input(x)
         cfg = self.config
         skips = []
@@ -188,12 +189,61 @@ class UNet(nn.Module):
             skip = skips[cfg.depth - 2 - k]
             d = F.interpolate(d, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             d = torch.cat([block(d), skip], dim=1)
-        out = torch.sigmoid(self.head(d))
+        return d
+
+    def forward(self, x):
+        cfg = self.config
+        out = torch.sigmoid(self.head(self._decode(x)))
         b, _, hh, ww = out.shape
         out = out.reshape(b, cfg.out_conditions, cfg.channels, hh, ww)
         if cfg.output == "ratio":   # OLAT_i = frame * r_i, r_i in (0, ratio_max)
             out = out * (cfg.ratio_max * x[:, None])
         return out
+
+    def relit(self, x, weights):
+        """``sum_i weights[i, k] OLAT_i[k]`` (eq. 5.3) of the predicted OLAT set, (B, channels, H, W).
+
+        weights: (out_conditions, channels), or (B, out_conditions, channels) per image.
+        Equals ``einsum("bik,bikhw->bkhw", weights, forward(x))`` without forming the
+        (B, C, channels, H, W) set: the head's maps, channels-last, times a
+        block-diagonal (C * channels, channels) weight matrix in one batched product
+        (the ``"ratio"`` head's factor ``ratio_max * x`` applied once, to the sum)."""
+        cfg = self.config
+        b = x.shape[0]
+        w = torch.as_tensor(weights, dtype=x.dtype, device=x.device)
+        check(w.shape[-2:] == (cfg.out_conditions, cfg.channels) and w.ndim in (2, 3)
+              and (w.ndim == 2 or w.shape[0] == b), "UNet.relit()", "weights",
+              f"of shape ({cfg.out_conditions}, {cfg.channels}) or ({b}, {cfg.out_conditions}, {cfg.channels})",
+              tuple(w.shape))
+        s = torch.sigmoid(self.head(self._decode(x)))                    # (B, C * ch, H, W)
+        _, n, hh, ww = s.shape
+        wb = (w.expand(b, *w.shape[-2:])[..., None] * torch.eye(cfg.channels, dtype=x.dtype, device=x.device))
+        s = s.permute(0, 2, 3, 1).reshape(b, hh * ww, n)                # a view when s is channels-last
+        out = torch.bmm(s, wb.reshape(b, n, cfg.channels)).reshape(b, hh, ww, cfg.channels).permute(0, 3, 1, 2)
+        if cfg.output == "ratio":
+            out = out * (cfg.ratio_max * x)
+        return out
+
+
+def inference_copy(model: UNet, channels_last: bool = True) -> UNet:
+    """A copy of ``model`` for inference (seed 5.2.4): eval mode, each convolution's batch norm
+    folded into its weights and bias (the same function up to float rounding), and the
+    weights channels-last (feed it channels-last input: ``x.contiguous(memory_format=
+    torch.channels_last)``). The copy cannot be trained or saved as a checkpoint."""
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    m = copy.deepcopy(model).eval()
+    for seq in [*m.encoder, *m.decoder]:
+        mods = list(seq)
+        for i in range(len(mods) - 1):
+            if isinstance(mods[i], nn.Conv2d) and isinstance(mods[i + 1], nn.BatchNorm2d):
+                seq[i] = fuse_conv_bn_eval(mods[i], mods[i + 1])
+                seq[i + 1] = nn.Identity()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    return m.to(memory_format=torch.channels_last) if channels_last else m
 
 
 def checkpoint_dict(model: UNet) -> dict:
