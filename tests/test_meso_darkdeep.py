@@ -66,3 +66,47 @@ def test_darker_is_deeper_uses_the_neutral_frame(np_rng):
     np.testing.assert_allclose(out["high"], 0.5 * dd.highpass(dd.luminance(frame), 7), atol=1e-6)
     with pytest.raises(InputError, match="'neutral' must be a texture of shape"):
         dd.darker_is_deeper(frame, neutral[:32])
+
+
+def _split(np_rng, n=3, side=32, scale=0.8, size=7, prior=None):
+    """A load_split-like dict whose displacement is prior + dark_is_deep(tex, scale, size) + noise."""
+    from vhr.meso.metrics import bands
+
+    texs, tots = [], []
+    for _ in range(n):
+        t = np.clip(0.5 + 0.1 * cv2.GaussianBlur(np_rng.standard_normal((side, side, 3)), (0, 0), 1.0), 0, 1)
+        d = dd.dark_is_deep(t, scale, size) + (0 if prior is None else prior)
+        texs.append(t)
+        tots.append((d + 1e-5 * np_rng.standard_normal((side, side))).astype(np.float32))
+    tot = np.stack(tots)
+    high = np.stack([bands(t, 4096 // 8)[1] for t in tot])
+    return {"tex_in": np.stack(texs), "total": tot, "high": high, "eval": np.ones(tot.shape, bool)}
+
+
+def test_fit_dark_is_deep_fits_the_residual_from_the_prior(np_rng):
+    """The L1 fit on top of the atlas prior recovers the heuristic's scale (input at the output
+    size: no upsampling); without the prior the fit must absorb it and does worse."""
+    side = 32
+    yy = np.mgrid[0:side, 0:side][0]
+    prior = 0.2 * np.sin(yy / 5.0)                      # a fold pattern the heuristic cannot see
+    data = _split(np_rng, prior=prior)
+    fit = dd.fit_dark_is_deep(data, sizes=(5, 7, 9), prior=prior)
+    assert fit.criterion == "l1" and fit.size == 7 and fit.scale == pytest.approx(0.8, rel=0.02)
+    bare = dd.fit_dark_is_deep(data, sizes=(5, 7, 9))
+    assert bare.rms_mm > 10 * fit.rms_mm
+    ls = dd.fit_dark_is_deep(data, sizes=(7,), criterion="ls", prior=prior)
+    assert ls.scale == pytest.approx(0.8, rel=0.02)
+    with pytest.raises(InputError, match="'prior' must be"):
+        dd.fit_dark_is_deep(data, prior=prior[:8])
+
+
+def test_fit_dark_is_deep_rms_matches_the_high_band(np_rng):
+    """The users' setting: the prediction's RMS equals the true high band's, darker deeper."""
+    data = _split(np_rng)
+    fit = dd.fit_dark_is_deep_rms(data, 7)
+    assert fit.criterion == "rms" and fit.scale > 0
+    pred = np.stack([dd.dark_is_deep(x, fit.scale, 7) for x in data["tex_in"]])
+    assert np.sqrt(np.mean(pred ** 2)) == pytest.approx(np.sqrt(np.mean(data["high"] ** 2)), rel=1e-3)
+    flat = {**data, "tex_in": np.full_like(data["tex_in"], 0.4)}
+    with pytest.raises(InputError, match="not constant"):
+        dd.fit_dark_is_deep_rms(flat, 7)

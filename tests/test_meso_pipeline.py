@@ -28,7 +28,7 @@ TINY = Settings(scale=2, t2d_epochs=2, t2d_width=4, sr_epochs=1, sr_steps=2, sr_
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("meso") / "data"
-    rc = main(["meso", "dataset", "--identities", "2", "--expressions", "2", "--res", "128", "--width", "64",
+    rc = main(["meso", "dataset", "--identities", "3", "--expressions", "2", "--res", "128", "--width", "64",
                "--spp", "2", "--cameras", "1,2,3,4,8,9", "--out", str(out), "-q"])
     assert rc == 0
     return out
@@ -37,9 +37,9 @@ def data_dir(tmp_path_factory):
 def test_dataset_layout_split_and_cache(data_dir):
     ds = mds.Dataset.open(data_dir)
     assert ds.res == 128
-    assert ds.manifest["train_seeds"] == [0] and ds.manifest["test_seeds"] == [1]
+    assert ds.manifest["train_seeds"] == [0, 1] and ds.manifest["test_seeds"] == [2]
     assert set(ds.names("train")).isdisjoint(ds.names("test"))
-    assert all(n.startswith("id000") for n in ds.names("train"))
+    assert all(n.startswith(("id000", "id001")) for n in ds.names("train"))
     s = ds.load(ds.names("test")[0])
     for k in ("texture", "disp_total", "disp_medium", "disp_high", "pigment", "skin", "face", "seen"):
         assert k in s
@@ -50,7 +50,7 @@ def test_dataset_layout_split_and_cache(data_dir):
     assert not list(data_dir.rglob("*.part*"))            # atomic writes leave nothing behind
     # a rebuild with the same settings reuses every sample
     stamp = {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
-    mds.build(data_dir, mds.DatasetConfig(identities=2, expressions=2, res=128, width=64, spp=2,
+    mds.build(data_dir, mds.DatasetConfig(identities=3, expressions=2, res=128, width=64, spp=2,
                                                  cameras=(1, 2, 3, 4, 8, 9)),
               show_progress=False)
     assert stamp == {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
@@ -110,8 +110,18 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
     ds = mds.Dataset.open(data_dir)
     res = mev.evaluate(ds, tmp_path / "ev", TINY, show_progress=False)
     s = res["summary"]
-    for m in ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean"):
+    for m in mev.METHODS:
         assert m in s and np.isfinite(s[m]["l1_mm"]) and s[m]["texels"] > 0
+    # the three-way split: identity 0 trains, 1 validates (every fit and choice), 2 is scored
+    info = res["info"]
+    assert (info["train_seeds"], info["val_seeds"], info["test_seeds"]) == ([0], [1], [2])
+    v = res["validation"]
+    assert set(v) == set(mev.METHODS) and not set(ORACLES) & set(v)
+    assert res["best"]["l1"] == min(mev.BASELINES, key=lambda m: v[m]["l1_mm"])
+    assert res["best"]["l1_pigment"] == min(mev.BASELINES, key=lambda m: v[m]["l1_pigment_mm"])
+    assert info["dark_is_deep"]["fitted_on"] == "validation" and info["dark_is_deep_rms"]["criterion"] == "rms"
+    assert info["darker_is_deeper"]["neutral"] == "the identity's own neutral texture"
+    assert "nothing was chosen on test" in res["record"]["split"] and "validation: identities [1]" in res["record"]["split"]
     assert s["full"]["pigment_texels"] > 0
     # the ground-truth ceilings: knowing more of the detail can only lower the L1 on average
     assert set(ORACLES) <= set(s)
@@ -119,17 +129,21 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
     # (oracle_input_res need not beat zero here: at a 128 atlas every detail is sub-texel and
     # the bicubic of its box average rings; on the --fast data it does beat zero)
     assert np.isfinite(s["oracle_input_res"]["l1_mm"])
-    line = mev.final_line(s)
-    assert line.startswith("l1_mm=") and len(line.split()) == 4
-    assert [kv.split("=")[0] for kv in line.split()] == ["l1_mm", "l1_darkdeep_mm", "l1_pigment_mm",
-                                                         "l1_pigment_darkdeep_mm"]
+    line = mev.final_line(s, res["best"])
+    assert [kv.split("=")[0] for kv in line.split()] == ["l1_mm", "l1_best_baseline_mm", "l1_pigment_mm",
+                                                         "l1_pigment_darkdeep_rms_mm", "l1_pigment_best_baseline_mm"]
+    kv = dict(x.split("=") for x in line.split())
+    assert float(kv["l1_best_baseline_mm"]) == pytest.approx(s[res["best"]["l1"]]["l1_mm"], abs=6e-5)
+    assert float(kv["l1_pigment_darkdeep_rms_mm"]) == pytest.approx(s["dark_is_deep_rms"]["l1_pigment_mm"], abs=6e-5)
     assert (tmp_path / "ev" / "report.html").is_file()
-    assert json.loads((tmp_path / "ev" / "results.json").read_text())["info"]["test_seeds"] == [1]
+    assert json.loads((tmp_path / "ev" / "results.json").read_text())["info"]["test_seeds"] == [2]
     rec = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert rec["name"] == "meso" and rec["key_line"] == line and rec["methods"]["full"]["texels"] > 0
     assert "<!-- vhr-results:meso begin -->" in (tmp_path / "results.md").read_text()
     html = (tmp_path / "ev" / "report.html").read_text()
-    assert "_err.png" in html and "_shade.png" in html
+    # the report leads with the table and ends with the settings; its figures exist
+    assert html.index("<table") < html.index("_maps.png") < html.index("Settings, fits and timings")
+    assert (tmp_path / "ev" / "img" / f"{ds.names('test')[0]}_maps.png").is_file()
 
     # resumable training: a second call with more epochs continues the checkpoint
     train_d = mds.load_split(ds, "train", TINY.scale)
@@ -222,7 +236,7 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     rec = json.loads((work / "results.json").read_text())
     assert rec["name"] == "meso-epochs1-data" and rec["command"].startswith("vhr meso evaluate --epochs 1 --data")
     assert lines[-1] == rec["key_line"], lines[-5:]
-    assert rec["key_line"] == mev.final_line(rec["methods"])
+    assert rec["key_line"] == mev.final_line(rec["methods"], rec["info"]["best_baseline"])
     assert [r["method"] for r in rec["table"]][:2] == ["full", "no_sr"]
 
 
@@ -239,3 +253,19 @@ def test_evaluate_default_configuration():
     assert mcli._settings(True, epochs=5).t2d_epochs == 5
     assert mcli._settings(False, seed_settings=True) == Settings()
     assert main(["meso", "train", "--data", "d", "--out", "o", "--fast", "--seed-settings", "-q"]) == 2
+
+
+@pytest.mark.slow
+def test_fast_evaluation_ordering(tmp_path, monkeypatch):
+    """``vhr meso evaluate --fast`` end to end (renders its 7 x 3 set, trains, scores: about ten
+    minutes on 2 cores): on the test identities the full method beats the training mean, which
+    beats no detail at all; the last line is the key line."""
+    monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
+    monkeypatch.setenv("VHR_NO_PROGRESS", "1")
+    work = tmp_path / "ev"
+    assert main(["meso", "evaluate", "--fast", "--work", str(work), "-q"]) == 0
+    rec = json.loads((work / "results.json").read_text())
+    m = rec["methods"]
+    assert m["full"]["l1_mm"] < m["train_mean"]["l1_mm"] < m["zero"]["l1_mm"], {k: m[k]["l1_mm"] for k in m}
+    assert rec["info"]["test_seeds"] == [5, 6] and rec["info"]["val_seeds"] == [4]
+    assert list(rec["summary"]) == list(mev.KEYS)

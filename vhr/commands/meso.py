@@ -14,13 +14,16 @@
   (:mod:`vhr.meso.refine`), scored before and after.
 * ``vhr meso ceiling --res 2048 --factors 2,4``: the L1 the exact map keeps at each SR
   factor's input texel, as a share of the zero map's (:mod:`vhr.meso.ceiling`; no rendering).
-* ``vhr meso evaluate [--fast]``: trains every method, evaluates on held-out identities,
-  writes ``results.json`` and ``report.html``; the last line is
-  ``l1_mm=<x> l1_darkdeep_mm=<y> l1_pigment_mm=<a> l1_pigment_darkdeep_mm=<b>``.
-  Default: 19 identities (3 held out) x 6 expressions at a 1K atlas (:data:`FULL_DATA`) with
-  :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso`` of ``docs/results.md``;
-  ``--fast``: the 6 x 3 set at 512 with :meth:`~vhr.meso.settings.Settings.fast`, section
-  ``meso-fast`` (``--epochs`` and a ``--data`` set of other settings add a suffix).
+* ``vhr meso evaluate [--fast]``: trains every method on the training identities, fits the
+  baselines and makes every choice on the validation identities, scores once on the test
+  identities (:func:`vhr.meso.evaluate.split_identities`); writes ``results.json`` and
+  ``report.html``; the last line is ``l1_mm=<x> l1_best_baseline_mm=<y> l1_pigment_mm=<z>
+  l1_pigment_darkdeep_rms_mm=<w> l1_pigment_best_baseline_mm=<v>``.
+  Default: 19 identities (13 train, 3 validation, 3 test) x 6 expressions at a 1K atlas
+  (:data:`FULL_DATA`) with :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso``
+  of ``docs/results.md``; ``--fast``: 7 identities (4 train, 1 validation, 2 test) x 3 at 512
+  with :meth:`~vhr.meso.settings.Settings.fast`, section ``meso-fast`` (``--epochs`` and a
+  ``--data`` set of other settings add a suffix).
 """
 
 from __future__ import annotations
@@ -52,11 +55,13 @@ from vhr.meso.refine import RefineConfig, measure
 from vhr.meso.settings import Settings
 from vhr.meso.train import train_model
 
-# --fast: 6 identities (4 to train on, 2 held out) x 3 expressions (neutral, smile, brow-raise),
+# --fast: 7 identities (0-3 to train on, 4 for validation, 5-6 held out for test) x 3 expressions
+# (neutral, smile, brow-raise),
 # a 512 atlas (the face at about 1.3 mm per texel), the four frontal cameras at 256 pixels
 # (about 1.5 mm per pixel at the head), 16 spp stratified, the flat-lit stage light.
-FAST_DATA = dict(identities=6, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
-# the default evaluation: 19 identities (16 to train on, 3 held out) x 6 expressions, a 1K atlas (the
+FAST_DATA = dict(identities=7, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
+# the default evaluation: 19 identities (0-12 to train on, 13-15 for validation, 16-18 held out for test)
+# x 6 expressions, a 1K atlas (the
 # face at about 0.64 mm per texel), the same four cameras at 512 pixels, 16 spp. The seed's twelve
 # views at full resolution and 36 spp (DatasetConfig's defaults) take hours to render on 2 cores.
 FULL_DATA = dict(identities=19, expressions=6, res=1024, width=512, spp=16, cameras=(2, 3, 8, 9))
@@ -138,10 +143,11 @@ def register(subparsers, groups) -> None:
     add_common(c)
     c.set_defaults(func=cmd_ceiling)
 
-    e = sub.add_parser("evaluate", help="full method, ablations and baselines on held-out identities")
+    e = sub.add_parser("evaluate", help="full method, ablations and baselines: trained on the training "
+                                        "identities, chosen on validation, scored on test")
     e.add_argument("--fast", action="store_true",
-                   help="6 identities (2 held out) x 3 expressions at a 512 atlas; "
-                        "default: 19 identities (3 held out) x 6 expressions at 1K")
+                   help="7 identities (4 train, 1 validation, 2 test) x 3 expressions at a 512 atlas; "
+                        "default: 19 identities (13 train, 3 validation, 3 test) x 6 expressions at 1K")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
     e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
                    help="Texture2Disp epochs (default 400 with --fast, 60 without; scale it with the "
@@ -315,7 +321,8 @@ def cmd_evaluate(args) -> int:
     s = res["summary"]
     info = res["info"]
     print(f"meso evaluate: {info['train_samples']} training samples (seeds {info['train_seeds']}), "
-          f"{info['test_samples']} test samples (held-out seeds {info['test_seeds']}); window {info['window']} "
+          f"{info['val_samples']} validation samples (seeds {info['val_seeds']}), "
+          f"{info['test_samples']} test samples (seeds {info['test_seeds']}); window {info['window']} "
           f"of the {info['atlas_res']} atlas, input {info['input_size']} -> output {info['output_size']}, "
           f"{info['mm_per_texel']:.2f} mm/texel")
     print(f"{'method':18s} {'L1 mm':>8s} {'pigment':>8s} {'medium':>8s} {'high':>8s} {'ang deg':>8s} {'ang pig':>8s}")
@@ -324,6 +331,9 @@ def cmd_evaluate(args) -> int:
             r = s[m]
             print(f"{m:18s} {r['l1_mm']:8.4f} {r['l1_pigment_mm']:8.4f} {r['l1_medium_mm']:8.4f} "
                   f"{r['l1_high_mm']:8.4f} {r['angular_deg']:8.3f} {r['angular_pigment_deg']:8.3f}")
+    b = res["best"]
+    print(f"test identities above; best baseline chosen on validation: {b['l1']} (L1), {b['l1_pigment']} "
+          f"(pigment L1); dark_is_deep*, darker_is_deeper add the atlas prior")
     print(f"report: {work / 'report.html'}  results: {work / 'results.json'}  "
           f"({time.perf_counter() - t0:.1f} s)", flush=True)
     print(res["record"]["key_line"], flush=True)

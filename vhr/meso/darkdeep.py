@@ -21,12 +21,17 @@ a pore (a dark dot much smaller than ``sigma_along``) is averaged with its surro
 by every kernel and drops to about ``r / sigma_along`` of its contrast, so the filter
 removes pores and keeps wrinkles, with the sign (darker = negative) preserved.
 
-Fitted on a training split (:func:`vhr.meso.dataset.load_split`) as the evaluation's
-baselines, given the method's advantages: :func:`fit_dark_is_deep` picks the high-pass size
-and fits the scale exactly for the evaluation's own metric (the L1 at the output resolution
-after the same bicubic upsampling; the L1-optimal scale is the :func:`weighted_median` of
-``D / h`` with weights ``|h|``); :func:`fit_darker_is_deeper` fits both scales by least
-squares against the identity's neutral texture.
+Fitted on the evaluation's validation split (:func:`vhr.meso.dataset.load_split`) as its
+baselines, given the method's advantages (4.7): every fit takes the networks' atlas prior
+``prior`` (the low-passed training mean, :attr:`vhr.meso.model.Model.prior`), fits the
+residual ``D - prior`` and predicts ``prior + heuristic``. :func:`fit_dark_is_deep` picks
+the high-pass size and fits the scale exactly for the evaluation's own metric (the L1 at
+the output resolution after the same bicubic upsampling; the L1-optimal scale is the
+:func:`weighted_median` of ``(D - prior) / h`` with weights ``|h|``);
+:func:`fit_dark_is_deep_rms` sets the scale the way the heuristic's users set it: the
+high-passed luminance gets the RMS amplitude of the true detail's high band, darker deeper;
+:func:`fit_darker_is_deeper` fits both scales by least squares against the identity's own
+neutral texture.
 """
 
 from __future__ import annotations
@@ -54,18 +59,21 @@ def dark_is_deep(texture: np.ndarray, scale: float, size: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DarkIsDeepFit:
-    """Least-squares fit of :func:`dark_is_deep`.
+    """A fit of :func:`dark_is_deep`'s scale and high-pass size.
 
     Attributes
     ----------
     scale: mm per unit of high-passed luminance.
     size: the high-pass kernel width (texels).
-    rms_mm: RMS residual over the fitted texels.
+    rms_mm: the residual over the fitted texels (RMS for least squares, mean absolute for
+        the L1 fit, the RMS of ``prior + D_dd - D`` for the RMS-matched one).
+    criterion: how the scale was set: "ls", "l1" or "rms".
     """
 
     scale: float
     size: int
     rms_mm: float
+    criterion: str = "ls"
 
 
 def fit_scale(textures, disps_mm, size: int, masks=None) -> DarkIsDeepFit:
@@ -185,46 +193,81 @@ def _at_input(data: dict, sc: int) -> tuple[np.ndarray, np.ndarray]:
     return d_in, m_in
 
 
-def fit_dark_is_deep(data: dict, sizes=(3, 5, 7, 9, 11, 15), criterion: str = "l1") -> DarkIsDeepFit:
-    """Beeler's dark-is-deep on the input textures of a training split (module docstring).
+def _prior(data: dict, prior, where: str) -> np.ndarray:
+    """(side, side) float64 atlas prior (zeros for None), checked against the split's maps."""
+    side = data["total"].shape[1]
+    p = np.zeros((side, side)) if prior is None else np.asarray(prior, dtype=np.float64)
+    check(p.shape == (side, side), where, "prior", f"a ({side}, {side}) map", p.shape)
+    return p
+
+
+def _upsampled_highpass(data: dict, size: int, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(h, r): unit-scale dark-is-deep at the output resolution and the residual ``D - prior``
+    on the split's ``eval`` texels, concatenated over its samples (float64)."""
+    side = data["total"].shape[1]
+    h = np.concatenate([resize(dark_is_deep(x, 1.0, size), side)[m]
+                        for x, m in zip(data["tex_in"], data["eval"])]).astype(np.float64)
+    r = np.concatenate([t[m] - prior[m] for t, m in zip(data["total"], data["eval"])]).astype(np.float64)
+    return h, r
+
+
+def fit_dark_is_deep(data: dict, sizes=(3, 5, 7, 9, 11, 15), criterion: str = "l1",
+                     prior: np.ndarray | None = None) -> DarkIsDeepFit:
+    """Beeler's dark-is-deep on the input textures of a split (module docstring), on top of
+    the atlas ``prior`` ((side, side) mm, None: no prior).
 
     For each high-pass size the scale is fitted exactly for the evaluation's own metric
-    (``criterion="l1"``: the L1 over the training windows' ``eval`` texels at the output
-    resolution, after the same bicubic upsampling as at test time), and the size with the
-    lowest training L1 is kept. ``criterion="ls"``: least squares at the input resolution
-    (:func:`fit_scale`). Returns a :class:`DarkIsDeepFit` (``rms_mm``: its training residual:
-    RMS for "ls", mean absolute for "l1")."""
+    (``criterion="l1"``: the L1 of ``prior + scale * h`` over the split's ``eval`` texels at the
+    output resolution, after the same bicubic upsampling as at test time), and the size with
+    the lowest L1 is kept. ``criterion="ls"``: least squares of the residual at the input
+    resolution (:func:`fit_scale`)."""
     check(criterion in ("l1", "ls"), "fit_dark_is_deep()", "criterion", "'l1' or 'ls'", criterion)
     side = data["total"].shape[1]
     sc = int(round(side / data["tex_in"].shape[1]))
+    p = _prior(data, prior, "fit_dark_is_deep()")
     best = None
     if criterion == "ls":
         d_in, m_in = _at_input(data, sc)
+        p_in = area_down(p, sc)
         for s in sizes:
-            fit = fit_scale(list(data["tex_in"]), list(d_in), s, masks=list(m_in))
+            fit = fit_scale(list(data["tex_in"]), list(d_in - p_in[None]), s, masks=list(m_in))
             if best is None or fit.rms_mm < best.rms_mm:
                 best = fit
         return best
     for s in sizes:
-        h = np.concatenate([resize(dark_is_deep(x, 1.0, s), side)[m]
-                            for x, m in zip(data["tex_in"], data["eval"])]).astype(np.float64)
-        d = np.concatenate([t[m] for t, m in zip(data["total"], data["eval"])]).astype(np.float64)
+        h, r = _upsampled_highpass(data, s, p)
         ok = np.abs(h) > 1e-12
         if not ok.any():
             continue
-        scale = weighted_median(d[ok] / h[ok], np.abs(h[ok]))
-        l1 = float(np.mean(np.abs(scale * h - d)))
+        scale = weighted_median(r[ok] / h[ok], np.abs(h[ok]))
+        l1 = float(np.mean(np.abs(scale * h - r)))
         if best is None or l1 < best.rms_mm:
-            best = DarkIsDeepFit(scale=scale, size=int(s), rms_mm=l1)
+            best = DarkIsDeepFit(scale=scale, size=int(s), rms_mm=l1, criterion="l1")
     check(best is not None, "fit_dark_is_deep()", "data", "textures that are not constant", "constant")
     return best
 
 
-def fit_darker_is_deeper(data: dict, neutral_of, highpass_size: int) -> DarkerIsDeeper:
-    """Seed 3.3.6 with both scales fitted by least squares on a training split, at the input
-    resolution. neutral_of: seed -> that identity's neutral input texture."""
+def fit_dark_is_deep_rms(data: dict, size: int, prior: np.ndarray | None = None) -> DarkIsDeepFit:
+    """Dark-is-deep as its users set it: the scale (> 0: darker is deeper) that gives the
+    upsampled high-passed luminance the RMS of the true detail's high band (``data["high"]``,
+    the subject's own split) over the split's ``eval`` texels; the high-pass ``size`` is given."""
+    h, r = _upsampled_highpass(data, size, _prior(data, prior, "fit_dark_is_deep_rms()"))
+    hb = np.concatenate([t[m] for t, m in zip(data["high"], data["eval"])]).astype(np.float64)
+    den = float(np.sqrt(np.mean(h * h))) if h.size else 0.0
+    check(den > 1e-12, "fit_dark_is_deep_rms()", "data", "textures that are not constant", "constant")
+    scale = float(np.sqrt(np.mean(hb * hb))) / den
+    return DarkIsDeepFit(scale=scale, size=int(size), rms_mm=float(np.sqrt(np.mean((scale * h - r) ** 2))),
+                         criterion="rms")
+
+
+def fit_darker_is_deeper(data: dict, neutral_of, highpass_size: int,
+                         prior: np.ndarray | None = None) -> DarkerIsDeeper:
+    """Seed 3.3.6 with both scales fitted by least squares on a split, at the input
+    resolution, to the residual from the atlas ``prior`` ((side, side) mm or None).
+    neutral_of: seed -> that identity's own neutral input texture."""
     sc = int(round(data["total"].shape[1] / data["tex_in"].shape[1]))
     d_in, m_in = _at_input(data, sc)
+    d_in = d_in - area_down(_prior(data, prior, "fit_darker_is_deeper()"), sc)[None]
     A, b = [], []
     unit = DarkerIsDeeper(scale_medium=1.0, scale_high=1.0, highpass_size=highpass_size)
     for tex, d, m, seed in zip(data["tex_in"], d_in, m_in, data["seed"]):

@@ -1,8 +1,16 @@
-"""``vhr meso evaluate``: every method trained on the training identities and scored once on
-the held-out ones (seed 4.7).
+"""``vhr meso evaluate``: every method trained on the training identities, every choice made
+on the validation identities, scored once on the test identities (seed 4.7).
 
 The protocol (choices the seed leaves open are stated here):
 
+* **Split** (:func:`split_identities`, :class:`Split`): the dataset's held-out identities are
+  the test set; the last ``validation`` of its other identities (default a fifth, at least
+  one) are the validation set; the rest train the networks, the atlas prior and
+  ``train_mean``. Chosen on validation: dark-is-deep's high-pass size and both of its scales,
+  darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
+  network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance; nothing is
+  chosen on test. A dataset with a single training identity has no identity to spare: its
+  validation set is then the training identity itself, and the split text says so.
 * **Data**: :func:`vhr.meso.dataset.load_split` crops every map to the face window; the
   network input is the window's texture box-downsampled by the SR factor ``scale`` (4 in the
   seed: 1K -> 4K); every method outputs the displacement at the window's full resolution,
@@ -10,16 +18,20 @@ The protocol (choices the seed leaves open are stated here):
 * **Methods** (:data:`METHODS`): ``full`` (:meth:`vhr.meso.model.Model.predict`: Texture2Disp's
   two branches at the input size, D_L bicubic, D_H by the patch SR network with quilting);
   ablations ``no_sr`` (D_H bicubic instead of the SR network) and ``single`` (one pix2pix
-  branch trained on the unseparated displacement, bicubic up); baselines ``dark_is_deep``
-  and ``darker_is_deeper`` (:mod:`vhr.meso.darkdeep`, fitted on the training set, from the
-  same input texture, upsampled bicubically); references ``zero`` (no detail) and
-  ``train_mean`` (the per-texel mean training displacement: the atlas is shared, so it knows
-  where folds usually are); the ground-truth oracles of :func:`vhr.meso.ceiling.oracle_predictions`.
-* **Split**: the dataset's held-out identities are the test set, scored once; there is no
-  validation split: the settings (:class:`vhr.meso.settings.Settings`) are fixed in advance
-  and the baselines' parameters are fitted on the training samples.
+  branch trained on the unseparated displacement, bicubic up); baselines
+  (:mod:`vhr.meso.darkdeep`, from the same input texture, upsampled bicubically, each added to
+  the networks' own atlas prior :attr:`vhr.meso.model.Model.prior`): ``dark_is_deep`` (size
+  and scale fitted for L1 on validation), ``dark_is_deep_rms`` (the same size, the scale that
+  gives it the RMS of the true high band on validation, as its users set it) and
+  ``darker_is_deeper`` (run only when every validation and test identity has its own neutral
+  texture; scales fitted on validation); references ``zero`` (no detail) and ``train_mean``
+  (the per-texel mean training displacement); the ground-truth oracles of
+  :func:`vhr.meso.ceiling.oracle_predictions` (test only).
 * **Metrics**: :mod:`vhr.meso.metrics` (L1 overall, on pigment-only texels and per band;
-  normal-map angular error), pooled over the test texels.
+  normal-map angular error), pooled over the texels of a split.
+* **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``zero`` and ``dark_is_deep``, the
+  one with the lowest validation L1, chosen separately for the overall and the pigment L1;
+  the key line reports its test score.
 
 :func:`evaluate` writes ``report.html`` (:mod:`vhr.meso.report`) and ``results.json`` with
 the section of ``docs/results.md`` (:func:`vhr.io.results.write_results`); its key line is
@@ -29,7 +41,7 @@ the section of ``docs/results.md`` (:func:`vhr.io.results.write_results`); its k
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,16 +58,63 @@ from vhr.meso.resample import resize
 from vhr.meso.settings import Settings
 from vhr.meso.train import train_model
 
-METHODS = ("full", "no_sr", "single", "dark_is_deep", "darker_is_deeper", "zero", "train_mean")
+METHODS = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
+           "train_mean")
+BASELINES = ("train_mean", "zero", "dark_is_deep")
+KEYS = ("l1_mm", "l1_best_baseline_mm", "l1_pigment_mm", "l1_pigment_darkdeep_rms_mm",
+        "l1_pigment_best_baseline_mm")
+
+
+@dataclass(frozen=True)
+class Split:
+    """The identities of the three-way split (module docstring).
+
+    Attributes
+    ----------
+    train_seeds: identities that train the networks, the atlas prior and ``train_mean``.
+    val_seeds: identities every choice is made on.
+    test_seeds: the dataset's held-out identities, scored once.
+    held_out_validation: False when the dataset has one training identity and the validation
+        set is that identity (``val_seeds == train_seeds``).
+    """
+
+    train_seeds: tuple[int, ...]
+    val_seeds: tuple[int, ...]
+    test_seeds: tuple[int, ...]
+    held_out_validation: bool = True
+
+
+def split_identities(ds: Dataset, validation: int | None = None) -> Split:
+    """The split of ``ds``: its test identities, and the last ``validation`` of its training
+    identities (default ``max(1, n // 5)`` of ``n``) held out of training for validation."""
+    seeds = sorted({int(e["seed"]) for e in ds.entries("train")})
+    test = tuple(sorted({int(e["seed"]) for e in ds.entries("test")}))
+    check(len(seeds) >= 1 and len(test) >= 1, "split_identities()", "ds", "a dataset with training and test identities",
+          (len(seeds), len(test)))
+    if validation is None and len(seeds) == 1:
+        return Split(tuple(seeds), tuple(seeds), test, held_out_validation=False)
+    nv = max(1, len(seeds) // 5) if validation is None else int(validation)
+    check(1 <= nv < len(seeds), "split_identities()", "validation", f"in [1, {len(seeds) - 1}] (the dataset has "
+          f"{len(seeds)} training identities)", validation)
+    return Split(tuple(seeds[:-nv]), tuple(seeds[-nv:]), test)
+
+
+def _subset(ds: Dataset, seeds) -> Dataset:
+    """A view of ``ds`` whose "train" split is the samples of ``seeds`` (any split)."""
+    keep = set(int(s) for s in seeds)
+    samples = [{**e, "split": "train"} for e in ds.manifest["samples"] if int(e["seed"]) in keep]
+    return Dataset(ds.root, {**ds.manifest, "samples": samples})
 
 
 def _neutral_lookup(split_d: dict) -> dict:
-    """seed -> that identity's neutral input texture, for the identities of a split that have one."""
-    tex = {}
-    for s_, e_, x_ in zip(split_d["seed"], split_d["expression"], split_d["tex_in"]):
-        if e_ == "neutral":
-            tex[s_] = x_
-    return tex
+    """seed -> that identity's own neutral input texture, for the identities of a split that have one."""
+    return {s_: x_ for s_, e_, x_ in zip(split_d["seed"], split_d["expression"], split_d["tex_in"]) if e_ == "neutral"}
+
+
+def missing_neutrals(*splits: dict) -> list[int]:
+    """Identities of the given splits without a neutral sample of their own: darker-is-deeper
+    (seed 3.3.6) needs the identity's own neutral texture, so it is not run if any is missing."""
+    return sorted({s for d in splits for s in d["seed"]} - {s for d in splits for s in _neutral_lookup(d)})
 
 
 def table_rows(summary: dict) -> list[dict]:
@@ -63,37 +122,83 @@ def table_rows(summary: dict) -> list[dict]:
     return [{"method": m, **{k: summary[m][k] for k in COLUMNS}} for m in METHODS + ORACLES if m in summary]
 
 
-def key_summary(summary: dict) -> dict[str, str]:
-    """The key line's values (4 decimals, as printed): the full method's L1 and dark-is-deep's,
-    overall and on pigment-only texels."""
-    f, d = summary["full"], summary["dark_is_deep"]
-    return {"l1_mm": f"{f['l1_mm']:.4f}", "l1_darkdeep_mm": f"{d['l1_mm']:.4f}",
-            "l1_pigment_mm": f"{f['l1_pigment_mm']:.4f}", "l1_pigment_darkdeep_mm": f"{d['l1_pigment_mm']:.4f}"}
+def choose_best_baselines(val_summary: dict) -> dict[str, str]:
+    """The best of :data:`BASELINES` on validation: ``{"l1": name, "l1_pigment": name}`` (lowest
+    validation L1 overall and on pigment-only texels)."""
+    cands = [m for m in BASELINES if m in val_summary]
+    check(len(cands) > 0, "choose_best_baselines()", "val_summary", f"scores of {list(BASELINES)}", list(val_summary))
+    return {"l1": min(cands, key=lambda m: val_summary[m]["l1_mm"]),
+            "l1_pigment": min(cands, key=lambda m: val_summary[m]["l1_pigment_mm"])}
 
 
-def final_line(summary: dict) -> str:
-    """The CLI's last line: ``l1_mm=.. l1_darkdeep_mm=.. l1_pigment_mm=.. l1_pigment_darkdeep_mm=..``."""
-    return key_line(key_summary(summary))
+def key_summary(summary: dict, best: dict[str, str]) -> dict[str, str]:
+    """The key line's values (4 decimals, as printed): the full method's test L1 overall and on
+    pigment-only texels, the RMS-matched dark-is-deep's on pigment, and the test L1 of the best
+    baselines chosen on validation (``best``: :func:`choose_best_baselines`)."""
+    f = summary["full"]
+    return {"l1_mm": f"{f['l1_mm']:.4f}", "l1_best_baseline_mm": f"{summary[best['l1']]['l1_mm']:.4f}",
+            "l1_pigment_mm": f"{f['l1_pigment_mm']:.4f}",
+            "l1_pigment_darkdeep_rms_mm": f"{summary['dark_is_deep_rms']['l1_pigment_mm']:.4f}",
+            "l1_pigment_best_baseline_mm": f"{summary[best['l1_pigment']]['l1_pigment_mm']:.4f}"}
+
+
+def final_line(summary: dict, best: dict[str, str]) -> str:
+    """The CLI's last line: ``l1_mm=.. l1_best_baseline_mm=.. l1_pigment_mm=..
+    l1_pigment_darkdeep_rms_mm=.. l1_pigment_best_baseline_mm=..``."""
+    return key_line(key_summary(summary, best))
 
 
 def _split_text(info: dict) -> str:
-    return (f"train: identities {info['train_seeds']} ({info['train_samples']} samples: networks, atlas prior, "
-            f"baseline fits); validation: none (settings fixed in advance); test: held-out identities "
-            f"{info['test_seeds']} ({info['test_samples']} samples), scored once")
+    sp = info["split"]
+    val = (f"validation: identities {list(sp['val_seeds'])} ({info['val_samples']} samples"
+           if sp["held_out_validation"] else
+           f"validation: the training identity {list(sp['val_seeds'])} itself (the dataset has one training "
+           f"identity; {info['val_samples']} samples")
+    best = info["best_baseline"]
+    return (f"train: identities {list(sp['train_seeds'])} ({info['train_samples']} samples: networks, atlas prior, "
+            f"train_mean); {val}: dark-is-deep's high-pass size and scales, darker-is-deeper's scales, the best "
+            f"baseline (L1: {best['l1']}, pigment L1: {best['l1_pigment']}); network settings fixed in advance); "
+            f"test: held-out identities {list(sp['test_seeds'])} ({info['test_samples']} samples), scored once at "
+            f"the end; nothing was chosen on test")
+
+
+def _predict(d: dict, full, single, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, dd_rms: darkdeep.DarkIsDeepFit,
+             dd2: darkdeep.DarkerIsDeeper | None, neutral: dict, mean_map: np.ndarray) -> dict:
+    """method -> list of (side, side) float32 predictions for every sample of split ``d``."""
+    side = d["total"].shape[1]
+    preds = {m: [] for m in METHODS if m != "darker_is_deeper" or dd2 is not None}
+    for i, x in enumerate(d["tex_in"]):
+        preds["full"].append(full.predict(x))
+        preds["no_sr"].append(full.predict(x, use_sr=False))
+        preds["single"].append(single.predict(x))
+        preds["dark_is_deep"].append((prior + resize(darkdeep.dark_is_deep(x, dd.scale, dd.size), side)).astype(np.float32))
+        preds["dark_is_deep_rms"].append(
+            (prior + resize(darkdeep.dark_is_deep(x, dd_rms.scale, dd_rms.size), side)).astype(np.float32))
+        if dd2 is not None:
+            r = darkdeep.darker_is_deeper(x, neutral[d["seed"][i]], dd2)
+            preds["darker_is_deeper"].append((prior + resize(r["total"], side)).astype(np.float32))
+        preds["zero"].append(np.zeros((side, side), np.float32))
+        preds["train_mean"].append(mean_map.astype(np.float32))
+    return preds
 
 
 def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name: str = "meso",
-             command: str = "vhr meso evaluate") -> dict:
-    """Train everything on the training identities, evaluate on the held-out ones; writes
+             command: str = "vhr meso evaluate", validation: int | None = None) -> dict:
+    """Train on the training identities, choose on the validation ones, score once on the test
+    ones (:func:`split_identities`; ``validation``: its identity count); writes
     ``out/report.html`` and ``out/results.json`` with the section ``name`` of
     ``docs/results.md`` (``command``: the command line that reproduces it).
 
-    Returns ``summary`` (method -> pooled metrics), ``info`` (data, split, fits, timings) and
-    ``record`` (what :func:`vhr.io.results.write_results` wrote)."""
+    Returns ``summary`` (method -> pooled test metrics), ``validation`` (the same on the
+    validation identities, oracles aside), ``best`` (:func:`choose_best_baselines`), ``info``
+    (data, split, fits, timings) and ``record`` (what :func:`vhr.io.results.write_results` wrote)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    train_d = load_split(ds, "train", st.scale)
+    sp = split_identities(ds, validation)
+    train_d = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
+    val_d = (train_d if not sp.held_out_validation else
+             load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=train_d["window"]))
     test_d = load_split(ds, "test", st.scale, window=train_d["window"])
     side = train_d["total"].shape[1]
     check(side % st.scale == 0 and (side // st.scale) % 16 == 0, "evaluate()", "res",
@@ -109,24 +214,25 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     timing["train_single_s"] = time.perf_counter() - t
     full = load_model(out / "model.pt")
     single = load_model(out / "model_single.pt")
-    dd = darkdeep.fit_dark_is_deep(train_d)
-    neutral_train, neutral_test = _neutral_lookup(train_d), _neutral_lookup(test_d)
-    has_dd2 = bool(neutral_train) and bool(neutral_test)
-    dd2 = darkdeep.fit_darker_is_deeper(train_d, neutral_train.__getitem__, dd.size) if has_dd2 else None
-    mean_map = train_d["total"].mean(0)
-    preds = {m: [] for m in METHODS if m != "darker_is_deeper" or has_dd2}
+    prior = full.prior.astype(np.float64)
+    # the baselines: fitted on validation, on top of the networks' atlas prior
     t = time.perf_counter()
-    for i, x in enumerate(test_d["tex_in"]):
-        preds["full"].append(full.predict(x))
-        preds["no_sr"].append(full.predict(x, use_sr=False))
-        preds["single"].append(single.predict(x))
-        preds["dark_is_deep"].append(resize(darkdeep.dark_is_deep(x, dd.scale, dd.size), side))
-        if has_dd2:
-            seed = test_d["seed"][i]
-            r = darkdeep.darker_is_deeper(x, neutral_test.get(seed, x), dd2)
-            preds["darker_is_deeper"].append(resize(r["total"], side))
-        preds["zero"].append(np.zeros((side, side), np.float32))
-        preds["train_mean"].append(mean_map.astype(np.float32))
+    dd = darkdeep.fit_dark_is_deep(val_d, prior=prior)
+    dd_rms = darkdeep.fit_dark_is_deep_rms(val_d, dd.size, prior=prior)
+    neutral_val, neutral_test = _neutral_lookup(val_d), _neutral_lookup(test_d)
+    missing = missing_neutrals(val_d, test_d)
+    dd2 = None if missing else darkdeep.fit_darker_is_deeper(val_d, neutral_val.__getitem__, dd.size, prior=prior)
+    timing["fit_baselines_s"] = time.perf_counter() - t
+    mean_map = train_d["total"].mean(0)
+    t = time.perf_counter()
+    val_preds = _predict(val_d, full, single, prior, dd, dd_rms, dd2, neutral_val, mean_map)
+    val_summary = {m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)]) for m, ps in val_preds.items()}
+    del val_preds
+    best = choose_best_baselines(val_summary)
+    timing["validation_s"] = time.perf_counter() - t
+    # the test identities, scored once
+    t = time.perf_counter()
+    preds = _predict(test_d, full, single, prior, dd, dd_rms, dd2, neutral_test, mean_map)
     timing["predict_s"] = time.perf_counter() - t
     oracles = oracle_predictions(test_d, st.scale)
     if oracles is not None:
@@ -135,19 +241,31 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     summary = {m: pool(rows) for m, rows in per.items()}
     info = {"dataset": str(ds.root), "atlas_res": ares, "window": list(train_d["window"]), "input_size":
             full.input_size, "output_size": full.output_size, "scale": st.scale, "mm_per_texel": tm,
-            "train_samples": len(train_d["name"]), "test_samples": len(test_d["name"]),
-            "train_seeds": sorted(set(train_d["seed"])), "test_seeds": sorted(set(test_d["seed"])),
-            "dark_is_deep": {"scale": dd.scale, "size": dd.size, "train_rms_mm": dd.rms_mm},
-            "darker_is_deeper": asdict(dd2) if dd2 is not None else None, "settings": asdict(st),
-            "timing_s": {**timing, "total_s": time.perf_counter() - t0}}
+            "split": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sp).items()},
+            "train_samples": len(train_d["name"]), "val_samples": len(val_d["name"]),
+            "test_samples": len(test_d["name"]), "train_seeds": list(sp.train_seeds),
+            "val_seeds": list(sp.val_seeds), "test_seeds": list(sp.test_seeds),
+            "best_baseline": best, "validation": val_summary,
+            "dark_is_deep": {**asdict(dd), "fitted_on": "validation", "prior": "atlas prior"},
+            "dark_is_deep_rms": {**asdict(dd_rms), "fitted_on": "validation", "prior": "atlas prior"},
+            "darker_is_deeper": ({**asdict(dd2), "fitted_on": "validation", "prior": "atlas prior",
+                                  "neutral": "the identity's own neutral texture"} if dd2 is not None else
+                                 {"not_run": f"identities {missing} have no neutral texture of their own"}),
+            "settings": asdict(st)}
+    info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0}
     write_report(out, test_d, preds, per, summary, info)
+    info["timing_s"]["total_s"] = time.perf_counter() - t0
     config = {"atlas_res": ares, "window": list(train_d["window"]), "input_size": full.input_size,
               "output_size": full.output_size, **asdict(st)}
     record = write_results(name, out, command=command, split=_split_text(info), table=table_rows(summary),
-                           summary=key_summary(summary), config=config, seconds=info["timing_s"]["total_s"],
-                           notes="Report with error maps and renders: report.html beside results.json.",
+                           summary=key_summary(summary, best), config=config, seconds=info["timing_s"]["total_s"],
+                           notes=(f"Test identities. Best baseline chosen on validation: {best['l1']} (L1), "
+                                  f"{best['l1_pigment']} (pigment L1); every baseline but zero and train_mean adds "
+                                  "the networks' atlas prior. Report with error maps, pigment close-ups and raking-"
+                                  "light reliefs: report.html beside results.json."),
                            extra={"info": info, "methods": summary})
-    return {"summary": summary, "info": info, "record": record}
+    return {"summary": summary, "validation": val_summary, "best": best, "info": info, "record": record}
 
 
-__all__ = ["METHODS", "evaluate", "final_line", "key_summary", "table_rows"]
+__all__ = ["BASELINES", "KEYS", "METHODS", "Split", "choose_best_baselines", "evaluate", "final_line", "key_summary",
+           "missing_neutrals", "split_identities", "table_rows"]
