@@ -166,7 +166,7 @@ class _Methods:
         return mi.sample_rgb_spectrum(sample) if mi.is_spectral else (mi.Wavelength(0.0), mi.UnpolarizedSpectrum(1.0))
 
     def traverse(self, callback):
-        pass
+        """Exposes no parameters: the pattern and the arrangement are fixed at construction."""
 
     def to_string(self):
         return (f"PolarizedSphereEmitter[arrangement={self.arrangement}, c0={self.c0}, c={self.c}, "

@@ -10,6 +10,7 @@ one clear :class:`~vhr.errors.BackendError` when there is none, instead of a cra
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import logging
 import os
@@ -110,3 +111,26 @@ def _register() -> None:
     from vhr.plugins import register
 
     register()
+
+
+@contextlib.contextmanager
+def use_variant(variant: str, hint: str = "pip install mitsuba (the wheel lists its variants in mi.variants())"):
+    """Set a Mitsuba variant for the block, then restore the one before (or vhr's default),
+    so that code run later in the process keeps its variant (e.g. polarized renders inside
+    an RGB session). ``hint``: what the one-line error for a variant not compiled in says."""
+    import mitsuba as mi
+
+    if variant not in mi.variants():
+        raise BackendError(f"Mitsuba variant {variant!r} is not compiled in this mitsuba; {hint}")
+    prev = mi.variant()
+    if prev is None:  # vhr's own variant first: its plugins bind to the variant they load in
+        prev = pick_variant()
+        init(prev)
+    init(variant)
+    try:
+        yield mi
+    finally:
+        import gc
+
+        gc.collect()  # drop this variant's scenes before switching back
+        init(prev)

@@ -58,7 +58,6 @@ conductor, real index 1e4: it keeps the polarization of every mirror reflection;
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 from collections.abc import Sequence
@@ -68,7 +67,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr import backend
-from vhr.errors import BackendError, InputError, check
+from vhr.errors import InputError, check
 from vhr.mesh import Material, RenderPart, specular_blend
 from vhr.stage.camera import Camera
 from vhr.stage.dome import Dome
@@ -270,26 +269,9 @@ def polarized_variant_name(spectrum: str = "mono") -> str:
     return f"{'cuda' if base.startswith('cuda') else 'llvm'}_ad_{spectrum}_polarized"
 
 
-@contextlib.contextmanager
 def use_variant(variant: str):
-    """Set a Mitsuba variant for the block, then restore the one before (or vhr's default),
-    so that code run later in the process keeps its unpolarized variant."""
-    import mitsuba as mi
-
-    if variant not in mi.variants():
-        raise BackendError(f"Mitsuba variant {variant!r} is not compiled in this mitsuba; {_VARIANT_HINT}")
-    prev = mi.variant()
-    if prev is None:  # vhr's own variant first: its plugins bind to the variant they load in
-        prev = backend.pick_variant()
-        backend.init(prev)
-    backend.init(variant)
-    try:
-        yield mi
-    finally:
-        import gc
-
-        gc.collect()  # drop this variant's scenes before switching back
-        backend.init(prev)
+    """:func:`vhr.backend.use_variant` with the hint naming the polarized variants' wheel."""
+    return backend.use_variant(variant, hint=_VARIANT_HINT)
 
 
 # -- scene assembly -------------------------------------------------------------------------------
