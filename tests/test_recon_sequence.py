@@ -83,6 +83,32 @@ def test_bad_config():
         SequenceConfig(gaze_sigma_frames=-1)
     with pytest.raises(InputError, match="variance"):
         SequenceConfig(variance_first=0)
+    with pytest.raises(InputError, match="pose_min_views"):
+        SequenceConfig(pose_min_views=-1)
+
+
+def test_pose_weights_keep_the_skin_the_cameras_see():
+    from vhr.recon.evaluate import regions
+    from vhr.recon.sequence import pose_weights
+    from vhr.stage.presets import load_rig
+    from vhr.subject.template import PARTS, load_template
+
+    _, X, _ = _gt(3)
+    cams = load_rig("mvs-12", width=64)
+    skin = load_template().vertex_part == PARTS.index("skin")
+    assert np.array_equal(pose_weights(X, cams, 0), skin.astype(float))
+    w2, w3 = pose_weights(X, cams, 2), pose_weights(X, cams, 3)
+    assert set(np.unique(w2)) <= {0.0, 1.0} and not (w2 > skin).any()
+    assert (w3 <= w2).all() and 0 < w3.sum() < w2.sum() < skin.sum()
+    for x in X:                                          # nothing that no camera sees, in any frame
+        assert not w2[regions(x, cams)[1]].any()
+    z = X[0][:, 2]                                       # the rig looks at the face, less at the back of the head
+    back, front = z < np.percentile(z[skin], 10), z > np.percentile(z[skin], 90)
+    assert w2[skin & back].mean() < 0.5 < w2[skin & front].mean()
+    with pytest.raises(InputError, match="min_views"):
+        pose_weights(X, cams, 99)
+    with pytest.raises(InputError, match="cameras"):
+        finish(X, np.zeros((3, 2, 3)), X[0], SequenceConfig(pose_min_views=2))
 
 
 # ----------------------------------------------------------------------------- phases 2-5 on a tiny performance
@@ -151,3 +177,8 @@ def test_sequence_cli_bad_input(tiny, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "performance" in err[0]
     assert not (tmp_path / "o" / "sequence.npz").exists()
+    for flag, value in (("--rigid-cut", "0"), ("--pose-min-views", "-1")):
+        rc = vhr.cli.main(["recon", "sequence", "--performance", str(tiny.path), flag, value,
+                           "--out", str(tmp_path / "o")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and flag in err[0]

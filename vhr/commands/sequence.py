@@ -137,6 +137,13 @@ def register_sequence_commands(recon_sub) -> None:
                    help="template folder (captures + template.npz; default: the performance's template/)")
     s.add_argument("--out", required=True, help="output folder (rerun to resume)")
     s.add_argument("--gaze-sigma", type=float, default=1.0, help="Gaussian smoothing of the gaze, frames (default 1)")
+    s.add_argument("--rigid-cut", type=float, default=None,
+                   help="phase 5: Tukey cut (m, e.g. 0.003) on vertices that move far from the mean shape, so the "
+                        "jaw and lips stop steering the head's rotation (default: off, the seed's method)")
+    s.add_argument("--pose-min-views", type=int, default=0,
+                   help="phase 5: estimate the head pose from the skin that faces at least this many cameras in "
+                        "every frame (default 0: all skin, the seed's method; vhr recon evaluate-sequence "
+                        "chooses among 0, 2, 3)")
     s.add_argument("--detail-params", default=None,
                    help="phase 6's fitted scales: a results.json of vhr recon evaluate-sequence (default: "
                         "unit scales, mm per unit luminance difference)")
@@ -185,12 +192,17 @@ def cmd_sequence(args) -> int:
 
     if args.gaze_sigma < 0:
         raise InputError(f"vhr recon sequence: '--gaze-sigma' must be >= 0 frames, got {args.gaze_sigma}")
+    if args.rigid_cut is not None and not args.rigid_cut > 0:
+        raise InputError(f"vhr recon sequence: '--rigid-cut' must be > 0 metres, got {args.rigid_cut}")
+    if args.pose_min_views < 0:
+        raise InputError(f"vhr recon sequence: '--pose-min-views' must be >= 0 cameras, got {args.pose_min_views}")
     if args.template is not None and not (Path(args.template) / "template.npz").is_file():
         raise InputError(f"vhr recon sequence: '--template' must be a template folder with template.npz, "
                          f"got {args.template!r}")
     params = None if args.no_detail else _detail_params(args.detail_params)
     try:
-        res = run_sequence(args.performance, args.out, SequenceConfig(gaze_sigma_frames=args.gaze_sigma),
+        res = run_sequence(args.performance, args.out, SequenceConfig(gaze_sigma_frames=args.gaze_sigma, rigid_cut=args.rigid_cut,
+                                                                 pose_min_views=args.pose_min_views),
                            template=args.template, show_progress=progress_enabled(args), **cluster_kwargs(args))
         if params is not None:
             from vhr.meso.darkdeep import darker_is_deeper

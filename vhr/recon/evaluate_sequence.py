@@ -5,17 +5,22 @@ seed 3, the "default" sequence of :mod:`vhr.subject.sequence`, the generic templ
 with exact poses, eye pivots, gaze and vertices. Split by frame: every fourth frame from
 frame 1 (1, 5, 9, ...) *chooses* the settings (the gaze filter's sigma; phase 6's
 high-pass width and scales, and the dark-is-deep baseline's); the other frames are only
-*scored*. Phase 5's optional rigid cut (:func:`vhr.recon.sequence_pose.phase5`; None, the
-seed's method, is a candidate) is chosen there too, by the rotation error. The PCA variances (95 % and 99 %) are the seed's and are not tuned. No ground
-truth reaches the reconstruction: it is used to choose the two settings above and to score.
+*scored*. Phase 5's pose weights (:func:`vhr.recon.sequence.pose_weights`: all skin, the
+seed's method, or the skin that faces at least 2 or 3 cameras in every frame) and its
+optional rigid cut (:func:`vhr.recon.sequence_pose.phase5`; None, the seed's method, is a
+candidate) are chosen there too, by the rotation error; the Procrustes baseline gets the
+same two options, chosen the same way. The PCA variances (95 % and 99 %) are the seed's and
+are not tuned. No ground truth reaches the reconstruction: it is used to choose the
+settings above and to score. Beside the scores, both alignments run on the exact meshes
+show what each reaches without reconstruction error.
 
 Methods and baselines, on the same performance and the same per-frame reconstructions:
 
 * phase 2 (per frame from the shared template), phase 3 (PCA at 95 %), phase 4 (from the
   personalized template), phase 5 (final: registration, PCA at 99 %, smoothed gaze);
 * **Procrustes**: the rigid pose of each phase-2 mesh by Procrustes to the template (the
-  seed's fig. 3.9 comparison for the pose), with phase 5's robust re-weighting as an option
-  chosen on the same frames (:func:`robust_procrustes`);
+  seed's fig. 3.9 comparison for the pose), with phase 5's pose weights and robust
+  re-weighting as options chosen on the same frames (:func:`robust_procrustes`);
 * **sequential tracking**: each frame warped from the previous frame's result and
   photographs (:func:`vhr.recon.sequence.track_sequence`), the drift the seed avoids;
 * phase 6: "darker is deeper" against "dark is deep" and the zero map
@@ -51,6 +56,7 @@ FULL = dict(seed=3, sequence="default", frames=40, width=512, views=None, spp=64
 FAST = dict(seed=3, sequence="default", frames=12, width=256, views=(1, 2, 3, 4, 8, 9), spp=64, texture_res=1024)
 GAZE_SIGMAS = (0.0, 0.5, 1.0, 2.0, 3.0)
 RIGID_CUTS = (None, 0.002, 0.003, 0.005)
+POSE_MIN_VIEWS = (0, 2, 3)
 TEXTURE_RES = 512
 
 
@@ -130,6 +136,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     """
     from vhr.io.results import write_results
     from vhr.recon import sequence_metrics as sm
+    from vhr.recon import sequence_pose as sp
     from vhr.recon.evaluate import regions
     from vhr.recon.performance import read_performance, write_performance
     from vhr.recon.sequence import (
@@ -138,6 +145,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         SequenceConfig,
         eye_directions,
         finish,
+        pose_weights,
         run_sequence,
         track_sequence,
     )
@@ -182,39 +190,61 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     choice_rows = []
     fin = {}
 
-    def attempt(cut, sigma):
-        if (cut, sigma) not in fin:
-            Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(gaze_sigma_frames=sigma, rigid_cut=cut))
+    # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
+    wts4 = {k: pose_weights(X4, perf.cameras, k) for k in POSE_MIN_VIEWS}
+
+    def attempt(k, cut, sigma):
+        if (k, cut, sigma) not in fin:
+            Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(
+                gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=k), weights=wts4[k])
             wd = eye_directions(Xs, p5.world_pivots if p5.world_pivots is not None else P4)
             pe = sm.pose_errors(p5.rotations, p5.translations, perf.rotations, perf.translations)
-            fin[(cut, sigma)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
-        return fin[(cut, sigma)]
+            fin[(k, cut, sigma)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
+        return fin[(k, cut, sigma)]
 
     ch = list(choose)
-    for cut in RIGID_CUTS:          # phase 5's rigid cut by the rotation error on the choosing frames
-        e = float(attempt(cut, 1.0)[3][ch].mean())
-        choice_rows.append({"setting": "rigid_cut_m", "value": cut, "choose_error": e, "unit": "deg"})
-    cut = min((r for r in choice_rows if r["setting"] == "rigid_cut_m"), key=lambda r: r["choose_error"])["value"]
+    pose_choice = {}
+    for k in POSE_MIN_VIEWS:        # phase 5's pose weights and rigid cut by the rotation error on the choosing frames
+        for cut in RIGID_CUTS:
+            e = float(attempt(k, cut, 1.0)[3][ch].mean())
+            pose_choice[(k, cut)] = e
+            choice_rows.append({"setting": "pose_min_views, rigid_cut_m", "value": f"{k}, {cut}", "choose_error": e,
+                                "unit": "deg"})
+    min_views, cut = min(pose_choice, key=pose_choice.get)
     for s in GAZE_SIGMAS:           # then the gaze filter by the gaze error
-        e = float(attempt(cut, s)[2][ch].mean())
+        e = float(attempt(min_views, cut, s)[2][ch].mean())
         choice_rows.append({"setting": "gaze_sigma_frames", "value": s, "choose_error": e, "unit": "deg"})
     sigma = min((r for r in choice_rows if r["setting"] == "gaze_sigma_frames"),
                 key=lambda r: r["choose_error"])["value"]
-    Xf, p5, gaze_err, _ = attempt(cut, sigma)
+    Xf, p5, gaze_err, _ = attempt(min_views, cut, sigma)
     gaze_rows = choice_rows
-    printer(f"# phase 5: rigid_cut {cut} m, gaze sigma {sigma} frames (chosen on frames {ch})")
+    printer(f"# phase 5: pose weights on skin seen by >= {min_views} cameras, rigid_cut {cut} m, gaze sigma {sigma} "
+            f"frames (chosen on frames {ch})")
 
     # baselines
     X2 = res.stages[PHASE2]
     w = skin.astype(np.float64)
     Yt = np.asarray(perf.template().vertices, np.float64)
-    pro, pro_cut, best_e = None, None, np.inf
-    for c in RIGID_CUTS:            # the baseline gets the same robust option, chosen the same way
-        p = robust_procrustes(X2, Yt, w, c)
-        e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations, perf.translations).rotation_deg[ch].mean())
-        choice_rows.append({"setting": "procrustes_rigid_cut_m", "value": c, "choose_error": e, "unit": "deg"})
-        if e < best_e:
-            pro, pro_cut, best_e = p, c, e
+    pro, pro_views, pro_cut, best_e = None, None, None, np.inf
+    for k in POSE_MIN_VIEWS:        # the baseline gets the same options, chosen the same way
+        wk = pose_weights(X2, perf.cameras, k)
+        for c in RIGID_CUTS:
+            p = robust_procrustes(X2, Yt, wk, c)
+            e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations,
+                                     perf.translations).rotation_deg[ch].mean())
+            choice_rows.append({"setting": "procrustes pose_min_views, rigid_cut_m", "value": f"{k}, {c}",
+                                "choose_error": e, "unit": "deg"})
+            if e < best_e:
+                pro, pro_views, pro_cut, best_e = p, k, c, e
+    # the alignments on the exact meshes: what the method reaches without reconstruction error
+    exact = {}
+    for c in (None, 0.003):
+        ra = sp.phase3(gt, tpl.faces, Yt, weights=w, rigid_cut=c)
+        pe = robust_procrustes(gt, Yt, w, c)
+        exact[c] = (float(sm.pose_errors(ra.rotations, ra.translations, perf.rotations,
+                                         perf.translations).rotation_deg[list(score_f)].mean()),
+                    float(sm.pose_errors(pe.rotations, pe.translations, perf.rotations,
+                                         perf.translations).rotation_deg[list(score_f)].mean()))
     tracked = None
     t_track = float("nan")
     if tracking:
@@ -273,7 +303,17 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                   {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
                   {"quantity": "gaze sigma chosen (frames)", "value": sigma},
                   {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
+                  {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
+                   "value": min_views},
                   {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
+                  {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
+                  {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",
+                   "value": exact[None][0]},
+                  {"quantity": "rotation error on the exact meshes, Procrustes, no cut (deg)", "value": exact[None][1]},
+                  {"quantity": "rotation error on the exact meshes, rotation alignment, 3 mm cut (deg)",
+                   "value": exact[0.003][0]},
+                  {"quantity": "rotation error on the exact meshes, Procrustes, 3 mm cut (deg)",
+                   "value": exact[0.003][1]},
                   {"quantity": "personalized template frame", "value": int(res.template_index)},
                   {"quantity": "phase 2 seconds per frame (one worker, mean)", "value": float(sec2.mean())},
                   {"quantity": "phase 4 seconds per frame (one worker, mean)",
@@ -294,8 +334,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     cmd = "vhr recon evaluate-sequence" + (" --fast" if fast else "") + "".join(
         f" --{k} {','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in sorted(changed.items()))
     split_txt = (f"subject seed {base['seed']}, sequence {base['sequence']!r}, {T} frames at {base['width']} px, "
-                 f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes rigid cuts, gaze sigma, "
-                 f"phase-6 scales and the dark-is-deep baseline's) chosen on frames "
+                 f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes pose weights and rigid cuts, "
+                 f"gaze sigma, phase-6 scales and the dark-is-deep baseline's) chosen on frames "
                  f"{list(choose)}, scored on the other {len(sf)} frames; landmarks: dlib, else the ground-truth "
                  "landmarks with 1 px noise (landmarks.json)")
     results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,

@@ -62,7 +62,9 @@ class SequenceConfig:
     gaze_sigma_frames: the Gaussian's sigma (frames) smoothing the gaze in phase 5;
     rigid_cut: phase 5's optional Tukey cut (m) down-weighting the vertices that move far from
     the mean shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; None:
-    off, the seed's method).
+    off, the seed's method);
+    pose_min_views: phase 5's pose weights (:func:`pose_weights`): 0 weights all skin (the
+    seed's method); k > 0 only the skin that faces at least k cameras in every frame.
     """
 
     frame: PipelineConfig = field(default_factory=PipelineConfig)
@@ -70,6 +72,7 @@ class SequenceConfig:
     variance_final: float = 0.99
     gaze_sigma_frames: float = 1.0
     rigid_cut: float | None = None
+    pose_min_views: int = 0
 
     def __post_init__(self) -> None:
         w = "SequenceConfig()"
@@ -77,6 +80,8 @@ class SequenceConfig:
               "shares in (0, 1]", (self.variance_first, self.variance_final))
         check(self.gaze_sigma_frames >= 0, w, "gaze_sigma_frames", ">= 0", self.gaze_sigma_frames)
         check(self.rigid_cut is None or self.rigid_cut > 0, w, "rigid_cut", "None or > 0 (metres)", self.rigid_cut)
+        check(isinstance(self.pose_min_views, (int, np.integer)) and self.pose_min_views >= 0, w, "pose_min_views",
+              "an int >= 0 (0: all skin)", self.pose_min_views)
 
 
 def _key(i: int) -> str:
@@ -277,6 +282,36 @@ def _skin_weights() -> np.ndarray:
     return (t.vertex_part == PARTS.index("skin")).astype(np.float64)
 
 
+def pose_weights(meshes: np.ndarray, cameras, min_views: int) -> np.ndarray:
+    """(V,) rigid-pose weights for the meshes (T, V, 3) seen by ``cameras``: 1 on the skin
+    that faces at least ``min_views`` of them in every frame, else 0; ``min_views`` 0: all
+    skin.
+
+    A vhr option, not the seed's: a vertex no camera sees is placed by the Laplacian
+    regularization alone (seed 3.3.2), so its position says little about the skull's pose;
+    the seed's PCA weights its vertices by flow confidence for the same reason (eq 3.3).
+    Visibility is taken from the estimated meshes (``vhr.recon.update.view_states``), never
+    from ground truth.
+    """
+    from vhr.recon.update import view_states
+    from vhr.subject.template import PARTS, load_template
+
+    check(isinstance(min_views, (int, np.integer)) and min_views >= 0, "pose_weights()", "min_views",
+          "an int >= 0", min_views)
+    w = _skin_weights()
+    if min_views == 0:
+        return w
+    X = np.asarray(meshes, np.float64)
+    tpl = load_template()
+    shell = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
+    for x in X:
+        seen = np.sum([s.facing > 0 for s in view_states(cameras, x, tpl.faces, shell)], axis=0)
+        w = w * (seen >= min_views)
+    check(np.count_nonzero(w) >= 3, "pose_weights()", "min_views",
+          "a count of cameras that >= 3 skin vertices face in every frame", min_views)
+    return w
+
+
 def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, template=None,
                  cluster: str = "local", workers: int | None = None, retries: int = 2,
                  show_progress: bool = True) -> SequenceResult:
@@ -336,7 +371,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
         X4[i], P4[i] = (Xk, Pk) if i == k else read_frame_result(out / PHASE4 / keys[i])
 
     t = time.perf_counter()
-    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg)
+    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, cameras=perf.cameras)
     timings["phase5"] = time.perf_counter() - t
 
     sec2 = np.array([r["seconds"] for r in r2])
@@ -353,10 +388,13 @@ def _pivots(p, fallback: np.ndarray) -> np.ndarray:
     return fallback if p.world_pivots is None else p.world_pivots
 
 
-def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig):
+def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig, *, cameras=None,
+           weights: np.ndarray | None = None):
     """Phase 5 (3.3.5) on the phase-4 meshes (T, V, 3) and eye pivots (T, 2, 3): the final
     registration and PCA (:func:`vhr.recon.sequence_pose.phase5`, ``template``: the
-    personalized template's head-frame shape, so phases 3 and 5 share a head frame), then
+    personalized template's head-frame shape, so phases 3 and 5 share a head frame; pose
+    weights :func:`pose_weights` of ``cfg.pose_min_views`` and ``cameras``, or ``weights``
+    (V,) when given, computed once by a caller that tries several settings), then
     the eyes: each eyeball of phase 4 moved onto the sequence's consistent pivots and turned
     to its gaze, smoothed by a Gaussian of ``cfg.gaze_sigma_frames`` in the head frame.
     Returns (final meshes (T, V, 3), the Phase5Result, the smoothed gaze (T, 2, 3) head
@@ -365,7 +403,11 @@ def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceCo
     from vhr.subject.template import PARTS, load_template
 
     tpl = load_template()
-    p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=_skin_weights(), variance=cfg.variance_final,
+    if weights is None:
+        check(cfg.pose_min_views == 0 or cameras is not None, "finish()", "cameras",
+              "the rig's cameras when SequenceConfig.pose_min_views > 0", None)
+        weights = pose_weights(X4, cameras, cfg.pose_min_views)
+    p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=weights, variance=cfg.variance_final,
                    rigid_cut=cfg.rigid_cut)
     R = p5.rotations
     piv = _pivots(p5, P4)
