@@ -98,6 +98,41 @@ def test_rigid_eyeball_and_pupil_direction():
     assert np.allclose(rot.apply(pivot), pivot)
 
 
+def test_update_eyes_points_the_pupil_at_the_iris_cues():
+    """Sclera cues that hold no gaze (left in place) and iris cues of a turned eye: the placed
+    eyeball looks where the iris went (seed 3.4.5's last step); without iris pointing
+    (min_iris_cues=0) the rigid fit keeps most of the old gaze."""
+    from vhr.recon.eyefit import EyeConfig, eye_model, iris_ids, update_eyes
+    from vhr.recon.sequence import eye_directions
+    from vhr.subject import make
+    from vhr.subject.template import load_template
+
+    tpl = load_template()
+    human = make(0, "neutral", 64)
+    rest = np.asarray(human.vertices, np.float64)
+    piv = np.asarray(human.eye_pivots, np.float64)
+    model = eye_model(rest, tpl.vertex_part, piv)
+    turn = Rotation.from_euler("y", 15, degrees=True).as_matrix()
+    targets = np.full_like(rest, np.nan)
+    conf = np.zeros(len(rest))
+    for e in range(2):
+        targets[model.ids[e]] = rest[model.ids[e]]                       # the sclera: no motion
+        iris = iris_ids()[e]
+        targets[iris] = (rest[iris] - piv[e]) @ turn.T + piv[e]           # the iris: turned 15 degrees
+        conf[model.ids[e]] = 1.0
+    want = eye_directions(targets[None], piv[None])[0]
+    for cfg, tol in ((EyeConfig(), 1.0), (EyeConfig(min_iris_cues=0), None)):
+        X, P = update_eyes(model, rest, rest, targets, conf, cfg)
+        err = np.degrees(np.arccos(np.clip((eye_directions(X[None], P[None])[0] * want).sum(-1), -1, 1)))
+        if tol is None:
+            assert err.min() > 5.0
+        else:
+            assert err.max() < tol
+            for e in range(2):       # still rigid about the pivot
+                d0 = np.linalg.norm(rest[model.ids[e]] - piv[e], axis=1)
+                assert np.allclose(np.linalg.norm(X[model.ids[e]] - P[e], axis=1), d0, atol=1e-9)
+
+
 def test_median3x3_only_inside_mask():
     img = np.zeros((20, 20), np.float32)
     img[5, 5] = 10.0                              # a specular spike inside the eye mask

@@ -196,24 +196,12 @@ def _collect(folder: Path, keys) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- eyes and gaze
-def _iris_ids() -> tuple[np.ndarray, np.ndarray]:
-    """Per eye, the template's iris vertices (the front of the eyeball, +Z in its rest pose)."""
-    from vhr.subject.template import PARTS, load_template
-
-    t = load_template()
-    out = []
-    for name in ("eye-l", "eye-r"):
-        vid = np.flatnonzero(t.vertex_part == PARTS.index(name))
-        p = t.vertices[vid]
-        d = p - p.mean(0)
-        out.append(vid[d[:, 2] > 0.8 * np.abs(d).max()])
-    return out[0], out[1]
-
-
 def eye_directions(vertices: np.ndarray, pivots: np.ndarray) -> np.ndarray:
     """(T, 2, 3) unit world gaze directions of meshes (T, V, 3) with eye pivots (T, 2, 3):
     from each pivot to its iris vertices' centroid."""
-    ids = _iris_ids()
+    from vhr.recon.eyefit import iris_ids
+
+    ids = iris_ids()
     d = np.stack([vertices[:, ids[e]].mean(1) - pivots[:, e] for e in (0, 1)], 1)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
