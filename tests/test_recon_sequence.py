@@ -182,3 +182,12 @@ def test_sequence_cli_bad_input(tiny, tmp_path, capsys):
                            "--out", str(tmp_path / "o")])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and flag in err[0]
+
+
+def test_straight_gaze_is_the_true_gaze_angle():
+    from types import SimpleNamespace
+
+    from vhr.recon.evaluate_sequence import straight_gaze_deg
+
+    perf = SimpleNamespace(n_frames=2, gaze_deg=np.array([[[0.0, 0.0], [0.0, 0.0]], [[10.0, 0.0], [0.0, -7.0]]]))
+    assert np.allclose(straight_gaze_deg(perf), [[0.0, 0.0], [10.0, 7.0]], atol=1e-9)

@@ -79,6 +79,15 @@ def gaze_errors_deg(world_dirs: np.ndarray, perf) -> np.ndarray:
     return _angle_deg(world_dirs, gt)
 
 
+def straight_gaze_deg(perf) -> np.ndarray:
+    """(T, 2) angle of the true gaze from the head's forward axis (+Z of the head frame): the
+    error an estimate that always looks straight ahead would make."""
+    from vhr.subject.eyes import gaze_direction
+
+    g = np.stack([[gaze_direction(*perf.gaze_deg[t, e]) for e in (0, 1)] for t in range(perf.n_frames)])
+    return np.degrees(np.arccos(np.clip(g[..., 2], -1.0, 1.0)))
+
+
 def _jitter_at(est, gt, ids, frames) -> float:
     from vhr.recon.sequence_metrics import jitter_mm
 
@@ -301,6 +310,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     extra_rows = [{"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
                   {"quantity": "eye-pivot drift, phase 2 (mm)", "value": piv_drift2},
                   {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
+                  {"quantity": "true gaze angle from the head's forward axis, scored frames (deg; the error of "
+                               "'looking straight ahead')", "value": float(straight_gaze_deg(perf)[sf].mean())},
                   {"quantity": "gaze sigma chosen (frames)", "value": sigma},
                   {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
                   {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
