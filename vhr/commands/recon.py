@@ -11,6 +11,12 @@
   reconstructed and scored against exact geometry; writes results.json, its section of
   docs/results.md and report.html; the last line is
   ``median_err_mm=<x> p90_err_mm=<y> corr_err_mm=<z> landmark_only_mm=<w> seconds=<s>``.
+* ``vhr recon scan --captures DIR --out DIR``: the light-stage scan of a polarized
+  spherical-gradient capture (Ma et al. 2007, Ghosh et al. 2011): diffuse albedo, diffuse and
+  specular normal maps and a displacement map in the face chart (:mod:`vhr.recon.scan_fusion`).
+* ``vhr recon scan-evaluate [--fast]``: render the digital human's polarized capture, scan it
+  and score it against its exact normals, albedo and displacement; the last line is
+  ``normal_err_deg=<x> albedo_rel_err=<y> disp_l1_mm=<z> disp_l1_zero_mm=<w>``.
 """
 
 from __future__ import annotations
@@ -104,6 +110,7 @@ def register(subparsers, groups) -> None:
     e.add_argument("--refine-unmasked", action="store_true",
                    help="refinement and baseline score every pixel, silhouettes included (default: only the "
                         "estimate's well-seen face, away from silhouettes)")
+    _register_scan(sub)
     from vhr.commands.sequence import register_sequence, register_sequence_commands
 
     register_sequence(sub)              # capture-sequence
@@ -162,4 +169,64 @@ def cmd_evaluate(args) -> int:
         spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks,
         iterations=args.iterations, polish=args.polish, dense_grid=args.dense_grid, baseline=not args.no_baseline,
         refine_mask=not args.refine_unmasked, show_progress=progress_enabled(args))
+    return 0
+
+
+# -- the light-stage scan (issue 17, part 2) --------------------------------------------------------
+def _register_scan(sub) -> None:
+    s = add_leaf(sub, "scan", "light-stage scan of a polarized spherical-gradient capture (normals, albedo, "
+                 "displacement in the face chart)", cmd_scan)
+    s.add_argument("--captures", required=True, help="polarized capture folder (gradients/<x|y|z|full>_<cross|parallel>/, "
+                   "calibration, capture.json; vhr.render.polarized.write_polarized_captures)")
+    s.add_argument("--out", required=True, help="output folder (normals_*.exr, albedo.exr, displacement_mm.exr, scan.npz)")
+    s.add_argument("--subject", default=None,
+                   help="the digital human whose mesh without the fine displacement is the base mesh (the stand-in for "
+                        "the stage's multi-view stereo base; default: capture.json's subject spec, else default)")
+    s.add_argument("--res", type=positive_int("--res"), default=512, help="side of the face-chart maps (a power of two)")
+    s.add_argument("--cutoff-mm", type=float, default=1.0,
+                   help="longest wavelength (mm) the displacement takes from the normals; longer is the base mesh's")
+    e = add_leaf(sub, "scan-evaluate", "render the digital human's polarized capture, scan it, score it against the "
+                 "exact normals, albedo and displacement", cmd_scan_evaluate)
+    e.add_argument("--fast", action="store_true", help="6 views, 512-px sensors cropped to the face, 36 spp, 256 maps "
+                   "(minutes)")
+    e.add_argument("--out", default="scan-eval", help="work folder (the capture is cached there)")
+    e.add_argument("--subject", default="default", help="the digital human (default or seed:<int>[:<expression>])")
+    e.add_argument("--width", type=positive_int("--width"), default=None, help="full sensor width (px; default 2048)")
+    e.add_argument("--views", type=int_list("--views"), default=None, help="camera indices of mvs-12 (default all)")
+    e.add_argument("--spp", type=positive_int("--spp"), default=None,
+                   help="samples per pixel (default 16; the multijitter sampler wants a square: 16, 36, 64)")
+    e.add_argument("--res", type=positive_int("--res"), default=None, help="face-chart map side (default 1024)")
+
+
+def _pow2(flag: str, v: int) -> None:
+    if v < 16 or v & (v - 1):
+        raise InputError(f"vhr recon: '{flag}' must be a power of two >= 16, got {v}")
+
+
+def cmd_scan(args) -> int:
+    from vhr.recon import scan_fusion as F
+    from vhr.subject import from_spec
+
+    _pow2("--res", args.res)
+    if not args.cutoff_mm > 0:
+        raise InputError(f"vhr recon scan: '--cutoff-mm' must be > 0, got {args.cutoff_mm}")
+    pairs, cams, info = F.read_capture_pairs(args.captures)
+    spec = args.subject or (info.get("subject") or {}).get("spec") or "default"
+    parts, face = F.base_parts(from_spec(spec))
+    settings = F.ScanSettings(res=args.res, cutoff_mm=args.cutoff_mm)
+    led_t = float(info["polarization"].get("led_transmission", 0.5))
+    scan = F.fuse_views(pairs, cams, F.base_geometry(face, args.res), parts, settings, led_t)
+    F.write_scan(args.out, scan, {"captures": str(args.captures), "base_mesh": f"{spec} without the fine displacement"})
+    print(f"wrote {args.out}: {args.res}x{args.res} face-chart maps from {len(cams)} views "
+          f"({int(scan.seen.sum())} texels seen), base mesh {spec}")
+    return 0
+
+
+def cmd_scan_evaluate(args) -> int:
+    from vhr.recon.scan_evaluate import run
+
+    if args.res is not None:
+        _pow2("--res", args.res)
+    run(args.out, fast=args.fast, subject_spec=args.subject, width=args.width, views=args.views, spp=args.spp,
+        res=args.res, show_progress=progress_enabled(args))
     return 0
