@@ -309,3 +309,29 @@ def test_integrator_rejects_bad_banks(mi):
         mi.load_dict({"type": "vhr_olat", "emitter_ids": "0,1,2", "bank_sizes": "2,2"})
     with pytest.raises(Exception, match="bank_sizes"):
         mi.load_dict({"type": "vhr_olat", "emitter_ids": "0", "bank_sizes": "1,0"})
+
+
+# -- the LED build ----------------------------------------------------------------------
+@pytest.mark.parametrize("n_on", [10, 200])  # below and above scene._SERIAL_LOAD_LEDS (parallel / serial load)
+def test_build_scene_maps_every_emitter_to_its_led(mi, parts, cam, n_on):
+    import drjit as dr
+
+    from vhr.render import scene as S
+    from vhr.stage.dome import Dome
+
+    assert 10 < S._SERIAL_LOAD_LEDS <= 200
+    dome = Dome.make("many", n_leds=300, diameter=2.0, n_conditions=10, led_radius=0.02)
+    rng = np.random.default_rng(5)
+    on = np.sort(rng.choice(dome.n_leds, n_on, replace=False))
+    w = np.zeros((dome.n_leds, 3))
+    w[on] = rng.uniform(0.2, 1.0, (n_on, 1))
+    scene, led_of_emitter = S.build_scene(parts, cam, dome=dome, led_weights=w, spp=1)
+    ems = scene.emitters()
+    assert len(ems) == n_on and sorted(led_of_emitter.tolist()) == on.tolist()  # each LED once
+    for k, em in enumerate(ems):
+        c = np.array(em.get_shape().bbox().center(), dtype=np.float64).reshape(3)
+        assert np.linalg.norm(c - dome.led_positions[led_of_emitter[k]]) < 1e-4
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        si.wi = mi.Vector3f(0.0, 0.0, 1.0)  # the disk's front side
+        rad = np.asarray(em.eval(si, True)).ravel()
+        np.testing.assert_allclose(rad, w[led_of_emitter[k]] * dome.led_radiance, rtol=1e-5)

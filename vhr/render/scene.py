@@ -17,6 +17,8 @@ from vhr.mesh import Material, RenderPart, specular_blend
 from vhr.stage.camera import Camera
 from vhr.stage.dome import Dome
 
+_SERIAL_LOAD_LEDS = 64  # scenes with at least this many LEDs are loaded serially
+
 
 def _texture(arr: np.ndarray, raw: bool = True) -> dict:
     """A ``bitmap`` texture of an (H, W[, C]) array whose row 0 is at v = 1 (the OBJ
@@ -141,15 +143,21 @@ def build_scene(parts: Sequence[RenderPart], camera: Camera, *, dome: Dome | Non
     d["sensor"] = camera.to_mitsuba(spp=spp, rfilter=rfilter, pixel_format=pixel_format, seed=seed, sampler=sampler)
     if extra:
         d.update(extra)
-    scene = mi.load_dict(d)
+    # Mitsuba's parallel loader spends more on scheduling than on one small disk, so a
+    # dome's hundreds of LEDs load faster serially (the parts' meshes and BSDFs are objects
+    # already; benchmarks/olat_render.py prints the build time)
+    scene = mi.load_dict(d, parallel=len(leds) < _SERIAL_LOAD_LEDS)
     led_of_emitter = np.full(len(scene.emitters()), -1, dtype=np.int64)
     if len(leds):
-        pos = dome.led_positions[leds]
+        ks, centres = [], []
         for k, em in enumerate(scene.emitters()):
             shape = em.get_shape()
-            if shape is None:
-                continue
-            c = np.array(shape.bbox().center(), dtype=np.float64).reshape(3)
-            j = int(np.argmin(np.linalg.norm(pos - c, axis=1)))
-            led_of_emitter[k] = leds[j]
+            if shape is not None:
+                ks.append(k)
+                centres.append(np.array(shape.bbox().center(), dtype=np.float64).reshape(3))
+        if ks:  # nearest LED of each disk's centre, all at once
+            pos = dome.led_positions[leds]
+            c = np.asarray(centres)
+            d2 = (c * c).sum(1)[:, None] - 2.0 * c @ pos.T + (pos * pos).sum(1)[None, :]
+            led_of_emitter[ks] = leds[np.argmin(d2, axis=1)]
     return scene, led_of_emitter
