@@ -71,6 +71,13 @@ def test_finish_smooths_the_gaze_and_keeps_the_skin():
     assert err(smooth) < 0.8 * err(raw), (err(smooth), err(raw))
     skin = t.vertex_part == PARTS.index("skin")
     assert np.median(np.linalg.norm(smooth[:, skin] - X[:, skin], axis=-1)) < 1e-3   # the PCA keeps the face (m)
+    # another source's gaze (e.g. phase 2's eyes): the final eyes look where it says
+    other, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0), gaze=g)
+    assert err(other) < 0.5 * err(raw) and err(other) < 0.5, (err(other), err(raw))
+    with pytest.raises(InputError, match="gaze"):
+        finish(Xn, P, p3.personalized_template, SequenceConfig(), gaze=g[:3])
+    with pytest.raises(InputError, match="gaze_source"):
+        SequenceConfig(gaze_source="phase3")
 
 
 def test_split_is_disjoint_and_covers_every_frame():

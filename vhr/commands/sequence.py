@@ -144,6 +144,9 @@ def register_sequence_commands(recon_sub) -> None:
                    help="phase 5: estimate the head pose from the skin that faces at least this many cameras in "
                         "every frame (default 0: all skin, the seed's method; vhr recon evaluate-sequence "
                         "chooses among 0, 2, 3)")
+    s.add_argument("--gaze-from", choices=("phase4", "phase2"), default="phase4",
+                   help="phase 5 smooths the gaze of these eyes: phase4 (the seed's order, default) or phase2 (each "
+                        "frame's own fit; an error in the personalized template's gaze reaches every phase-4 frame)")
     s.add_argument("--detail-params", default=None,
                    help="phase 6's fitted scales: a results.json of vhr recon evaluate-sequence (default: "
                         "unit scales, mm per unit luminance difference)")
@@ -202,7 +205,8 @@ def cmd_sequence(args) -> int:
     params = None if args.no_detail else _detail_params(args.detail_params)
     try:
         res = run_sequence(args.performance, args.out, SequenceConfig(gaze_sigma_frames=args.gaze_sigma, rigid_cut=args.rigid_cut,
-                                                                 pose_min_views=args.pose_min_views),
+                                                                 pose_min_views=args.pose_min_views,
+                                                                 gaze_source=args.gaze_from),
                            template=args.template, show_progress=progress_enabled(args), **cluster_kwargs(args))
         if params is not None:
             from vhr.meso.darkdeep import darker_is_deeper

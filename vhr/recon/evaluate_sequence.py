@@ -3,7 +3,7 @@
 Data: one simulated performance (:func:`vhr.recon.performance.write_performance`: subject
 seed 3, the "default" sequence of :mod:`vhr.subject.sequence`, the generic template seed 0)
 with exact poses, eye pivots, gaze and vertices. Split by frame: every fourth frame from
-frame 1 (1, 5, 9, ...) *chooses* the settings (the gaze filter's sigma; phase 6's
+frame 1 (1, 5, 9, ...) *chooses* the settings (the gaze's source and filter sigma; phase 6's
 high-pass width and scales, and the dark-is-deep baseline's); the other frames are only
 *scored*. Phase 5's pose weights (:func:`vhr.recon.sequence.pose_weights`: all skin, the
 seed's method, or the skin that faces at least 2 or 3 cameras in every frame) and its
@@ -202,14 +202,17 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
     wts4 = {k: pose_weights(X4, perf.cameras, k) for k in POSE_MIN_VIEWS}
 
-    def attempt(k, cut, sigma):
-        if (k, cut, sigma) not in fin:
+    gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
+
+    def attempt(k, cut, sigma, source=PHASE4):
+        if (k, cut, sigma, source) not in fin:
             Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(
-                gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=k), weights=wts4[k])
+                gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=k, gaze_source=source), weights=wts4[k],
+                gaze=gaze_in[source])
             wd = eye_directions(Xs, p5.world_pivots if p5.world_pivots is not None else P4)
             pe = sm.pose_errors(p5.rotations, p5.translations, perf.rotations, perf.translations)
-            fin[(k, cut, sigma)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
-        return fin[(k, cut, sigma)]
+            fin[(k, cut, sigma, source)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
+        return fin[(k, cut, sigma, source)]
 
     ch = list(choose)
     pose_choice = {}
@@ -220,15 +223,18 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
             choice_rows.append({"setting": "pose_min_views, rigid_cut_m", "value": f"{k}, {cut}", "choose_error": e,
                                 "unit": "deg"})
     min_views, cut = min(pose_choice, key=pose_choice.get)
-    for s in GAZE_SIGMAS:           # then the gaze filter by the gaze error
-        e = float(attempt(min_views, cut, s)[2][ch].mean())
-        choice_rows.append({"setting": "gaze_sigma_frames", "value": s, "choose_error": e, "unit": "deg"})
-    sigma = min((r for r in choice_rows if r["setting"] == "gaze_sigma_frames"),
-                key=lambda r: r["choose_error"])["value"]
-    Xf, p5, gaze_err, _ = attempt(min_views, cut, sigma)
+    gaze_choice = {}
+    for src in (PHASE4, PHASE2):    # then the gaze's source and filter by the gaze error
+        for s in GAZE_SIGMAS:
+            e = float(attempt(min_views, cut, s, src)[2][ch].mean())
+            gaze_choice[(src, s)] = e
+            choice_rows.append({"setting": "gaze_source, gaze_sigma_frames", "value": f"{src}, {s}",
+                                "choose_error": e, "unit": "deg"})
+    source, sigma = min(gaze_choice, key=gaze_choice.get)
+    Xf, p5, gaze_err, _ = attempt(min_views, cut, sigma, source)
     gaze_rows = choice_rows
-    printer(f"# phase 5: pose weights on skin seen by >= {min_views} cameras, rigid_cut {cut} m, gaze sigma {sigma} "
-            f"frames (chosen on frames {ch})")
+    printer(f"# phase 5: pose weights on skin seen by >= {min_views} cameras, rigid_cut {cut} m, gaze from {source}, "
+            f"sigma {sigma} frames (chosen on frames {ch})")
 
     # baselines
     X2 = res.stages[PHASE2]
@@ -313,6 +319,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                   {"quantity": "true gaze angle from the head's forward axis, scored frames (deg; the error of "
                                "'looking straight ahead')", "value": float(straight_gaze_deg(perf)[sf].mean())},
                   {"quantity": "gaze sigma chosen (frames)", "value": sigma},
+                  {"quantity": "gaze source chosen", "value": source},
+                  {"quantity": "gaze error, phase 2 eyes unsmoothed, scored frames (deg)",
+                   "value": float(gaze_errors_deg(gaze_in[PHASE2], perf)[sf].mean())},
                   {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
                   {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
                    "value": min_views},

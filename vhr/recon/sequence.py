@@ -51,6 +51,7 @@ log = logging.getLogger(__name__)
 
 PHASE2, PHASE4, TRACKING = "phase2", "phase4", "tracking"
 PERSONAL = "personal-template"
+GAZE_SOURCES = (PHASE4, PHASE2)
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,11 @@ class SequenceConfig:
     the mean shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; None:
     off, the seed's method);
     pose_min_views: phase 5's pose weights (:func:`pose_weights`): 0 weights all skin (the
-    seed's method); k > 0 only the skin that faces at least k cameras in every frame.
+    seed's method); k > 0 only the skin that faces at least k cameras in every frame;
+    gaze_source: the eyes whose gaze phase 5 smooths: "phase4" (the seed's order) or
+    "phase2" (each frame's own fit from the shared template: phase 4 warps every frame's
+    eyes from the personalized template's, so an error in that one frame's gaze reaches
+    them all).
     """
 
     frame: PipelineConfig = field(default_factory=PipelineConfig)
@@ -73,6 +78,7 @@ class SequenceConfig:
     gaze_sigma_frames: float = 1.0
     rigid_cut: float | None = None
     pose_min_views: int = 0
+    gaze_source: str = "phase4"
 
     def __post_init__(self) -> None:
         w = "SequenceConfig()"
@@ -82,6 +88,7 @@ class SequenceConfig:
         check(self.rigid_cut is None or self.rigid_cut > 0, w, "rigid_cut", "None or > 0 (metres)", self.rigid_cut)
         check(isinstance(self.pose_min_views, (int, np.integer)) and self.pose_min_views >= 0, w, "pose_min_views",
               "an int >= 0 (0: all skin)", self.pose_min_views)
+        check(self.gaze_source in GAZE_SOURCES, w, "gaze_source", f"one of {GAZE_SOURCES}", self.gaze_source)
 
 
 def _key(i: int) -> str:
@@ -359,7 +366,8 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
         X4[i], P4[i] = (Xk, Pk) if i == k else read_frame_result(out / PHASE4 / keys[i])
 
     t = time.perf_counter()
-    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, cameras=perf.cameras)
+    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, cameras=perf.cameras,
+                          gaze=eye_directions(X2, P2) if cfg.gaze_source == PHASE2 else None)
     timings["phase5"] = time.perf_counter() - t
 
     sec2 = np.array([r["seconds"] for r in r2])
@@ -377,14 +385,15 @@ def _pivots(p, fallback: np.ndarray) -> np.ndarray:
 
 
 def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig, *, cameras=None,
-           weights: np.ndarray | None = None):
+           weights: np.ndarray | None = None, gaze: np.ndarray | None = None):
     """Phase 5 (3.3.5) on the phase-4 meshes (T, V, 3) and eye pivots (T, 2, 3): the final
     registration and PCA (:func:`vhr.recon.sequence_pose.phase5`, ``template``: the
     personalized template's head-frame shape, so phases 3 and 5 share a head frame; pose
     weights :func:`pose_weights` of ``cfg.pose_min_views`` and ``cameras``, or ``weights``
     (V,) when given, computed once by a caller that tries several settings), then
     the eyes: each eyeball of phase 4 moved onto the sequence's consistent pivots and turned
-    to its gaze, smoothed by a Gaussian of ``cfg.gaze_sigma_frames`` in the head frame.
+    to its gaze (or to ``gaze`` (T, 2, 3), world directions, e.g. phase 2's), smoothed by a
+    Gaussian of ``cfg.gaze_sigma_frames`` in the head frame.
     Returns (final meshes (T, V, 3), the Phase5Result, the smoothed gaze (T, 2, 3) head
     frame)."""
     from vhr.recon import sequence_pose as sp
@@ -399,7 +408,11 @@ def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceCo
                    rigid_cut=cfg.rigid_cut)
     R = p5.rotations
     piv = _pivots(p5, P4)
-    g_head = np.einsum("tji,tej->tei", R, eye_directions(X4, P4))
+    if gaze is None:
+        gaze = eye_directions(X4, P4)
+    g = np.asarray(gaze, np.float64)
+    check(g.shape == (len(X4), 2, 3), "finish()", "gaze", f"({len(X4)}, 2, 3) world directions", g.shape)
+    g_head = np.einsum("tji,tej->tei", R, g)
     g_head = sp.smooth_gaze(g_head, cfg.gaze_sigma_frames)
     X = np.array(p5.meshes, np.float64, copy=True)
     for e, name in enumerate(("eye-l", "eye-r")):
