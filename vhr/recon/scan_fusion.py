@@ -51,6 +51,7 @@ from vhr.recon.photometric import (
     slopes_in_frame,
     specular_normals,
 )
+from vhr.render.texture import TexelGeometry, texel_geometry
 from vhr.stage.camera import Camera
 
 POLS = ("cross", "parallel")
@@ -110,24 +111,15 @@ class ScanSettings:
 
 
 @dataclass(frozen=True, eq=False)
-class BaseGeometry:
-    """The face chart on the base mesh at ``res``.
-
-    points (R, R, 3) m; normals (R, R, 3) unit smooth base normals; tangent_u, tangent_v
-    (R, R, 3) mm per texel column / row (dP/dc, dP/dr); covered (R, R) bool; face (R, R)
-    int64 the part's triangle (-1 outside).
+class BaseGeometry(TexelGeometry):
+    """The face chart on the base mesh at ``res``: the texels' points (R, R, 3) m, unit
+    smooth base normals (R, R, 3), coverage and triangles of
+    :class:`vhr.render.texture.TexelGeometry`, and tangent_u, tangent_v (R, R, 3) mm per
+    texel column / row (dP/dc, dP/dr).
     """
 
-    points: np.ndarray
-    normals: np.ndarray
     tangent_u: np.ndarray
     tangent_v: np.ndarray
-    covered: np.ndarray
-    face: np.ndarray
-
-    @property
-    def res(self) -> int:
-        return self.covered.shape[0]
 
     @property
     def texel_mm(self) -> float:
@@ -150,8 +142,6 @@ def base_geometry(part: RenderPart, res: int) -> BaseGeometry:
     smooth normal (:func:`vhr.render.texture.texel_geometry`) and the tangents per texel
     column and row in mm (exact per triangle: the triangle's edges over its texel-space
     edges)."""
-    from vhr.render.texture import texel_geometry
-
     geo = texel_geometry(part, int(res))
     f = part.faces.astype(np.int64)
     P = part.vertices.astype(np.float64)[f] * 1000.0                   # (F, 3, 3) mm
