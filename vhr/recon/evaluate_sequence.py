@@ -355,7 +355,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         f" --{k} {','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in sorted(changed.items()))
     split_txt = (f"subject seed {base['seed']}, sequence {base['sequence']!r}, {T} frames at {base['width']} px, "
                  f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes pose weights and rigid cuts, "
-                 f"gaze sigma, phase-6 scales and the dark-is-deep baseline's) chosen on frames "
+                 f"gaze source and sigma, phase-6 scales and the dark-is-deep baseline's) chosen on frames "
                  f"{list(choose)}, scored on the other {len(sf)} frames; landmarks: dlib, else the ground-truth "
                  "landmarks with 1 px noise (landmarks.json)")
     results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,
