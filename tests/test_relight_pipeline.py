@@ -330,8 +330,8 @@ def test_train_and_predict_tiny(tiny, tmp_path):
 
     ds = load_dataset(tiny)
     cal = fit_calibration(ds)
-    cfg = replace(fast_config(), data=TINY, depth=3, base_width=4, max_width=8, epochs=2, supervised_epochs=1,
-                  video_epochs=1)
+    cfg = replace(fast_config(), data=TINY, split=None, depth=3, base_width=4, max_width=8, epochs=2,
+                  supervised_epochs=1, video_epochs=1)
     model, ckdir = train_variant(ds, cal, cfg, "full", show_progress=False, checkpoint_dir=tmp_path / "m")
     assert (ckdir / "final.pt").is_file() and (ckdir / "calibration.json").is_file()
     pred = predict_olat(model, ds.video_encoded, ds.video_grabcut, batch=2)
@@ -373,13 +373,19 @@ def test_evaluate_cli_ends_with_the_key_line(tmp_path):
     from dataclasses import asdict
 
     from vhr.relight.config import fast_config
-    from vhr.relight.evaluate import METHODS
+    from vhr.relight.evaluate import METHODS, beats
+    from vhr.relight.scoring import summarize
 
     cfg = asdict(fast_config())
-    rows = {m: {"olat": {"psnr": 20.0 + i, "ssim": 0.5}, "relit": {h: {"psnr": 21.0 + i, "ssim": 0.6, "feat": 1.0}
-                                                                  for h in cfg["hdris"]},
-                "relit_mean": {"psnr": 21.0 + i, "ssim": 0.6, "feat": 1.0}} for i, m in enumerate(METHODS)}
-    res = {"rows": rows, "times": {"total": 1.0}, "config": cfg, "dataset": str(tmp_path)}
+
+    def split(v, n):
+        return {k: summarize([v] * n) for k in ("olat_psnr", "olat_ssim", "relit_psnr", "relit_ssim", "feat")} | {
+            "relit_psnr_by_hdri": {h: summarize([v] * n) for h in cfg["hdris"]}}
+    rows = {m: {sp: split(21.0 + i, 1 if "+" in m or m.startswith("sh") else 3)
+                for sp in ("transductive", "inductive", "pooled")} for i, m in enumerate(METHODS)}
+    res = {"rows": rows, "beats": beats(rows), "times": {"total": 1.0}, "config": cfg, "dataset": str(tmp_path),
+           "seeds": [0, 1, 2], "frames": {"transductive": [0], "choose": [1], "inductive": [2]},
+           "choice": {"full": {"lr": 1e-3, "lr_scores": {"0.001": 20.0}, "epochs": {"0": 6}, "scores": {}}}}
     (tmp_path / "res.json").write_text(json.dumps(res))
     script = (
         "import json, sys\n"
@@ -392,7 +398,7 @@ def test_evaluate_cli_ends_with_the_key_line(tmp_path):
     p = subprocess.run([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                        env=env, timeout=300)
     assert p.returncode == 0, p.stdout
-    line = "psnr_olat=20.00 psnr_relit=21.00 psnr_sh=25.00 psnr_nearest=24.00"
+    line = "psnr_olat=21.00 psnr_relit=21.00 psnr_sh=25.00 psnr_nearest=24.00"
     assert p.stdout.strip().splitlines()[-1] == line
     rec = json.loads((tmp_path / "out" / "results.json").read_text())
     assert rec["name"] == "relight-fast-epochs3" and rec["key_line"] == line

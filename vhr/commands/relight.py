@@ -65,9 +65,11 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--data", required=True, help="data set directory (with manifest.json)")
     p.add_argument("--out", required=True, help="output directory: last.pt, final.pt, calibration.json")
     p.add_argument("--variant", default="full", choices=["full", "supervised-only", "no-dual-gamma"])
-    p.add_argument("--fast", action="store_true", help="the fast schedule and network (depth 5)")
+    p.add_argument("--fast", action="store_true", help="the --fast schedule and network (depth 4)")
+    p.add_argument("--preset", choices=["default", "seed"], default=None,
+                   help="the schedule and network of 'vhr relight evaluate --preset' (default: 'default')")
     p.add_argument("--epochs", type=int, default=None, help="total epochs (default: the schedule's)")
-    p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: 10, --fast: 5)")
+    p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: the preset's, 6; --fast: 4; seed: 10)")
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
@@ -77,7 +79,13 @@ def register(sub, groups: dict) -> None:
              "U-Net and two ablations, and score predicted OLATs and HDRI relighting of the video frames "
              "against ground truth, with two baselines. Writes results.json (--out) and its section of "
              "docs/results.md; the last line is machine-readable.")
-    p.add_argument("--fast", action="store_true", help="128x128, 6 exemplars, 8 frames, depth 5, 120 epochs")
+    p.add_argument("--fast", action="store_true", help="64x64, 6 exemplars, 16 frames, depth 4, 48 epochs, 3 seeds "
+                   "(about 10 minutes on 2 cores)")
+    p.add_argument("--preset", choices=["default", "seed"], default=None,
+                   help="'default': sized for 2 CPU cores (3 h, 12 GB); 'seed': the seed's 512x512, depth 10, "
+                        "1040 epochs (a GPU run: the backend picks CUDA when it works)")
+    p.add_argument("--seeds", type=int, default=None, help="training seeds; every score is their mean ± std "
+                   "(default 3)")
     p.add_argument("--data-root", default=None, help="cache directory of rendered data sets "
                    "(default $VHR_CACHE_DIR/relight or ~/.cache/vhr/relight)")
     p.add_argument("--size", type=int, default=None, help="override the crop size S")
@@ -136,9 +144,9 @@ def _threads(n) -> None:
 
 
 def _eval_config(args):
-    from vhr.relight.config import default_config, fast_config
+    from vhr.relight.config import fast_config, preset_config
 
-    cfg = fast_config() if args.fast else default_config()
+    cfg = fast_config() if args.fast else preset_config(getattr(args, "preset", None) or "default")
     data = cfg.data
     if getattr(args, "size", None):
         data = replace(data, size=int(args.size))
@@ -146,7 +154,13 @@ def _eval_config(args):
         data = replace(data, frames=int(args.frames_n))
     if getattr(args, "spp", None):
         data = replace(data, spp=int(args.spp), video_spp=int(args.spp))
+    if data.frames != cfg.data.frames and cfg.split is not None:   # keep the split's proportions
+        cfg = replace(cfg, data=data, split=_rescale_split(cfg.split, data.frames))
+        if cfg.split[1] == 0:   # no choose frames: nothing to choose the learning rate on
+            cfg = replace(cfg, lrs=())
     cfg = replace(cfg, data=data)
+    if getattr(args, "seeds", None):
+        cfg = replace(cfg, seeds=int(args.seeds))
     if getattr(args, "epochs", None):
         cfg = replace(cfg, epochs=int(args.epochs))
     if getattr(args, "head", None):
@@ -154,11 +168,21 @@ def _eval_config(args):
     return cfg
 
 
+def _rescale_split(split, frames: int) -> tuple:
+    """(transductive, choose, inductive) counts for ``frames`` frames in ``split``'s proportions,
+    with at least one transductive and (from 2 frames) one inductive frame."""
+    tot = sum(split)
+    ind = max(1 if frames >= 2 else 0, int(round(split[2] * frames / tot)))
+    ch = min(int(round(split[1] * frames / tot)) if frames >= 3 else 0, max(frames - ind - 1, 0))
+    return (frames - ch - ind, ch, ind)
+
+
 def _overrides(args) -> dict:
     """The configuration flags given (as :func:`_eval_config` applies them), by section-name key."""
     given = {"size": getattr(args, "size", None), "frames": getattr(args, "frames_n", None),
              "spp": getattr(args, "spp", None), "epochs": getattr(args, "epochs", None),
-             "head": getattr(args, "head", None)}
+             "head": getattr(args, "head", None), "seeds": getattr(args, "seeds", None),
+             "preset": getattr(args, "preset", None)}
     return {k: v for k, v in given.items() if v}
 
 
@@ -168,6 +192,8 @@ def cmd_evaluate(args) -> int:
     from vhr.relight.report import command_line, format_report, section_name, write_record
 
     _threads(args.threads)
+    check(not (args.fast and args.preset), "vhr relight evaluate", "--preset", "not given with --fast",
+          args.preset)
     cfg = _eval_config(args)
     t0 = time.perf_counter()
     res = evaluate(cfg, root=args.data_root, show_progress=progress_enabled(args))

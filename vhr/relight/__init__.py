@@ -20,7 +20,8 @@ loaded on first attribute access and need the ``vhr[torch]`` extra):
 - :mod:`vhr.relight.metrics`      masked PSNR, masked SSIM, feature distance
 - :mod:`vhr.relight.scoring`      predictions against the held-out ground truth
 - :mod:`vhr.relight.config`, :mod:`vhr.relight.evaluate`, :mod:`vhr.relight.report`:
-  ``vhr relight evaluate`` (settings, driver, table and results record)
+  ``vhr relight evaluate`` (presets and the three-way split of the video frames, the driver
+  with its choices on the choose frames and its training seeds, table and results record)
 
 Tensor layout in the Torch modules: images (B, 3, H, W), reflectance fields
 (B, C, 3, H, W) with C = 41 conditions, masks (B, H, W) or (B, 1, H, W), all float32,

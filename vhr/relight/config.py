@@ -2,8 +2,16 @@
 
 :class:`EvalConfig` gathers the simulated capture (:class:`~vhr.relight.capture.DataConfig`),
 the U-Net (:class:`~vhr.relight.unet.UNetConfig`, section 5.2.2) and the schedule
-(:class:`~vhr.relight.train.TrainConfig`, section 5.2.3); :func:`default_config` is the
-seed's setting, :func:`fast_config` the ``--fast`` one.
+(:class:`~vhr.relight.train.TrainConfig`, section 5.2.3) and the protocol (the three-way
+split of the video frames, the learning-rate grid, the training seeds).
+:func:`default_config` is the setting that trains on 2 CPU cores, :func:`seed_config` the
+seed's (a GPU run), :func:`fast_config` the ``--fast`` one; :func:`preset_config` picks one
+by name.
+
+The protocol (see :func:`split_frames`): the video's T frames are cut into three
+contiguous blocks, in time order: ``transductive`` frames (seen unlabelled by the video
+epochs, scored), ``choose`` frames (never trained on; their held-out OLAT sets choose the
+learning rate and the checkpoint), ``inductive`` frames (never seen in training, scored).
 """
 
 from __future__ import annotations
@@ -12,11 +20,15 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from vhr.errors import check
 from vhr.relight.capture import DataConfig
 
-__all__ = ["EvalConfig", "fast_config", "default_config", "cache_root", "HDRIS"]
+__all__ = ["EvalConfig", "fast_config", "default_config", "seed_config", "preset_config", "split_frames",
+           "PRESETS", "cache_root", "HDRIS", "SPLITS"]
 
 HDRIS = ("courtyard", "forest", "sunset")
+SPLITS = ("transductive", "choose", "inductive")
+PRESETS = ("default", "seed", "fast")
 
 
 def cache_root() -> Path:
@@ -34,7 +46,15 @@ class EvalConfig:
     head_kernel: the last convolution's kernel size.
     output: the U-Net's head, ``"ratio"`` (quotient images, default) or ``"olat"`` (the
         seed's direct sigmoid output); see :class:`~vhr.relight.unet.UNetConfig`.
-    hdris: the three target environments. seed: training seed.
+    hdris: the three target environments. seed: the first training seed.
+    split: (transductive, choose, inductive) frame counts, summing to ``data.frames``
+        (:func:`split_frames`); None: all frames transductive and scored, nothing chosen
+        (``vhr relight train``'s old behaviour).
+    lrs: the Adam learning rates tried (each variant's chosen on the choose frames with
+        the first seed; one value: no choice). ``lr`` is used when ``lrs`` is empty.
+    seeds: training seeds (``seed`` .. ``seed + seeds - 1``); every score is their mean.
+    select_every: epochs between checkpoint evaluations on the choose frames (0: once per
+        cycle of ``supervised_epochs + video_epochs``); the best one is the variant's model.
     """
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -51,20 +71,87 @@ class EvalConfig:
     head_kernel: int = 3
     hdris: tuple = HDRIS
     seed: int = 0
+    split: tuple | None = None
+    lrs: tuple = ()
+    seeds: int = 1
+    select_every: int = 0
+
+    def __post_init__(self):
+        w = "EvalConfig()"
+        if self.split is not None:
+            sp = tuple(int(v) for v in self.split)
+            check(len(sp) == 3 and all(v >= 0 for v in sp) and sp[0] + sp[2] >= 1 and sum(sp) == self.data.frames,
+                  w, "split", f"three counts (transductive, choose, inductive) >= 0 summing to data.frames = "
+                  f"{self.data.frames}, with a scored frame", self.split)
+            object.__setattr__(self, "split", sp)
+        object.__setattr__(self, "lrs", tuple(float(v) for v in self.lrs))
+        check(all(v > 0 for v in self.lrs), w, "lrs", "learning rates > 0", self.lrs)
+        check(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", "an int >= 1", self.seeds)
+        check(isinstance(self.select_every, int) and self.select_every >= 0, w, "select_every", "an int >= 0",
+              self.select_every)
+
+    @property
+    def lr_grid(self) -> tuple:
+        """The learning rates tried (``lrs``, or ``(lr,)``)."""
+        return self.lrs or (float(self.lr),)
+
+    @property
+    def select_period(self) -> int:
+        """Epochs between checkpoint evaluations (``select_every`` or one cycle)."""
+        return self.select_every or (self.supervised_epochs + self.video_epochs)
+
+
+def split_frames(cfg: EvalConfig) -> dict[str, list[int]]:
+    """Frame indices of each part of the protocol: ``{"transductive": [...], "choose": [...],
+    "inductive": [...]}``, contiguous blocks in that time order (``cfg.split`` counts; None:
+    every frame transductive). The inductive block is the end of the video, at least the
+    choose block's length away in time from the last frame trained on."""
+    t = cfg.data.frames
+    n = cfg.split if cfg.split is not None else (t, 0, 0)
+    a, b = n[0], n[0] + n[1]
+    return {"transductive": list(range(a)), "choose": list(range(a, b)), "inductive": list(range(b, t))}
 
 
 def fast_config() -> EvalConfig:
-    """``--fast``: 128 x 128, 6 exemplars (16 spp), 8 video frames (4 spp), depth 5, the
-    ratio head, 120 epochs (10 cycles of 11 + 1) at batch 1, Adam lr 3e-4, L1 losses.
+    """``--fast`` (sized for the issue's 10 minutes on 2 CPU cores, 3 seeds; what it takes is
+    in docs/relight.md): 64 x 64 crops, 6
+    exemplars (16 spp), 16 video frames (4 spp) at 6 frames/s (every 4th frame of the 24
+    frames/s performance, so the 16 frames span 2.5 s of motion) split 6 / 4 / 6
+    (transductive / choose / inductive); a depth-4 U-Net (widths 8 .. 64, 1 x 1 head) with
+    the ratio head; 48 epochs (8 cycles of 5 + 1) at batch 1, L1 losses; Adam at the seed's
+    lr 1e-3 (not chosen: a grid does not fit the budget), the checkpoint chosen on the
+    choose frames at the end of every cycle; 3 training seeds.
 
-    lr 3e-4 rather than the seed's 1e-3: the seed's rate scored a lower relit PSNR of the
-    full method on this configuration's 120 epochs."""
-    return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=8, spp=16, video_spp=4, texture_res=256,
-                                      probe_res=256, probe_spp=32),
-                      depth=5, base_width=16, max_width=128, epochs=120, supervised_epochs=11, video_epochs=1,
-                      batch_size=1, lr=3e-4, features=False)
+    Sizes chosen for the time budget (measured in docs/relight.md), not on scores."""
+    return EvalConfig(data=DataConfig(size=64, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
+                                      probe_res=256, probe_spp=32, fps=6.0),
+                      depth=4, base_width=8, max_width=64, head_kernel=1, epochs=48, supervised_epochs=5,
+                      video_epochs=1, batch_size=1, lr=1e-3, lrs=(), features=False,
+                      split=(6, 4, 6), seeds=3)
+
+
+def seed_config() -> EvalConfig:
+    """The seed's setting (``--preset seed``, a GPU run): 512 x 512, 6 exemplars, 100 frames
+    (split 50 / 20 / 30), depth 10 (widths 32 .. 512), 1040 epochs (10 cycles of 100 + 4) at
+    batch 2, Adam lr 1e-3, EfficientNet-Lite0 feature losses, the ratio head, 3 seeds."""
+    return EvalConfig(split=(50, 20, 30), lrs=(1e-3,), seeds=3, select_every=26)
 
 
 def default_config() -> EvalConfig:
-    """The seed's setting: 512 x 512, 6 exemplars, 100 frames, depth 10, 1040 epochs."""
-    return EvalConfig()
+    """The default (``vhr relight evaluate``): sized for 2 CPU cores, 3 hours and 12 GB (the
+    measured step time puts it at about 2.2 h and under 2 GB; one real run on a loaded
+    machine took twice its estimate: docs/relight.md, "Cost"): 128 x 128, 6 exemplars (16 spp), 32
+    video frames (8 spp, 12 frames/s) split 14 / 6 / 12, a depth-6 U-Net (widths 16 .. 128,
+    1 x 1 head), 132 epochs (12 cycles of 10 + 1) at batch 2, L1 losses, Adam lr from
+    {1e-3, 3e-4} per variant on the choose frames, 3 seeds."""
+    return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=32, spp=16, video_spp=8, texture_res=512,
+                                      probe_res=256, probe_spp=32, fps=12.0),
+                      depth=6, base_width=16, max_width=128, head_kernel=1, epochs=132, supervised_epochs=10,
+                      video_epochs=1, batch_size=2, lr=1e-3, lrs=(1e-3, 3e-4), features=False,
+                      split=(14, 6, 12), seeds=3)
+
+
+def preset_config(name: str) -> EvalConfig:
+    """:func:`default_config`, :func:`seed_config` or :func:`fast_config` by name."""
+    check(name in PRESETS, "preset_config()", "name", f"one of {PRESETS}", name)
+    return {"default": default_config, "seed": seed_config, "fast": fast_config}[name]()

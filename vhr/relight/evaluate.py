@@ -2,15 +2,25 @@
 
 Steps: build (or load from the cache) the data set (:mod:`vhr.relight.capture`); fit the
 camcorder's dual gamma on the exemplars (:mod:`vhr.relight.calibration`); train the U-Net
-with the semi-supervised schedule (:mod:`vhr.relight.variants`); predict the OLAT sets of
-the video frames and score them against the held-out ground truth, and the frames relit
-under three HDRIs (:mod:`vhr.relight.scoring`: masked PSNR / SSIM with the exact alpha
-mask, + the feature distance of the relit frames), for the full method, two ablations
-(supervised only: no video epochs; no dual gamma: a single gamma 2.2) and two baselines
+with the semi-supervised schedule (:mod:`vhr.relight.variants`) for the full method and
+two ablations (supervised only: no video epochs; no dual gamma: a single gamma 2.2), with
+``cfg.seeds`` training seeds each; score them and two baselines
 (:mod:`vhr.relight.baselines`; the SH baseline is relit with the order-2 SH projection of
-the same 41-condition lighting the ground truth is relit with, so it is not charged for
-the HDRI's detail that the stage's conditions cannot reproduce). The report and the results record:
-:mod:`vhr.relight.report`.
+the same 41-condition lighting the ground truth is relit with) against the held-out
+ground truth (:mod:`vhr.relight.scoring`: masked PSNR / SSIM with the exact alpha mask,
+and a feature distance with EfficientNet-Lite0 layers that no loss uses, on the first HDRI).
+
+The protocol (:func:`vhr.relight.config.split_frames`): the exemplars train (labelled);
+the video's ``transductive`` frames are seen unlabelled by the video epochs; the
+``choose`` frames are never trained on and choose, with their held-out OLAT sets, every
+setting: each variant's Adam learning rate from ``cfg.lrs`` (with the first seed; the mean
+relit PSNR of the choose frames under the three HDRIs at the best checkpoint) and, for
+every seed, the checkpoint (evaluated every ``cfg.select_period`` epochs). The scored
+frames are read once, after every choice: the ``transductive`` and the ``inductive``
+frames (never seen), reported apart and pooled (every scored frame weighted alike). Every
+score is the mean over the seeds, with the sample standard deviation (ddof 1) and the
+min / max; the baselines have no training seed (a spread of 0). "Beats" means the full
+method's mean minus its standard deviation exceeds the baseline's mean.
 
 Units: see :mod:`vhr.relight.capture` (normalized OLATs; the relit ground truth is the
 held-out OLAT set relit with the HDRI's per-condition weights, scaled once per HDRI so
@@ -25,23 +35,70 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr.errors import check
 from vhr.relight import baselines as bl
 from vhr.relight import require_torch
 from vhr.relight.calibration import fit_calibration, linearize_frames
 from vhr.relight.capture import build_dataset
-from vhr.relight.config import EvalConfig, cache_root
+from vhr.relight.config import EvalConfig, cache_root, split_frames
 from vhr.relight.dataset import load_dataset, load_heldout
-from vhr.relight.scoring import hdri_weights, image_scores, olat_scores, relit
+from vhr.relight.metrics import psnr_images
+from vhr.relight.scoring import EVAL_FEATURE_LAYERS, frame_scores, hdri_weights, relit, summarize
 from vhr.stage.presets import load_stage
 
 torch = require_torch()
 
 from vhr.relight.infer import predict_olat  # noqa: E402
-from vhr.relight.variants import train_variant  # noqa: E402
+from vhr.relight.variants import VARIANTS, selection_of, train_variant  # noqa: E402
 
-__all__ = ["evaluate", "METHODS"]
+__all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES"]
 
 METHODS = ("full", "supervised-only", "no-dual-gamma", "nearest+flow", "sh-lambert")
+
+
+SCORED = ("transductive", "inductive", "pooled")
+BASELINES = ("nearest+flow", "sh-lambert")
+STATS = ("olat_psnr", "olat_ssim", "relit_psnr", "relit_ssim", "feat")
+
+
+def _split_means(fs: dict, idx: dict) -> dict:
+    """Per-split means of per-frame scores: {split: {stat: value, "relit_psnr_by_hdri": {h: v}}}."""
+    out = {}
+    for split, pos in idx.items():
+        pos = np.asarray(pos, int)
+        r = {"olat_psnr": float(fs["olat_psnr"][pos].mean()), "olat_ssim": float(fs["olat_ssim"][pos].mean()),
+             "relit_psnr": float(np.mean([fs["relit_psnr"][h][pos].mean() for h in fs["relit_psnr"]])),
+             "relit_ssim": float(np.mean([np.nanmean(fs["relit_ssim"][h][pos]) for h in fs["relit_ssim"]])),
+             "relit_psnr_by_hdri": {h: float(v[pos].mean()) for h, v in fs["relit_psnr"].items()}}
+        r["feat"] = float(fs["feat"][pos].mean()) if "feat" in fs else float("nan")
+        out[split] = r
+    return out
+
+
+def _aggregate(per_seed: list[dict]) -> dict:
+    """{split: {stat: summarize(values over seeds)}} from a list of :func:`_split_means`."""
+    out = {}
+    for split in per_seed[0]:
+        r = {k: summarize([p[split][k] for p in per_seed]) for k in STATS}
+        r["relit_psnr_by_hdri"] = {h: summarize([p[split]["relit_psnr_by_hdri"][h] for p in per_seed])
+                                   for h in per_seed[0][split]["relit_psnr_by_hdri"]}
+        out[split] = r
+    return out
+
+
+def beats(rows: dict, method: str = "full", baselines=BASELINES) -> dict:
+    """{split: {baseline: {"margin", "margin_low", "beats"}}}: the relit PSNR margin of
+    ``method`` over each baseline (means), and the margin of its mean minus its standard
+    deviation over the baseline's mean plus its standard deviation; beats if that is > 0."""
+    out = {}
+    for split in rows[method]:
+        m = rows[method][split]["relit_psnr"]
+        out[split] = {}
+        for b in baselines:
+            r = rows[b][split]["relit_psnr"]
+            low = (m["mean"] - m["std"]) - (r["mean"] + r["std"])
+            out[split][b] = {"margin": m["mean"] - r["mean"], "margin_low": low, "beats": bool(low > 0)}
+    return out
 
 
 def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=print) -> dict:
@@ -68,57 +125,118 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
            f"single gamma 2.2: scale {cal1.scale:.4f}, rms {cal1.rms:.4f}")
     times["calibration"] = time.perf_counter() - t1
 
-    models = {}
-    for variant, c in (("full", cal), ("supervised-only", cal), ("no-dual-gamma", cal1)):
-        t1 = time.perf_counter()
-        models[variant], _ = train_variant(ds, c, cfg, variant, show_progress=show_progress)
-        times[f"train {variant}"] = time.perf_counter() - t1
-        log_fn(f"trained {variant} in {times[f'train {variant}']:.1f} s")
-
-    t1 = time.perf_counter()
-    gt = load_heldout(path)                          # evaluation only
+    parts = split_frames(cfg)
+    tr, ch, ind = parts["transductive"], parts["choose"], parts["inductive"]
+    log_fn(f"frames: transductive {_span(tr)} (seen unlabelled), choose {_span(ch)} (settings), "
+           f"inductive {_span(ind)} (never seen)")
+    check(len(ch) > 0 or (len(cfg.lr_grid) == 1), "evaluate()", "cfg.lrs",
+          "a single learning rate when there are no choose frames (nothing to choose on)", cfg.lrs)
     alpha = ds.video_alpha > 0.5
-    lin = linearize_frames(ds.video_encoded, cal)
-    lin1 = linearize_frames(ds.video_encoded, cal1)
-    preds = {"full": predict_olat(models["full"], lin, ds.video_grabcut),
-             "supervised-only": predict_olat(models["supervised-only"], lin, ds.video_grabcut),
-             "no-dual-gamma": predict_olat(models["no-dual-gamma"], lin1, ds.video_grabcut)}
+    ws, _ = hdri_weights(ds, cfg.hdris)
+    cal_of = {"full": cal, "supervised-only": cal, "no-dual-gamma": cal1}
+    lin = {id(cal): linearize_frames(ds.video_encoded, cal), id(cal1): linearize_frames(ds.video_encoded, cal1)}
+
+    # the choose frames' ground truth: read for the choices only
+    gt_ch = load_heldout(path, ch) if ch else None
+    gt_ch_relit = {h: np.clip(relit(gt_ch, ws[h]), 0, 1) for h in cfg.hdris} if ch else None
+    key = f"choose={ch} hdris={list(cfg.hdris)} relit-psnr"
+
+    def selector(c):
+        if not ch:
+            return None
+        x, m = lin[id(c)][ch], ds.video_grabcut[ch]
+
+        def score(model):
+            p = predict_olat(model, x, m)
+            return float(np.mean([psnr_images(np.clip(relit(p, ws[h]), 0, 1), gt_ch_relit[h], alpha[ch]).mean()
+                                  for h in cfg.hdris]))
+        return score
+
+    seeds = [cfg.seed + k for k in range(cfg.seeds)]
+    models, choice = {}, {}
+    t1 = time.perf_counter()
+    for variant in VARIANTS:
+        c = cal_of[variant]
+        tried = {}
+        for lr in cfg.lr_grid:          # the learning rate: the first seed, best checkpoint on the choose frames
+            t2 = time.perf_counter()
+            m, ck = train_variant(ds, c, cfg, variant, show_progress=show_progress, lr=lr, seed=seeds[0],
+                                  video_frames=tr, selector=selector(c), select_key=key)
+            sel = selection_of(ck) if ch else None
+            tried[lr] = (m, sel)
+            log_fn(f"trained {variant} lr {lr:g} seed {seeds[0]} in {time.perf_counter() - t2:.1f} s"
+                   + (f": choose relit PSNR {sel['best_score']:.2f} at epoch {sel['best_epoch']}" if sel else ""))
+        lr_best = max(tried, key=lambda v: tried[v][1]["best_score"]) if ch else cfg.lr_grid[0]
+        choice[variant] = {"lr": lr_best, "lr_scores": {f"{v:g}": (tried[v][1]["best_score"] if ch else None)
+                                                         for v in tried}, "epochs": {}, "scores": {}}
+        models[(variant, seeds[0])] = tried[lr_best][0]
+        if ch:
+            choice[variant]["epochs"][seeds[0]] = tried[lr_best][1]["best_epoch"]
+            choice[variant]["scores"][seeds[0]] = tried[lr_best][1]["best_score"]
+        for s in seeds[1:]:
+            t2 = time.perf_counter()
+            m, ck = train_variant(ds, c, cfg, variant, show_progress=show_progress, lr=lr_best, seed=s,
+                                  video_frames=tr, selector=selector(c), select_key=key)
+            models[(variant, s)] = m
+            sel = selection_of(ck) if ch else None
+            if sel:
+                choice[variant]["epochs"][s], choice[variant]["scores"][s] = sel["best_epoch"], sel["best_score"]
+            log_fn(f"trained {variant} lr {lr_best:g} seed {s} in {time.perf_counter() - t2:.1f} s"
+                   + (f": choose relit PSNR {sel['best_score']:.2f} at epoch {sel['best_epoch']}" if sel else ""))
+        log_fn(f"{variant}: lr {lr_best:g} chosen on the choose frames (" + ", ".join(
+            f"{k}: {v:.2f}" for k, v in choice[variant]["lr_scores"].items() if v is not None) + ")")
+    times["train"] = time.perf_counter() - t1
+
+    # scoring: the scored frames' ground truth is read only now, after every choice
+    t1 = time.perf_counter()
+    sc = tr + ind
+    idx = {"transductive": list(range(len(tr))), "inductive": list(range(len(tr), len(sc))),
+           "pooled": list(range(len(sc)))}
+    idx = {k: v for k, v in idx.items() if v}
+    gt = load_heldout(path, sc)
+    a_sc, gc_sc = alpha[sc], ds.video_grabcut[sc]
+    gt_relit = {h: np.clip(relit(gt, ws[h]), 0, 1) for h in cfg.hdris}
+    h0 = cfg.hdris[0]
+    per = {}
+    for (variant, _s), m in models.items():
+        p = predict_olat(m, lin[id(cal_of[variant])][sc], gc_sc)
+        fs = frame_scores(p, gt, {h: relit(p, ws[h]) for h in cfg.hdris}, gt_relit, a_sc, feat_hdri=h0)
+        per.setdefault(variant, []).append(_split_means(fs, idx))
+    # baselines (no training seed)
+    x = lin[id(cal)][sc]
     ex_lin = linearize_frames(ds.exemplar_encoded, cal)
     near, picks = [], []
-    for t in range(ds.n_frames):
-        o, k = bl.nearest_olat(lin[t], ds.video_grabcut[t], ex_lin, ds.exemplar_grabcut, ds.exemplar_olat)
+    for t in range(len(sc)):
+        o, k = bl.nearest_olat(x[t], gc_sc[t], ex_lin, ds.exemplar_grabcut, ds.exemplar_olat)
         near.append(o)
-        picks.append(k)
-    preds["nearest+flow"] = np.stack(near)
+        picks.append(int(k))
+    near = np.stack(near)
+    fs = frame_scores(near, gt, {h: relit(near, ws[h]) for h in cfg.hdris}, gt_relit, a_sc, feat_hdri=h0)
+    per["nearest+flow"] = [_split_means(fs, idx)]
     # SH baseline: interview irradiance from the probe's lat-long map (in the normalized units)
     a = float(np.median(ds.interview_weights * ds.condition_power[:, None] / np.maximum(ds.probe_weights, 1e-30)))
     src = a * bl.sh_project_latlong(ds.probe_latlong)
-    preds["sh-lambert"] = np.stack([bl.sh_olat(lin[t], ds.video_normals[t], src, ds.condition_dirs,
-                                               ds.condition_power[:, None] * np.ones((1, 3)))
-                                    for t in range(ds.n_frames)])
-    times["predict"] = time.perf_counter() - t1
-
-    t1 = time.perf_counter()
-    ws, _ = hdri_weights(ds, cfg.hdris)
+    nrm = ds.video_normals[sc]
+    sh_olat = np.stack([bl.sh_olat(x[t], nrm[t], src, ds.condition_dirs,
+                                   ds.condition_power[:, None] * np.ones((1, 3))) for t in range(len(sc))])
     cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
-    rows = {}
-    for name in METHODS:
-        r = {"olat": olat_scores(preds[name], gt, alpha), "relit": {}}
-        for h in cfg.hdris:
-            g = np.clip(relit(gt, ws[h]), 0, 1)
-            if name == "sh-lambert":   # the SH projection of the 41-condition lighting the ground truth uses
-                dst = bl.sh_project_conditions(cond_sh, ws[h], ds.condition_power)
-                p = np.stack([bl.sh_relight(lin[t], ds.video_normals[t], src, dst) for t in range(ds.n_frames)])
-            else:
-                p = relit(preds[name], ws[h])
-            # the feature distance (slow on the CPU) on the first HDRI only
-            r["relit"][h] = image_scores(np.clip(p, 0, 1), g, alpha, features=h == cfg.hdris[0])
-        r["relit_mean"] = {k: float(np.mean([r["relit"][h][k] for h in cfg.hdris])) for k in ("psnr", "ssim")}
-        r["relit_mean"]["feat"] = r["relit"][cfg.hdris[0]]["feat"]
-        rows[name] = r
+    sh_rel = {}
+    for h in cfg.hdris:   # the SH projection of the 41-condition lighting the ground truth uses
+        dst = bl.sh_project_conditions(cond_sh, ws[h], ds.condition_power)
+        sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(sc))])
+    fs = frame_scores(sh_olat, gt, sh_rel, gt_relit, a_sc, feat_hdri=h0)
+    per["sh-lambert"] = [_split_means(fs, idx)]
+    rows = {name: _aggregate(per[name]) for name in METHODS}
     times["metrics"] = time.perf_counter() - t1
     times["total"] = time.perf_counter() - t0
-    return {"rows": rows, "calibration": cal.to_dict(), "calibration_single": cal1.to_dict(),
+    return {"rows": rows, "beats": beats(rows), "choice": choice, "seeds": seeds,
+            "frames": {"transductive": tr, "choose": ch, "inductive": ind},
+            "calibration": cal.to_dict(), "calibration_single": cal1.to_dict(),
             "hidden": {"g1": hid["g1"], "g2": hid["g2"]}, "gamma_errors": [e1, e2], "grabcut_iou": iou["mean"],
-            "nearest_picks": picks, "times": times, "dataset": str(path), "config": asdict(cfg),
-            "torch_threads": torch.get_num_threads()}
+            "nearest_picks": {str(f): k for f, k in zip(sc, picks)}, "times": times, "dataset": str(path),
+            "config": asdict(cfg), "torch_threads": torch.get_num_threads(),
+            "feature_layers": list(EVAL_FEATURE_LAYERS)}
+
+
+def _span(idx) -> str:
+    return f"{idx[0]}-{idx[-1]}" if idx else "none"

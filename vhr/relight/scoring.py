@@ -18,7 +18,56 @@ from vhr.relight.metrics import feature_distance, psnr_images, ssim_images
 from vhr.render.envmap import downsample, env_weights
 from vhr.stage.presets import load_stage
 
-__all__ = ["relit", "image_scores", "olat_scores", "hdri_weights"]
+__all__ = ["relit", "image_scores", "olat_scores", "hdri_weights", "frame_scores", "eval_extractor",
+           "EVAL_FEATURE_LAYERS", "summarize"]
+
+# EfficientNet-Lite0 blocks of the evaluation's feature distance: the ends of stages 5 and 6
+# (112 and 192 channels, strides 16 and 32), which no loss uses (the losses' default
+# layers are blocks 0, 2, 4, 7: vhr.relight.losses.EfficientNetFeatures)
+EVAL_FEATURE_LAYERS = (10, 14)
+_EVAL_EXTRACTOR = None
+
+
+def eval_extractor():
+    """The evaluation's feature network (cached): EfficientNet-Lite0 at :data:`EVAL_FEATURE_LAYERS`."""
+    global _EVAL_EXTRACTOR
+    if _EVAL_EXTRACTOR is None:
+        from vhr.relight.losses import EfficientNetFeatures
+
+        _EVAL_EXTRACTOR = EfficientNetFeatures(layers=EVAL_FEATURE_LAYERS)
+    return _EVAL_EXTRACTOR
+
+
+def frame_scores(pred_olat, gt_olat, pred_relit: dict, gt_relit: dict, mask, feat_hdri=None) -> dict:
+    """Per-frame scores of (T, C, H, W, 3) predicted OLAT sets and their relit frames.
+
+    gt_olat (T, C, H, W, 3); pred_relit / gt_relit: {hdri: (T, H, W, 3)} the predicted frames
+    relit (clipped to [0, 1] here) and the ground truth relit and clipped; mask (T, H, W). Returns per-frame (T,) arrays: ``olat_psnr``,
+    ``olat_ssim`` (means over the conditions), ``relit_psnr`` / ``relit_ssim``
+    ({hdri: (T,)}), and ``feat`` (T,) on ``feat_hdri`` (the feature distance of
+    :func:`eval_extractor`; None: not computed)."""
+    t, c = gt_olat.shape[:2]
+    out = {"olat_psnr": np.empty(t), "olat_ssim": np.empty(t), "relit_psnr": {}, "relit_ssim": {}}
+    for i in range(t):
+        m = np.repeat(mask[i][None], c, 0)
+        out["olat_psnr"][i] = float(psnr_images(pred_olat[i], gt_olat[i], m).mean())
+        out["olat_ssim"][i] = float(np.nanmean(ssim_images(pred_olat[i], gt_olat[i], m)))
+    for h in gt_relit:
+        p = np.clip(pred_relit[h], 0, 1)
+        out["relit_psnr"][h] = psnr_images(p, gt_relit[h], mask)
+        out["relit_ssim"][h] = ssim_images(p, gt_relit[h], mask)
+        if h == feat_hdri:
+            pp, gg = np.transpose(p, (0, 3, 1, 2)), np.transpose(gt_relit[h], (0, 3, 1, 2))
+            out["feat"] = feature_distance(pp, gg, np.asarray(mask, np.float32), extractor=eval_extractor()).numpy()
+    return out
+
+
+def summarize(values) -> dict:
+    """Mean, sample standard deviation (ddof 1; 0 for one value), min and max of per-seed values."""
+    v = np.asarray(values, np.float64)
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+            "min": float(v.min()), "max": float(v.max()), "values": [float(x) for x in v]}
+
 
 
 def relit(olat_t, w):

@@ -13,6 +13,7 @@ settings, so a rerun with the same settings is free.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 from dataclasses import asdict
@@ -32,9 +33,9 @@ torch = require_torch()
 from vhr.relight.losses import EfficientNetFeatures, RelightLoss  # noqa: E402
 from vhr.relight.render_layer import RelightRenderer  # noqa: E402
 from vhr.relight.train import TrainConfig, TrainData, run_training  # noqa: E402
-from vhr.relight.unet import UNet, UNetConfig  # noqa: E402
+from vhr.relight.unet import UNet, UNetConfig, load_unet, save_unet  # noqa: E402
 
-__all__ = ["VARIANTS", "to_train_data", "exemplar_ratios", "init_head_bias", "train_variant"]
+__all__ = ["VARIANTS", "to_train_data", "exemplar_ratios", "init_head_bias", "train_variant", "selection_of"]
 
 VARIANTS = ("full", "supervised-only", "no-dual-gamma")
 
@@ -81,42 +82,112 @@ def init_head_bias(model, ds: RelightDataset, weights=None) -> None:
         model.head.bias.copy_(torch.as_tensor(np.log(mean / (1 - mean)).reshape(-1), dtype=torch.float32))
 
 
+def _selection_path(ckdir):
+    return None if ckdir is None else Path(ckdir) / "selection.json"
+
+
 def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, variant: str,
-                  show_progress: bool = True, checkpoint_dir=None):
+                  show_progress: bool = True, checkpoint_dir=None, *, lr: float | None = None,
+                  seed: int | None = None, video_frames=None, selector=None, select_key: str = ""):
     """Train (or resume from the cache under the data set) one variant; return (network, its dir).
 
     ``checkpoint_dir``: where ``last.pt``, ``final.pt`` and ``calibration.json`` go (default
-    ``<data set>/models/<variant>-<hash>``, so a re-run with the same settings is free)."""
+    ``<data set>/models/<variant>-<hash>``, so a re-run with the same settings is free).
+    ``lr``, ``seed``: override ``cfg.lr`` / ``cfg.seed``. ``video_frames``: indices of the
+    video frames the video epochs see (None: all).
+    ``selector``: ``selector(model) -> score`` (higher is better), evaluated every
+    ``cfg.select_period`` epochs and at the end; the network returned is then the best
+    evaluated checkpoint (``best.pt``; the scores in ``selection.json``), not the last.
+    ``select_key`` names what the selector scores (it joins the cache key).
+    """
     check(variant in VARIANTS, "train_variant()", "variant",
           "full, supervised-only or no-dual-gamma", variant)
+    lr = float(cfg.lr if lr is None else lr)
+    seed = int(cfg.seed if seed is None else seed)
     sup_only = variant == "supervised-only"
     cycle = cfg.supervised_epochs + cfg.video_epochs
+    every = cfg.select_period if selector is not None else 10
     if sup_only:   # the same number of supervised epochs as the full schedule, no video epochs
         full, rest = divmod(cfg.epochs, cycle)
         epochs = full * cfg.supervised_epochs + min(rest, cfg.supervised_epochs)
+        # checkpoints evaluated after the same supervised epochs as the full schedule's
+        sel_every = max(1, round(every * cfg.supervised_epochs / cycle)) if selector is not None else 10
         tcfg = TrainConfig(epochs=max(1, epochs), supervised_epochs=cfg.supervised_epochs, video_epochs=0,
-                           lr=cfg.lr, batch_size=cfg.batch_size, seed=cfg.seed, checkpoint_every=10)
+                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every)
     else:
+        sel_every = every
         tcfg = TrainConfig(epochs=cfg.epochs, supervised_epochs=cfg.supervised_epochs,
-                           video_epochs=cfg.video_epochs, lr=cfg.lr, batch_size=cfg.batch_size, seed=cfg.seed,
-                           checkpoint_every=10)
+                           video_epochs=cfg.video_epochs, lr=lr, batch_size=cfg.batch_size, seed=seed,
+                           checkpoint_every=sel_every)
     data = to_train_data(ds, calib, video=not sup_only)
-    torch.manual_seed(cfg.seed)
+    if video_frames is not None and not sup_only:
+        idx = torch.as_tensor(list(video_frames), dtype=torch.long)
+        check(len(idx) >= 1 or cfg.video_epochs == 0, "train_variant()", "video_frames",
+              "at least one frame index when video_epochs > 0", list(video_frames))
+        data = TrainData(data.exemplar_olat, data.exemplar_input, data.exemplar_mask, data.video[idx],
+                         data.video_mask[idx])
+    torch.manual_seed(seed)
     rmax = exemplar_ratios(ds, calib.weights)[1] if cfg.output == "ratio" else 1.0
     model = UNet(_unet_config(cfg, ds.n_conditions, rmax))
     init_head_bias(model, ds, calib.weights)
     extractor = EfficientNetFeatures() if cfg.features else False
     loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
                        lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
-    tag = hashlib.sha1(json.dumps([asdict(tcfg), asdict(model.config), cfg.features, calib.to_dict()],
+    vf = None if video_frames is None or sup_only else [int(v) for v in video_frames]
+    tag = hashlib.sha1(json.dumps([asdict(tcfg), asdict(model.config), cfg.features, calib.to_dict()]
+                                  + ([vf, select_key if selector is not None else None]
+                                     if vf is not None or selector is not None else []),
                                   sort_keys=True, default=str).encode()).hexdigest()[:12]
     ckdir = Path(checkpoint_dir) if checkpoint_dir is not None else (
         Path(ds.path) / "models" / f"{variant}-{tag}" if ds.path is not None else None)
+    sel_path = _selection_path(ckdir)
+    sel = {"epochs": [], "scores": [], "best_epoch": None, "best_score": None, "complete": False}
+    if selector is not None and sel_path is not None and sel_path.is_file():
+        sel = json.loads(sel_path.read_text())
+    if selector is not None and sel.get("complete") and (ckdir / "best.pt").is_file():
+        model = load_unet(ckdir / "best.pt")
+        model.eval()
+        return model, ckdir
+    best = {"state": None}
+
+    def on_epoch_end(done, record):
+        if done % sel_every and done != tcfg.epochs:
+            return
+        score = float(selector(model))
+        model.train()
+        if done in sel["epochs"]:          # re-run after a resume
+            k = sel["epochs"].index(done)
+            del sel["epochs"][k], sel["scores"][k]
+        sel["epochs"].append(int(done))
+        sel["scores"].append(score)
+        if sel["best_score"] is None or score > sel["best_score"]:
+            sel["best_score"], sel["best_epoch"] = score, int(done)
+            best["state"] = copy.deepcopy(model.state_dict())
+            if ckdir is not None:
+                save_unet(model, ckdir / "best.pt")
+        if ckdir is not None:
+            write_text(sel_path, json.dumps(sel, indent=1))
+
     run_training(model, data, calib.weights, tcfg, checkpoint_dir=ckdir, resume=ckdir is not None, loss=loss,
-                 show_progress=show_progress)
+                 show_progress=show_progress, on_epoch_end=on_epoch_end if selector is not None else None)
     if ckdir is not None:
         write_text(ckdir / "calibration.json", json.dumps(
             {**calib.to_dict(), "stage": ds.manifest.get("config", {}).get("stage", "ndt-931"),
              "size": list(ds.size), "variant": variant, "train_config": asdict(tcfg)}, indent=1))
+    if selector is not None:
+        if best["state"] is not None:
+            model.load_state_dict(best["state"])
+        elif ckdir is not None and (ckdir / "best.pt").is_file():   # the best was before a resume
+            model = load_unet(ckdir / "best.pt")
+        sel["complete"] = True
+        if ckdir is not None:
+            save_unet(model, ckdir / "best.pt")
+            write_text(sel_path, json.dumps(sel, indent=1))
     model.eval()
     return model, ckdir
+
+
+def selection_of(ckdir) -> dict | None:
+    """The checkpoint scores of a run trained with a selector (``selection.json``), or None."""
+    p = _selection_path(ckdir)
+    return json.loads(p.read_text()) if p is not None and p.is_file() else None
