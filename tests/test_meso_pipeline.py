@@ -263,7 +263,8 @@ def test_fast_evaluation_ordering(tmp_path, monkeypatch):
     monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
     monkeypatch.setenv("VHR_NO_PROGRESS", "1")
     work = tmp_path / "ev"
-    assert main(["meso", "evaluate", "--fast", "--work", str(work), "-q"]) == 0
+    # one training seed keeps the slow suite near ten minutes; the 3-seed means are the command's default
+    assert main(["meso", "evaluate", "--fast", "--seeds", "1", "--work", str(work), "-q"]) == 0
     rec = json.loads((work / "results.json").read_text())
     m = rec["methods"]
     assert m["full"]["l1_mm"] < m["train_mean"]["l1_mm"] < m["zero"]["l1_mm"], {k: m[k]["l1_mm"] for k in m}

@@ -14,7 +14,7 @@
   (:mod:`vhr.meso.refine`), scored before and after.
 * ``vhr meso ceiling --res 2048 --factors 2,4``: the L1 the exact map keeps at each SR
   factor's input texel, as a share of the zero map's (:mod:`vhr.meso.ceiling`; no rendering).
-* ``vhr meso evaluate [--fast]``: trains every method on the training identities, fits the
+* ``vhr meso evaluate [--fast] [--seeds N]``: trains every method on the training identities, fits the
   baselines and makes every choice on the validation identities, scores once on the test
   identities (:func:`vhr.meso.evaluate.split_identities`); writes ``results.json`` and
   ``report.html``; the last line is ``l1_mm=<x> l1_best_baseline_mm=<y> l1_pigment_mm=<z>
@@ -23,7 +23,10 @@
   (:data:`FULL_DATA`) with :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso``
   of ``docs/results.md``; ``--fast``: 7 identities (4 train, 1 validation, 2 test) x 3 at 512
   with :meth:`~vhr.meso.settings.Settings.fast`, section ``meso-fast`` (``--epochs`` and a
-  ``--data`` set of other settings add a suffix).
+  ``--data`` set of other settings add a suffix). ``--seeds N`` (default 3, :data:`EVALUATE_SEEDS`;
+  another count adds ``-seeds<N>``): the networks are trained with seeds 0..N-1 on the same
+  data and split (``<work>/seed<s>/``, resumable) and reported as mean ± sample std over the
+  seeds; the per-seed lines and the goal check are printed before the key line (the means).
 """
 
 from __future__ import annotations
@@ -49,9 +52,10 @@ from vhr.meso.dataset import (
     load_split,
     normalize_texture,
 )
-from vhr.meso.evaluate import METHODS, evaluate
+from vhr.meso.evaluate import METHODS, NETWORK_METHODS, beats_line, evaluate, seed_line
 from vhr.meso.model import load_model
 from vhr.meso.refine import RefineConfig, measure
+from vhr.meso.report import COLUMNS
 from vhr.meso.settings import Settings
 from vhr.meso.train import train_model
 
@@ -65,6 +69,8 @@ FAST_DATA = dict(identities=7, expressions=3, held_out=2, res=512, width=256, sp
 # face at about 0.64 mm per texel), the same four cameras at 512 pixels, 16 spp. The seed's twelve
 # views at full resolution and 36 spp (DatasetConfig's defaults) take hours to render on 2 cores.
 FULL_DATA = dict(identities=19, expressions=6, res=1024, width=512, spp=16, cameras=(2, 3, 8, 9))
+# the default number of training seeds of 'vhr meso evaluate' (a trained result is a mean and spread)
+EVALUATE_SEEDS = 3
 
 
 def register(subparsers, groups) -> None:
@@ -152,7 +158,11 @@ def register(subparsers, groups) -> None:
     e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
                    help="Texture2Disp epochs (default 400 with --fast, 60 without; scale it with the "
                         "training set: both are about 1600-1900 steps of 3 pairs)")
-    e.add_argument("--work", default=None, help="folder for the dataset, models and report "
+    e.add_argument("--seeds", type=positive_int("--seeds"), default=3,
+                   help="training seeds 0..N-1 (default 3): the networks are trained once per seed (network init "
+                        "and data order) on the same data and split, and scored as mean and sample std over seeds; "
+                        "the baselines do not depend on the seed")
+    e.add_argument("--work", default=None, help="folder for the dataset, models (seed<s>/, resumable) and report "
                                                 "(default meso-eval or meso-eval-fast)")
     add_common(e)
     e.set_defaults(func=cmd_evaluate)
@@ -298,12 +308,15 @@ def _evaluate_name(args, ds: Dataset) -> str:
     own = json.loads(json.dumps(asdict(DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA)))))
     if args.data and ds.manifest.get("config") != own:
         name += "-data"
+    if args.seeds != EVALUATE_SEEDS:
+        name += f"-seeds{args.seeds}"
     return name
 
 
 def _evaluate_command(args) -> str:
     return " ".join(["vhr meso evaluate"] + (["--fast"] if args.fast else [])
-                    + ([f"--epochs {args.epochs}"] if args.epochs else []) + ([f"--data {args.data}"] if args.data else []))
+                    + ([f"--epochs {args.epochs}"] if args.epochs else []) + ([f"--data {args.data}"] if args.data else [])
+                    + [f"--seeds {args.seeds}"])
 
 
 def cmd_evaluate(args) -> int:
@@ -316,26 +329,38 @@ def cmd_evaluate(args) -> int:
         cfg = DatasetConfig(**(FAST_DATA if args.fast else FULL_DATA))
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
     st = _settings(args.fast, args.epochs)
+    seeds = tuple(range(args.seeds))
     res = evaluate(ds, work, st, show_progress=progress_enabled(args), name=_evaluate_name(args, ds),
-                   command=_evaluate_command(args))
+                   command=_evaluate_command(args), seeds=seeds)
     s = res["summary"]
+    sd = res["spread"]["std"]
     info = res["info"]
     print(f"meso evaluate: {info['train_samples']} training samples (seeds {info['train_seeds']}), "
           f"{info['val_samples']} validation samples (seeds {info['val_seeds']}), "
           f"{info['test_samples']} test samples (seeds {info['test_seeds']}); window {info['window']} "
           f"of the {info['atlas_res']} atlas, input {info['input_size']} -> output {info['output_size']}, "
-          f"{info['mm_per_texel']:.2f} mm/texel")
-    print(f"{'method':18s} {'L1 mm':>8s} {'pigment':>8s} {'medium':>8s} {'high':>8s} {'ang deg':>8s} {'ang pig':>8s}")
+          f"{info['mm_per_texel']:.2f} mm/texel; training seeds {list(seeds)}")
+    print(f"{'method':18s} {'L1 mm':>15s} {'pigment':>15s} {'medium':>15s} {'high':>15s} {'ang deg':>13s} "
+          f"{'ang pig':>13s}")
     for m in METHODS + ORACLES:
         if m in s:
-            r = s[m]
-            print(f"{m:18s} {r['l1_mm']:8.4f} {r['l1_pigment_mm']:8.4f} {r['l1_medium_mm']:8.4f} "
-                  f"{r['l1_high_mm']:8.4f} {r['angular_deg']:8.3f} {r['angular_pigment_deg']:8.3f}")
+            r, e = s[m], sd[m]
+            if m in NETWORK_METHODS:
+                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}±{e[k]:.4f}".rjust(15) for k in COLUMNS[:4]) + " "
+                      + " ".join(f"{r[k]:.3f}±{e[k]:.3f}".rjust(13) for k in COLUMNS[4:]))
+            else:
+                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}".rjust(15) for k in COLUMNS[:4]) + " "
+                      + " ".join(f"{r[k]:.3f}".rjust(13) for k in COLUMNS[4:]))
     b = res["best"]
-    print(f"test identities above; best baseline chosen on validation: {b['l1']} (L1), {b['l1_pigment']} "
-          f"(pigment L1); dark_is_deep*, darker_is_deeper add the atlas prior")
+    print(f"test identities above; {', '.join(NETWORK_METHODS)}: mean ± sample std (ddof 1) over {len(seeds)} "
+          f"training seed(s); the other rows do not depend on the training seed (the same each seed); best "
+          f"baseline chosen on validation: {b['l1']} (L1), {b['l1_pigment']} (pigment L1); dark_is_deep*, "
+          f"darker_is_deeper add the atlas prior")
     print(f"report: {work / 'report.html'}  results: {work / 'results.json'}  "
-          f"({time.perf_counter() - t0:.1f} s)", flush=True)
+          f"({time.perf_counter() - t0:.1f} s)")
+    for sd_ in seeds:
+        print(seed_line(sd_, res["per_seed"][sd_], b))
+    print(beats_line(res["goals"]), flush=True)
     print(res["record"]["key_line"], flush=True)
     return 0
 

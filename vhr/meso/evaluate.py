@@ -32,6 +32,18 @@ The protocol (choices the seed leaves open are stated here):
 * **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``zero`` and ``dark_is_deep``, the
   one with the lowest validation L1, chosen separately for the overall and the pigment L1;
   the key line reports its test score.
+* **Training seeds** (``seeds``; ``vhr meso evaluate --seeds N``, default 3: seeds 0..N-1): a
+  trained result is a mean and a spread, not one run. The dataset (cached), the split, the
+  atlas prior and ``train_mean`` (the training mean), every baseline fit and the best-baseline
+  choice (validation) are the same for all seeds; per seed only the networks (:data:`NETWORK_METHODS`:
+  ``full``, ``no_sr``, ``single``) are trained, with ``Settings.seed`` changing their init and
+  data order, into ``out/seed<s>/`` (checkpointed every epoch, atomically: a rerun resumes or
+  reuses them). Scores (:func:`aggregate`): the mean over seeds, with the sample standard
+  deviation (ddof 1) as the spread and min/max in ``results.json``; the baselines, references
+  and oracles do not depend on the training seed, so they are the same each seed (std 0). The
+  key line is the means; :func:`goal_checks` tests the issue's goal ratios with the spread
+  against the method (``mean + std`` of ``full`` against ``ratio x (mean - std)`` of the
+  baseline). The report's figures are the first seed's.
 
 :func:`evaluate` writes ``report.html`` (:mod:`vhr.meso.report`) and ``results.json`` with
 the section of ``docs/results.md`` (:func:`vhr.io.results.write_results`); its key line is
@@ -41,7 +53,7 @@ the section of ``docs/results.md`` (:func:`vhr.io.results.write_results`); its k
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +73,7 @@ from vhr.meso.train import train_model
 METHODS = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
            "train_mean")
 BASELINES = ("train_mean", "zero", "dark_is_deep")
+NETWORK_METHODS = ("full", "no_sr", "single")     # the methods that depend on the training seed
 KEYS = ("l1_mm", "l1_best_baseline_mm", "l1_pigment_mm", "l1_pigment_darkdeep_rms_mm",
         "l1_pigment_best_baseline_mm")
 
@@ -162,15 +175,25 @@ def _split_text(info: dict) -> str:
             f"the end; nothing was chosen on test")
 
 
-def _predict(d: dict, full, single, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, dd_rms: darkdeep.DarkIsDeepFit,
-             dd2: darkdeep.DarkerIsDeeper | None, neutral: dict, mean_map: np.ndarray) -> dict:
-    """method -> list of (side, side) float32 predictions for every sample of split ``d``."""
-    side = d["total"].shape[1]
-    preds = {m: [] for m in METHODS if m != "darker_is_deeper" or dd2 is not None}
-    for i, x in enumerate(d["tex_in"]):
+def _predict_networks(d: dict, full, single) -> dict:
+    """method -> list of (side, side) float32 predictions of the trained networks (``full``,
+    ``no_sr``, ``single``: the methods that depend on the training seed) for split ``d``."""
+    preds = {m: [] for m in NETWORK_METHODS}
+    for x in d["tex_in"]:
         preds["full"].append(full.predict(x))
         preds["no_sr"].append(full.predict(x, use_sr=False))
         preds["single"].append(single.predict(x))
+    return preds
+
+
+def _predict_baselines(d: dict, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, dd_rms: darkdeep.DarkIsDeepFit,
+                       dd2: darkdeep.DarkerIsDeeper | None, neutral: dict, mean_map: np.ndarray) -> dict:
+    """method -> list of (side, side) float32 predictions of the baselines and references for
+    split ``d``: none of them depends on the training seed (the atlas prior and ``train_mean``
+    are the training set's mean, the fits use validation data and the prior only)."""
+    side = d["total"].shape[1]
+    preds = {m: [] for m in METHODS if m not in NETWORK_METHODS and (m != "darker_is_deeper" or dd2 is not None)}
+    for i, x in enumerate(d["tex_in"]):
         preds["dark_is_deep"].append((prior + resize(darkdeep.dark_is_deep(x, dd.scale, dd.size), side)).astype(np.float32))
         preds["dark_is_deep_rms"].append(
             (prior + resize(darkdeep.dark_is_deep(x, dd_rms.scale, dd_rms.size), side)).astype(np.float32))
@@ -182,18 +205,102 @@ def _predict(d: dict, full, single, prior: np.ndarray, dd: darkdeep.DarkIsDeepFi
     return preds
 
 
+def aggregate(per_seed: list[dict]) -> dict:
+    """Mean and spread over training seeds of per-seed summaries (method -> pooled metrics, as
+    :func:`vhr.meso.metrics.pool` gives), for the methods every seed has.
+
+    Returns ``{"mean": method -> row, "std": method -> {column: std}, "min": ..., "max": ...,
+    "seeds": n}``: ``mean`` rows carry the mean of every :data:`COLUMNS` value and the first
+    seed's texel counts (the same texels every seed), so they read like one summary; ``std``
+    is the sample standard deviation over seeds (ddof 1; 0 for a single seed); a method that
+    does not depend on the seed has std 0 and min == max."""
+    check(len(per_seed) >= 1, "aggregate()", "per_seed", "at least one per-seed summary", len(per_seed))
+    methods = [m for m in per_seed[0] if all(m in s for s in per_seed[1:])]
+    out = {"mean": {}, "std": {}, "min": {}, "max": {}, "seeds": len(per_seed)}
+    for m in methods:
+        v = {k: np.array([float(s[m][k]) for s in per_seed]) for k in COLUMNS}
+        out["mean"][m] = {**{k: float(a.mean()) for k, a in v.items()},
+                          **{k: per_seed[0][m][k] for k in ("texels", "pigment_texels") if k in per_seed[0][m]}}
+        out["std"][m] = {k: float(a.std(ddof=1)) if a.size > 1 else 0.0 for k, a in v.items()}
+        out["min"][m] = {k: float(a.min()) for k, a in v.items()}
+        out["max"][m] = {k: float(a.max()) for k, a in v.items()}
+    return out
+
+
+# the issue's goals on test: (name, method column, baseline, baseline column, ratio); "best" is
+# the best baseline chosen on validation for that column
+GOALS = (("l1 <= 0.5 x best baseline", "l1_mm", "best:l1", "l1_mm", 0.5),
+         ("pigment l1 <= 0.33 x dark_is_deep_rms", "l1_pigment_mm", "dark_is_deep_rms", "l1_pigment_mm", 0.33),
+         ("pigment l1 <= 0.6 x best baseline", "l1_pigment_mm", "best:l1_pigment", "l1_pigment_mm", 0.6))
+
+
+def goal_checks(agg: dict, best: dict[str, str], method: str = "full") -> list[dict]:
+    """The issue's goal ratios (:data:`GOALS`) on the seed aggregate :func:`aggregate`, taking the
+    spread against the method: it beats a goal when ``mean + std`` of ``method`` is at most
+    ``ratio x (mean - std)`` of the baseline. Each row: ``goal``, ``baseline``, ``method_hi``
+    (mean + std), ``baseline_lo`` (mean - std), ``ratio`` (of the means), ``target``, ``beats``."""
+    rows = []
+    for goal, col, base, bcol, target in GOALS:
+        b = best[base.split(":", 1)[1]] if base.startswith("best:") else base
+        hi = agg["mean"][method][col] + agg["std"][method][col]
+        lo = agg["mean"][b][bcol] - agg["std"][b][bcol]
+        ratio = agg["mean"][method][col] / agg["mean"][b][bcol] if agg["mean"][b][bcol] > 0 else float("inf")
+        rows.append({"goal": goal, "baseline": b, "method_hi": hi, "baseline_lo": lo, "ratio": ratio,
+                     "target": target, "beats": bool(hi <= target * lo)})
+    return rows
+
+
+def beats_line(checks: list[dict]) -> str:
+    """One printed line of :func:`goal_checks`."""
+    return "beats (full mean+std vs baseline mean-std): " + "; ".join(
+        f"{c['goal']} ({c['baseline']}): {c['method_hi']:.4f} vs {c['target']} x {c['baseline_lo']:.4f} "
+        f"(ratio of means {c['ratio']:.3f}) {'yes' if c['beats'] else 'NO'}" for c in checks)
+
+
+def seed_line(seed: int, summary: dict, best: dict[str, str]) -> str:
+    """The per-seed line printed before the key line: ``seed=<s>`` and the key line's values
+    of that seed's networks (the baselines are the same every seed)."""
+    return f"seed={seed} " + final_line(summary, best)
+
+
+def table_rows_spread(agg: dict, seed_dependent=NETWORK_METHODS) -> list[dict]:
+    """The results table over seeds: per method and column ``mean +- std`` (std over the
+    ``agg['seeds']`` training seeds, ddof 1) for the methods that depend on the training seed,
+    the single value for those that do not (the same every seed)."""
+    rows = []
+    for m in METHODS + ORACLES:
+        if m not in agg["mean"]:
+            continue
+        dep = m in seed_dependent
+        rows.append({"method": m, "seeds": agg["seeds"] if dep else "same each seed",
+                     **{k: (f"{agg['mean'][m][k]:.4f} ± {agg['std'][m][k]:.4f}" if dep else
+                            f"{agg['mean'][m][k]:.4f}") for k in COLUMNS}})
+    return rows
+
+
 def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name: str = "meso",
-             command: str = "vhr meso evaluate", validation: int | None = None) -> dict:
+             command: str = "vhr meso evaluate", validation: int | None = None, seeds=None) -> dict:
     """Train on the training identities, choose on the validation ones, score once on the test
     ones (:func:`split_identities`; ``validation``: its identity count); writes
     ``out/report.html`` and ``out/results.json`` with the section ``name`` of
     ``docs/results.md`` (``command``: the command line that reproduces it).
 
-    Returns ``summary`` (method -> pooled test metrics), ``validation`` (the same on the
-    validation identities, oracles aside), ``best`` (:func:`choose_best_baselines`), ``info``
-    (data, split, fits, timings) and ``record`` (what :func:`vhr.io.results.write_results` wrote)."""
+    ``seeds``: the training seeds (default ``(st.seed,)``): the split, the atlas prior, the
+    baselines and every choice on validation are the same for all of them; per seed the networks
+    are trained (``Settings.seed``: network init and data order) into ``out/seed<s>/`` (resumable:
+    a rerun continues or reuses them) and scored; scores are the mean over seeds with the
+    sample std as spread (:func:`aggregate`).
+
+    Returns ``summary`` (method -> pooled test metrics, the mean over seeds), ``spread``
+    (:func:`aggregate` of the per-seed test summaries), ``per_seed`` (seed -> test summary),
+    ``validation`` (the validation means, oracles aside), ``best`` (:func:`choose_best_baselines`),
+    ``goals`` (:func:`goal_checks`), ``info`` (data, split, fits, timings) and ``record`` (what
+    :func:`vhr.io.results.write_results` wrote)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    seeds = (st.seed,) if seeds is None else tuple(int(s) for s in seeds)
+    check(len(seeds) >= 1 and len(set(seeds)) == len(seeds), "evaluate()", "seeds",
+          "one or more distinct training seeds", seeds)
     t0 = time.perf_counter()
     sp = split_identities(ds, validation)
     train_d = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
@@ -205,67 +312,117 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
           f"a resolution whose face window / scale is a multiple of 16 (window {side}, scale {st.scale})", ds.res)
     tm = train_d["mm_per_texel"]
     ares = ds.res
-    timing = {}
-    t = time.perf_counter()
-    train_model(train_d, out / "model.pt", st)
-    timing["train_full_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    train_model(train_d, out / "model_single.pt", st, single=True)
-    timing["train_single_s"] = time.perf_counter() - t
-    full = load_model(out / "model.pt")
-    single = load_model(out / "model_single.pt")
-    prior = full.prior.astype(np.float64)
-    # the baselines: fitted on validation, on top of the networks' atlas prior
-    t = time.perf_counter()
-    dd = darkdeep.fit_dark_is_deep(val_d, prior=prior)
-    dd_rms = darkdeep.fit_dark_is_deep_rms(val_d, dd.size, prior=prior)
-    neutral_val, neutral_test = _neutral_lookup(val_d), _neutral_lookup(test_d)
-    missing = missing_neutrals(val_d, test_d)
-    dd2 = None if missing else darkdeep.fit_darker_is_deeper(val_d, neutral_val.__getitem__, dd.size, prior=prior)
-    timing["fit_baselines_s"] = time.perf_counter() - t
+    timing = {"seeds": {}}
     mean_map = train_d["total"].mean(0)
-    t = time.perf_counter()
-    val_preds = _predict(val_d, full, single, prior, dd, dd_rms, dd2, neutral_val, mean_map)
-    val_summary = {m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)]) for m, ps in val_preds.items()}
-    del val_preds
-    best = choose_best_baselines(val_summary)
-    timing["validation_s"] = time.perf_counter() - t
-    # the test identities, scored once
-    t = time.perf_counter()
-    preds = _predict(test_d, full, single, prior, dd, dd_rms, dd2, neutral_test, mean_map)
-    timing["predict_s"] = time.perf_counter() - t
-    oracles = oracle_predictions(test_d, st.scale)
-    if oracles is not None:
-        preds.update(oracles)
-    per = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in preds.items()}
-    summary = {m: pool(rows) for m, rows in per.items()}
+    per_seed_test, per_seed_val = {}, {}
+    first = None                                       # the first seed's test predictions: the report's figures
+    base = None
+    for s in seeds:
+        sts = replace(st, seed=s)
+        sd = out / f"seed{s}"
+        tt = {}
+        t = time.perf_counter()
+        train_model(train_d, sd / "model.pt", sts)
+        tt["train_full_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        train_model(train_d, sd / "model_single.pt", sts, single=True)
+        tt["train_single_s"] = time.perf_counter() - t
+        full = load_model(sd / "model.pt")
+        single = load_model(sd / "model_single.pt")
+        if base is None:
+            # the baselines: fitted on validation, on top of the networks' atlas prior (the training
+            # mean, low-passed: the same for every seed), so fitted once
+            prior = full.prior.astype(np.float64)
+            t = time.perf_counter()
+            dd = darkdeep.fit_dark_is_deep(val_d, prior=prior)
+            dd_rms = darkdeep.fit_dark_is_deep_rms(val_d, dd.size, prior=prior)
+            neutral_val, neutral_test = _neutral_lookup(val_d), _neutral_lookup(test_d)
+            missing = missing_neutrals(val_d, test_d)
+            dd2 = (None if missing else
+                   darkdeep.fit_darker_is_deeper(val_d, neutral_val.__getitem__, dd.size, prior=prior))
+            timing["fit_baselines_s"] = time.perf_counter() - t
+            t = time.perf_counter()
+            bval = _predict_baselines(val_d, prior, dd, dd_rms, dd2, neutral_val, mean_map)
+            bval_summary = {m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
+                            for m, ps in bval.items()}
+            del bval
+            best = choose_best_baselines(bval_summary)   # baselines only: the same every seed
+            btest = _predict_baselines(test_d, prior, dd, dd_rms, dd2, neutral_test, mean_map)
+            oracles = oracle_predictions(test_d, st.scale)
+            if oracles is not None:
+                btest.update(oracles)
+            bper = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in btest.items()}
+            btest_summary = {m: pool(rows) for m, rows in bper.items()}
+            timing["baselines_predict_s"] = time.perf_counter() - t
+            base = True
+        else:
+            check(np.allclose(full.prior, prior, atol=1e-6), "evaluate()", "seeds",
+                  "models whose atlas prior is the same for every seed (the training mean)", s)
+        t = time.perf_counter()
+        nval = _predict_networks(val_d, full, single)
+        per_seed_val[s] = {**{m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
+                              for m, ps in nval.items()}, **bval_summary}
+        del nval
+        ntest = _predict_networks(test_d, full, single)
+        nper = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in ntest.items()}
+        per_seed_test[s] = {**{m: pool(rows) for m, rows in nper.items()}, **btest_summary}
+        tt["predict_s"] = time.perf_counter() - t
+        timing["seeds"][str(s)] = tt
+        if first is None:
+            first = (ntest, nper)
+        del ntest, nper, full, single
+    agg = aggregate([per_seed_test[s] for s in seeds])
+    vagg = aggregate([per_seed_val[s] for s in seeds])
+    summary = {m: agg["mean"][m] for m in METHODS + ORACLES if m in agg["mean"]}
+    val_summary = {m: vagg["mean"][m] for m in METHODS if m in vagg["mean"]}
+    goals = goal_checks(agg, best)
+    preds = {**first[0], **btest}
+    per = {**first[1], **bper}
     info = {"dataset": str(ds.root), "atlas_res": ares, "window": list(train_d["window"]), "input_size":
-            full.input_size, "output_size": full.output_size, "scale": st.scale, "mm_per_texel": tm,
+            test_d["tex_in"].shape[1], "output_size": side, "scale": st.scale, "mm_per_texel": tm,
             "split": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sp).items()},
             "train_samples": len(train_d["name"]), "val_samples": len(val_d["name"]),
             "test_samples": len(test_d["name"]), "train_seeds": list(sp.train_seeds),
             "val_seeds": list(sp.val_seeds), "test_seeds": list(sp.test_seeds),
+            "training_seeds": list(seeds), "figures_seed": seeds[0],
+            "seed_dependent": list(NETWORK_METHODS),
+            "spread": "mean and sample std (ddof 1) over the training seeds; min and max in 'spread'",
             "best_baseline": best, "validation": val_summary,
             "dark_is_deep": {**asdict(dd), "fitted_on": "validation", "prior": "atlas prior"},
             "dark_is_deep_rms": {**asdict(dd_rms), "fitted_on": "validation", "prior": "atlas prior"},
             "darker_is_deeper": ({**asdict(dd2), "fitted_on": "validation", "prior": "atlas prior",
                                   "neutral": "the identity's own neutral texture"} if dd2 is not None else
                                  {"not_run": f"identities {missing} have no neutral texture of their own"}),
-            "settings": asdict(st)}
+            "goals": goals, "settings": asdict(st)}
     info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0}
-    write_report(out, test_d, preds, per, summary, info)
+    write_report(out, test_d, preds, per, summary, info, spread=agg, per_seed=per_seed_test)
     info["timing_s"]["total_s"] = time.perf_counter() - t0
-    config = {"atlas_res": ares, "window": list(train_d["window"]), "input_size": full.input_size,
-              "output_size": full.output_size, **asdict(st)}
-    record = write_results(name, out, command=command, split=_split_text(info), table=table_rows(summary),
-                           summary=key_summary(summary, best), config=config, seconds=info["timing_s"]["total_s"],
-                           notes=(f"Test identities. Best baseline chosen on validation: {best['l1']} (L1), "
-                                  f"{best['l1_pigment']} (pigment L1); every baseline but zero and train_mean adds "
-                                  "the networks' atlas prior. Report with error maps, pigment close-ups and raking-"
-                                  "light reliefs: report.html beside results.json."),
-                           extra={"info": info, "methods": summary})
-    return {"summary": summary, "validation": val_summary, "best": best, "info": info, "record": record}
+    config = {"atlas_res": ares, "window": list(train_d["window"]), "input_size": info["input_size"],
+              "output_size": side, **{k: v for k, v in asdict(st).items() if k != "seed"},
+              "training_seeds": ",".join(str(s) for s in seeds)}
+    n = len(seeds)
+    record = write_results(name, out, command=command, split=_split_text(info),
+                           table=table_rows_spread(agg), summary=key_summary(summary, best), config=config,
+                           seconds=info["timing_s"]["total_s"],
+                           notes=(f"Test identities; {n} training seed{'s' if n > 1 else ''} "
+                                  f"({', '.join(map(str, seeds))}): the networks (full, no_sr, single) are "
+                                  f"mean ± sample std over the seeds (ddof 1"
+                                  f"{'; one seed: std 0' if n == 1 else ''}), and the key line is the mean; the "
+                                  "baselines, references and oracles do not depend on the training seed (the "
+                                  "atlas prior and train_mean are the training mean, the dark-is-deep fits use "
+                                  "validation data and the prior only) and are the same each seed. Best baseline "
+                                  f"chosen on validation: {best['l1']} (L1), {best['l1_pigment']} (pigment L1); "
+                                  "every baseline but zero and train_mean adds the networks' atlas prior. "
+                                  + beats_line(goals) + ". Report with error maps (seed "
+                                  f"{seeds[0]}), pigment close-ups and raking-light reliefs: report.html beside "
+                                  "results.json."),
+                           extra={"info": info, "methods": summary, "spread": agg,
+                                  "per_seed": {str(s): v for s, v in per_seed_test.items()},
+                                  "per_seed_validation": {str(s): v for s, v in per_seed_val.items()}})
+    return {"summary": summary, "spread": agg, "per_seed": per_seed_test, "validation": val_summary, "best": best,
+            "goals": goals, "info": info, "record": record}
 
 
-__all__ = ["BASELINES", "KEYS", "METHODS", "Split", "choose_best_baselines", "evaluate", "final_line", "key_summary",
-           "missing_neutrals", "split_identities", "table_rows"]
+__all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NETWORK_METHODS", "Split", "aggregate", "beats_line",
+           "choose_best_baselines", "evaluate", "final_line", "goal_checks", "key_summary", "missing_neutrals",
+           "seed_line", "split_identities", "table_rows", "table_rows_spread"]

@@ -190,24 +190,46 @@ def shown_samples(seeds, n_show: int) -> list[int]:
     return order[:n_show]
 
 
-def _table(summary: dict, best: dict, cols=COLUMNS) -> str:
+def _table(summary: dict, best: dict, cols=COLUMNS, spread: dict | None = None, seed_dependent=()) -> str:
+    """HTML table of ``summary`` (method -> row); with ``spread`` (:func:`vhr.meso.evaluate.aggregate`)
+    the methods in ``seed_dependent`` show ``mean ± std`` over the training seeds."""
     mark = {}
     for k, m in best.items():
         mark.setdefault(m, []).append(k)
+
+    def cell(m, k):
+        if spread is not None and m in seed_dependent and m in spread["std"]:
+            return f"<td>{summary[m][k]:.4f} ± {spread['std'][m][k]:.4f}</td>"
+        return f"<td>{summary[m][k]:.4f}</td>"
+
     head = "".join(f"<th>{k}</th>" for k in ("method",) + tuple(cols))
     body = "".join("<tr><td>%s%s</td>%s</tr>" % (
         m, f" <small>(best baseline: {', '.join(mark[m])})</small>" if m in mark else "",
-        "".join(f"<td>{summary[m][k]:.4f}</td>" for k in cols)) for m in summary)
+        "".join(cell(m, k) for k in cols)) for m in summary)
     return f"<table border=1 cellpadding=3 style='border-collapse:collapse'><tr>{head}</tr>{body}</table>"
 
 
-def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, info: dict, n_show: int = 3) -> Path:
+def _seed_table(per_seed: dict, methods, cols=("l1_mm", "l1_pigment_mm")) -> str:
+    """HTML table: one row per training seed, the test ``cols`` of each of ``methods``."""
+    head = "".join(f"<th>{m} {k}</th>" for m in methods for k in cols)
+    body = "".join(f"<tr><td>{s}</td>" + "".join(f"<td>{v[m][k]:.4f}</td>" for m in methods for k in cols) + "</tr>"
+                   for s, v in per_seed.items())
+    return (f"<table border=1 cellpadding=3 style='border-collapse:collapse'><tr><th>seed</th>{head}</tr>"
+            f"{body}</table>")
+
+
+def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, info: dict, n_show: int = 3,
+                 spread: dict | None = None, per_seed: dict | None = None) -> Path:
     """``out/report.html`` with its figures under ``out/img`` (module docstring).
 
     test: the :func:`vhr.meso.dataset.load_split` dict scored; preds: method -> list of maps;
     per: method -> list of :func:`vhr.meso.metrics.metrics`; summary: method -> pooled test
-    metrics; info: the evaluation's info (``split``, ``best_baseline``, ``validation``, fits,
-    settings, timings; shown last)."""
+    metrics (the mean over training seeds); info: the evaluation's info (``split``,
+    ``best_baseline``, ``validation``, fits, settings, timings; shown last); spread: the
+    :func:`vhr.meso.evaluate.aggregate` of the per-seed test summaries (the seed-dependent
+    methods, ``info['seed_dependent']``, then show mean ± std); per_seed: seed -> test summary
+    (a table of the seeds). ``preds`` and ``per`` (the figures) are one seed's
+    (``info['figures_seed']``)."""
     out = Path(out)
     img = out / "img"
     img.mkdir(parents=True, exist_ok=True)
@@ -222,9 +244,28 @@ def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, i
              f"(every fit and choice), test {info.get('test_seeds')} (scored once). Millimetres; L1 over the scored "
              "texels (skin, face region, seen with a best cosine of at least 0.5) and over the pigment-only ones; "
              "the baselines dark_is_deep* and darker_is_deeper add the networks' atlas prior.</p>",
-             "<h2>Test scores</h2>", _table(summary, best)]
+             "<h2>Test scores</h2>"]
+    dep = tuple(info.get("seed_dependent", ()))
+    if spread is not None:
+        seeds = info.get("training_seeds", [])
+        parts.append(f"<p>{spread['seeds']} training seed(s) {seeds}: the networks ({', '.join(dep)}) show the mean "
+                     "± the sample standard deviation (ddof 1) over the seeds; the baselines, references and oracles "
+                     "do not depend on the training seed and are the same each seed. Figures below: seed "
+                     f"{info.get('figures_seed')}.</p>")
+    parts.append(_table(summary, best, spread=spread, seed_dependent=dep))
+    if info.get("goals"):
+        rows = "".join(f"<tr><td>{g['goal']}</td><td>{g['baseline']}</td><td>{g['method_hi']:.4f}</td>"
+                       f"<td>{g['target']} x {g['baseline_lo']:.4f}</td><td>{g['ratio']:.3f}</td>"
+                       f"<td>{'yes' if g['beats'] else 'no'}</td></tr>" for g in info["goals"])
+        parts += ["<h3>Goals (full: mean + std; baseline: mean - std)</h3>",
+                  "<table border=1 cellpadding=3 style='border-collapse:collapse'><tr><th>goal</th><th>baseline"
+                  "</th><th>full mean+std</th><th>target x baseline mean-std</th><th>ratio of means</th>"
+                  f"<th>beats</th></tr>{rows}</table>"]
+    if per_seed and dep:
+        parts += ["<h3>Per training seed (test)</h3>", _seed_table(per_seed, [m for m in dep if m in summary])]
     if info.get("validation"):
-        parts += ["<h2>Validation scores (where the baselines were fitted and the best baseline chosen)</h2>",
+        parts += ["<h2>Validation scores (where the baselines were fitted and the best baseline chosen; networks: "
+                  "mean over seeds)</h2>",
                   _table(info["validation"], best)]
     rows = "".join(f"<tr><td>{m}</td><td>{b['bias_mm']:+.4f}</td><td>{b['l1_mm']:.4f}</td></tr>" for m, b in bias.items())
     parts += ["<h2>False depth on pigment (all test samples)</h2>",
