@@ -45,8 +45,11 @@ and not by the integrator; it is printed beside it, with the end-to-end ratio (t
 ``render_olat`` time, build included, over bare rays plus the same build), and the
 speedup is end to end (every method pays its own builds). Ratios are also printed in
 process CPU time (both threads), which other processes sharing the machine disturb
-less. Also printed: a film-only render (primary rays, the same 3 x C AOVs splatted with
-the same filter, no other ray).
+less. The integrator of that scene is given its LED tables as
+:func:`vhr.render.olat.render_olat` gives them (``set_led_tables``); printed beside it:
+what reading them back from the emitters would add per render (the integrator's path
+for a scene without given tables). Also printed: a film-only render (primary rays, the
+same 3 x C AOVs splatted with the same filter, no other ray).
 
 The last line printed is exactly ``speedup=<min of cold and warm> floor_ratio=<warm, built
 scene>`` (goals: speedup >= 3, floor_ratio <= 1.5).
@@ -219,6 +222,7 @@ def one_pass_scene(parts, dome, cam, spp, seed):
     """The scene and integrator :func:`vhr.render.olat.render_olat` builds (one chunk)."""
     import mitsuba as mi
 
+    from vhr.render.olat import set_led_tables
     from vhr.render.scene import build_scene
 
     w = np.zeros((dome.n_leds, 3))
@@ -229,6 +233,7 @@ def one_pass_scene(parts, dome, cam, spp, seed):
     ids = [emitter_of_led[int(led)] for b in dome.banks for led in b]
     integ = mi.load_dict({"type": "vhr_olat", "emitter_ids": ",".join(map(str, ids)),
                           "bank_sizes": ",".join(str(len(b)) for b in dome.banks)})
+    set_led_tables(integ, scene, dome, [led for b in dome.banks for led in b], w)  # as render_olat does
     return scene, integ
 
 
@@ -341,9 +346,16 @@ def render_only(parts, dome, cam, spp, seed):
         dr.sync_thread()
         best = min(best, (time.perf_counter() - t, time.process_time() - c))
     t, c = best
+    best = np.inf  # what a render of this scene adds without the given tables: reading them from the emitters
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        integ._led_geometry(scene)
+        dr.sync_thread()
+        best = min(best, time.perf_counter() - t0)
+    t_read = best
     del integ, scene
     gc.collect()
-    return t_build, t, c
+    return t_build, t, c, t_read
 
 
 def film_only(parts, dome, cam, spp, seed):
@@ -463,10 +475,11 @@ def main(argv=None) -> int:
           f"({n_s} rays = {n_s / max(n_p * C, 1):.1%} of samples x conditions), MIS rays {tb:.2f} s "
           f"({n_b} rays); total {floor:.2f} s", flush=True)
     _, t_film = film_only(parts, dome, cam, spp_eq, 12)
-    t_build, t_render, c_render = render_only(parts, dome, cam, spp_eq, 12)
+    t_build, t_render, c_render, t_read = render_only(parts, dome, cam, spp_eq, 12)
     print(f"not rays: building the one-pass scene {t_build:.2f} s; a render with the primary rays and the "
           f"{3 * C} AOVs splatted ({RFILTER} filter) but no other ray {t_film:.2f} s; the one-pass render "
-          f"on the built scene {t_render:.2f} s", flush=True)
+          f"on the built scene {t_render:.2f} s (its LED tables given by render_olat; reading them from the "
+          f"emitters instead would add {t_read:.2f} s per render)", flush=True)
     sp = {}
     for phase in ("cold", "warm"):
         sp[phase] = times[best][phase] / t_eq[phase]

@@ -33,14 +33,19 @@ every LED that can contribute; here p_j > 0 for every LED.
 
 Analytic disks (``analytic_disks``, default on, used when every LED is an ``area``
 emitter of uniform radiance on a ``disk``, as vhr's domes build them): the LEDs' centre,
-semi-axes, front normal, area and radiance are read once per render (one call per
-emitter method over all LEDs) into tables, and the loop samples a uniform point on the
-picked LED's disk from them (the same point Mitsuba's disk draws from the same random
-numbers: radiance x area x cos / d^2 for the front side, zero behind) instead of a call
+semi-axes, front normal, area and radiance are held in tables, and the loop samples a
+uniform point on the picked LED's disk from them (the same point Mitsuba's disk draws
+from the same random numbers: radiance x area x cos / d^2 for the front side, zero behind) instead of a call
 to each of the scene's emitters; the MIS ray is a preliminary intersection, the LED
 known from the shape it hits (solid-angle pdf t^2 / (area cos)). Otherwise the emitters'
-own ``sample_direction``, ``pdf_direction`` and ``eval``. The ``cosine`` tables are kept
-for the last few distinct inputs (renders of the same dome and subject reuse them).
+own ``sample_direction``, ``pdf_direction`` and ``eval``. The tables come either from
+:meth:`OLATIntegrator.set_led_tables` (the disks' ``to_world`` matrices and radiances as
+the scene was built, given once: :func:`vhr.render.olat.render_olat` does so; bound to
+that scene, kept with their device arrays across its renders) or, for any other scene,
+are read from the emitters at every render (one symbolic call per emitter method over
+all LEDs, which traces every emitter instance; ``benchmarks/olat_render.py`` prints
+its cost). The ``cosine`` tables are kept, on the device, for the last few distinct inputs
+(renders of the same dome and subject reuse them).
 
 Shadow rays are traced only where they can matter: the BSDF is evaluated first and the
 visibility test is made only where ``weight * f`` is non-zero, i.e. not for LEDs the
@@ -93,7 +98,7 @@ import mitsuba as mi
 import numpy as np
 
 _SAMPLINGS = ("cosine", "uniform")
-_CDF_CACHE: dict[bytes, np.ndarray] = {}  # insertion-ordered: the oldest entry goes first
+_CDF_CACHE: dict[bytes, mi.Float] = {}  # insertion-ordered: the oldest entry goes first
 _CDF_CACHE_SIZE = 4
 
 
@@ -198,18 +203,18 @@ class OLATIntegrator(mi.SamplingIntegrator):
         h = hashlib.sha1()
         for a in (g["pos"], g["nrm"], g["area"], g["power"], g["has_shape"], sphere, self._sizes):
             h.update(np.ascontiguousarray(a).tobytes())
-        h.update(repr((self.normal_bins, self._width, self.defensive)).encode())
+        h.update(repr((self.normal_bins, self._width, self.defensive, mi.variant())).encode())
         key = h.digest()
         cdf = _CDF_CACHE.pop(key, None)
         if cdf is None:
             cdf = np.cumsum(self._build_pmf(scene, g, sphere), axis=-1)
             for c, s in enumerate(self._sizes):  # exactly 1 at (and after) each bank's last LED
                 cdf[c, :, s - 1:] = 1.0
-            cdf = cdf.astype(np.float32).ravel()
+            cdf = mi.Float(cdf.astype(np.float32).ravel())
         _CDF_CACHE[key] = cdf
         while len(_CDF_CACHE) > _CDF_CACHE_SIZE:
             _CDF_CACHE.pop(next(iter(_CDF_CACHE)))
-        return mi.Float(cdf)
+        return cdf
 
     @staticmethod
     def _subject_sphere(scene: mi.Scene) -> np.ndarray:
@@ -255,6 +260,66 @@ class OLATIntegrator(mi.SamplingIntegrator):
             si.wi = mi.Vector3f(0.0, 0.0, 1.0)
             out["radiance"] = np.asarray(em.eval(si, mi.Bool(True)), dtype=np.float64).reshape(3, n_led).T
         return out
+
+    def set_led_tables(self, scene: mi.Scene, to_world, radiance) -> None:
+        """Give the LEDs' disks as they were built, so that renders of ``scene`` do not read
+        them back from the emitters (a symbolic call over every LED per render).
+
+        ``to_world``: (N, 4, 4) each LED's disk ``to_world`` matrix and ``radiance``: (N, 3)
+        its uniform radiance, in ``emitter_ids`` order (bank after bank). The tables are
+        bound to ``scene`` (the object and its emitters); a render of any other scene, or
+        one whose LEDs are not all uniform ``area`` disks (or ``analytic_disks=False``),
+        reads the LEDs from the emitters as before. Only the shapes' and emitters' ids,
+        sampling weights and bounding boxes are read here (getters, no trace); a disk whose
+        box is not centred where its ``to_world`` puts it raises ``ValueError``."""
+        n = len(self._ids)
+        m = np.asarray(to_world, dtype=np.float64)
+        rad = np.asarray(radiance, dtype=np.float64)
+        if m.shape != (n, 4, 4) or rad.shape != (n, 3):
+            raise ValueError(f"vhr_olat.set_led_tables: 'to_world' must be ({n}, 4, 4) and 'radiance' ({n}, 3), "
+                             f"got {m.shape} and {rad.shape}")
+        self._bound = None
+        if not (self.analytic and mi.is_rgb and not mi.is_polarized and self._all_uniform_disks(scene)):
+            return
+        em = dr.gather(mi.EmitterPtr, scene.emitters_dr(), mi.UInt32(self._ids))
+        shape_reg = np.asarray(dr.reinterpret_array(mi.UInt32, em.get_shape()), dtype=np.int64)
+        power = np.asarray(em.sampling_weight(), dtype=np.float64).reshape(n)
+        # float32 like the disk's own transform: point (0, 0, 0), vectors (1, 0, 0), (0, 1, 0)
+        m32 = m.astype(np.float32).astype(np.float64)
+        pos, a, b = m32[:, :3, 3], m32[:, :3, 0], m32[:, :3, 1]
+        inv_t = np.linalg.inv(m32[:, :3, :3]).transpose(0, 2, 1)
+        nrm = inv_t[:, :, 2]  # the normal (0, 0, 1) by the inverse transpose, as Mitsuba's frame
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+        disk_area = np.pi * np.linalg.norm(np.cross(a, b), axis=1)
+        has_shape = shape_reg != 0
+        # the tables must be this scene's disks: each centre at its shape's box centre (host getters)
+        ems = scene.emitters()
+        ctr = np.array([np.asarray(ems[int(i)].get_shape().bbox().center(), dtype=np.float64).reshape(3)
+                        for i in self._ids])
+        tol = 1e-4 * max(1.0, float(np.abs(pos).max(initial=0.0)))
+        bad = np.flatnonzero(np.linalg.norm(ctr - pos, axis=1) > tol)
+        if len(bad):
+            raise ValueError(f"vhr_olat.set_led_tables: LED {int(bad[0])} (emitter {int(self._ids[bad[0]])}) is "
+                             f"centred at {ctr[bad[0]].round(5).tolist()} in the scene, not at "
+                             f"{pos[bad[0]].round(5).tolist()} as given ({len(bad)} LEDs differ)")
+        g = {"pos": pos, "nrm": nrm, "area": np.where(has_shape, disk_area, 0.0), "power": power,
+             "has_shape": has_shape, "disks": True, "shape_reg": shape_reg, "axis_u": a, "axis_v": b,
+             "disk_area": disk_area, "radiance": rad}
+        self._bound = (id(scene), self._scene_key(scene), g)
+        self._bound_tables = {}
+
+    def _scene_key(self, scene: mi.Scene) -> bytes:
+        """The registry ids of ``scene``'s emitters and of the LEDs' shapes (getters only)."""
+        em = dr.gather(mi.EmitterPtr, scene.emitters_dr(), mi.UInt32(self._ids))
+        return (np.asarray(dr.reinterpret_array(mi.UInt32, scene.emitters_dr())).tobytes() + b"|"
+                + np.asarray(dr.reinterpret_array(mi.UInt32, em.get_shape())).tobytes())
+
+    def _given_geometry(self, scene: mi.Scene) -> dict | None:
+        """The tables of :meth:`set_led_tables` if they were given for ``scene``, else None."""
+        b = getattr(self, "_bound", None)
+        if b is None or b[0] != id(scene) or b[1] != self._scene_key(scene):
+            return None
+        return b[2]
 
     def _all_uniform_disks(self, scene: mi.Scene) -> bool:
         """Whether every LED is an ``area`` emitter of uniform radiance on a ``disk``."""
@@ -432,12 +497,30 @@ class OLATIntegrator(mi.SamplingIntegrator):
         (placeholders when unused) and, where every LED is a uniform ``area`` disk (and
         ``analytic_disks``), the LEDs' geometry and radiance, sampled without a call to
         each emitter."""
-        leds = self._led_geometry(scene) if (self._uses_table() or self.analytic) else None
+        given = self._given_geometry(scene)
+        if given is not None:
+            leds = given
+        else:
+            leds = self._led_geometry(scene) if (self._uses_table() or self.analytic) else None
         if not self._uses_table():
-            return mi.UInt32(0), _Tables(mi.Float(0.0), leds, self._sizes)
+            if getattr(self, "_no_cdf", None) is None:
+                self._no_cdf = mi.Float(0.0)
+            return mi.UInt32(0), self._tables(self._no_cdf, leds, given is not None)
         n = si.sh_frame.n
         n = dr.select(mi.Frame3f.cos_theta(si.wi) < 0.0, -n, n)
-        return _octahedral_bin(n, self.normal_bins), _Tables(self._cdf(scene, leds), leds, self._sizes)
+        return _octahedral_bin(n, self.normal_bins), self._tables(self._cdf(scene, leds), leds, given is not None)
+
+    def _tables(self, cdf: mi.Float, leds: dict | None, given: bool) -> "_Tables":
+        """:class:`_Tables` of this render; those of given LED tables are kept (per CDF)."""
+        if not given:
+            return _Tables(cdf, leds, self._sizes)
+        key = id(cdf)
+        t = self._bound_tables.get(key)
+        if t is None or t.cdf is not cdf:
+            t = self._bound_tables[key] = _Tables(cdf, leds, self._sizes)
+            while len(self._bound_tables) > 2:
+                self._bound_tables.pop(next(iter(self._bound_tables)))
+        return t
 
     def sample(self, scene: mi.Scene, sampler: mi.Sampler, ray: mi.RayDifferential3f,
                medium=None, active=True):

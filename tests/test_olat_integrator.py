@@ -17,7 +17,11 @@ selection tables, and the shadow-ray mask.
   intersection) gives the images of the emitters' own calls from the same random
   numbers; the LED tables hold the disks' known geometry; a scene with a non-disk LED
   (or ``analytic_disks=False``) takes the emitters' calls; the ``cosine`` tables are
-  reused for equal inputs and rebuilt for others.
+  reused for equal inputs and rebuilt for others;
+- given LED tables (``set_led_tables``, as render_olat passes them): the same geometry
+  as read from the emitters and the same image from the same samples, bound to their
+  scene (another scene reads its own emitters); wrong shapes, a disk not where its
+  ``to_world`` says, and non-disk LEDs are refused or fall back.
 
 Measured (this machine, 16x16 px, 64 spp): known-answer errors 0.03-0.46 % (uniform and
 cosine, with and without MIS); the cosine tables' pixel variance on bank 0 is 0.35 x
@@ -300,3 +304,71 @@ def test_cosine_tables_are_reused(mi):
     for k, s in enumerate(sizes):
         cdf[k, :, s - 1:] = 1.0
     np.testing.assert_allclose(c, cdf.astype(np.float32).ravel(), rtol=0, atol=0)
+
+
+def _plane_tables(mi, scene, ids):
+    """(to_world, radiance) of the plane scene's LEDs in bank order, as _plane_scene built them."""
+    out = []
+    for dirs in _led_dirs():
+        for u in dirs:
+            up = [0.0, 0.0, 1.0] if abs(u[2]) < 0.99 else [1.0, 0.0, 0.0]
+            m = mi.ScalarTransform4f().look_at(origin=(R_DOME * u).tolist(), target=[0, 0, 0], up=up) \
+                @ mi.ScalarTransform4f().scale([R_LED, R_LED, 1.0])
+            out.append(np.asarray(m.matrix, dtype=np.float64))
+    return np.stack(out), np.full((len(out), 3), L_LED)
+
+
+@pytest.mark.parametrize("led_sampling,mis", [("cosine", True), ("uniform", False)])
+def test_given_led_tables_equal_the_emitter_reads(mi, led_sampling, mis):
+    """LED tables given at construction (set_led_tables, as render_olat does) hold the
+    geometry read from the emitters and give the same image from the same samples; they
+    are bound to their scene: another scene reads its own emitters."""
+    scene, ids, sizes, _ = _plane_scene(mi, res=8, spp=16)
+    integ = _integrator(mi, ids, sizes, led_sampling=led_sampling, mis=mis)
+    read = _render(mi, scene, integ, seed=3, spp=16)
+    g_read = integ._led_geometry(scene)
+    m, rad = _plane_tables(mi, scene, ids)
+    integ.set_led_tables(scene, m, rad)
+    g = integ._given_geometry(scene)
+    assert g is not None and g["disks"]
+    for k in ("pos", "nrm", "area", "power", "axis_u", "axis_v", "disk_area", "radiance"):
+        np.testing.assert_allclose(g[k], g_read[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    assert np.array_equal(g["shape_reg"], g_read["shape_reg"])
+    given = _render(mi, scene, integ, seed=3, spp=16)
+    np.testing.assert_allclose(given, read, rtol=1e-4, atol=1e-5 * read.max())
+    assert read.max() > 0
+    # the kept tables again (to float rounding: the film's threads add in any order)
+    np.testing.assert_allclose(_render(mi, scene, integ, seed=3, spp=16), given, rtol=1e-5, atol=1e-7 * read.max())
+    # another scene of the same layout: not bound, its own emitters are read
+    other, ids2, _, _ = _plane_scene(mi, res=8, spp=16)
+    assert integ._given_geometry(other) is None
+    fresh = _integrator(mi, ids2, sizes, led_sampling=led_sampling, mis=mis)
+    np.testing.assert_allclose(_render(mi, other, integ, seed=4, spp=16), _render(mi, other, fresh, seed=4, spp=16),
+                               rtol=1e-5, atol=1e-7 * read.max())
+
+
+def test_set_led_tables_bad_input_and_non_disks(mi):
+    import drjit as dr
+
+    scene, ids, sizes, _ = _plane_scene(mi, res=4, spp=1)
+    integ = _integrator(mi, ids, sizes)
+    m, rad = _plane_tables(mi, scene, ids)
+    with pytest.raises(ValueError, match="to_world"):
+        integ.set_led_tables(scene, m[:-1], rad[:-1])
+    with pytest.raises(ValueError, match="radiance"):
+        integ.set_led_tables(scene, m, rad[:, :2])
+    moved = m.copy()
+    moved[3, :3, 3] += 0.01  # one LED 1 cm off: not this scene's disks
+    with pytest.raises(ValueError, match="LED 3"):
+        integ.set_led_tables(scene, moved, rad)
+    off = _integrator(mi, ids, sizes, analytic_disks=False)
+    off.set_led_tables(scene, m, rad)  # the emitters' calls were asked for: tables not used
+    assert off._given_geometry(scene) is None
+    d = {"type": "scene", "sensor": {"type": "perspective"},
+         "led0": {"type": "disk", "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}}},
+         "led1": {"type": "rectangle", "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 1.0}}}}
+    two = mi.load_dict(d)
+    integ = _integrator(mi, [0, 1], [2])
+    integ.set_led_tables(two, np.stack([np.eye(4)] * 2), np.ones((2, 3)))  # a rectangle: not a disk table
+    assert integ._given_geometry(two) is None
+    assert not integ.prepare(two, dr.zeros(mi.SurfaceInteraction3f, 1))[1].disks

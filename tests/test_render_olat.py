@@ -12,7 +12,9 @@ Tiny renders (24-32 px, 16 spp) of a 10 cm skin-material icosphere:
   same total number of light samples vs the weighted OLAT sum: relative L1 after 2x2
   pooling below LIN_TOL, which shuffled or 15 %-too-strong weights fail;
 - chunking: ``max_per_pass`` < C gives the same images as one pass, in distribution;
-- ``OLATSet.save``/``load`` round trip is exact; bad input raises ``InputError``.
+- ``OLATSet.save``/``load`` round trip is exact; bad input raises ``InputError``;
+- the LED tables render_olat gives the integrator (from the build) equal those it would
+  read back from the scene's emitters.
 
 Measured (this machine, 32x32, 16 spp, 8 banks of 6 LEDs): the relative standard error
 of one OLAT image mean is 0.6 % for the brightest conditions and up to 11 % for the
@@ -335,3 +337,25 @@ def test_build_scene_maps_every_emitter_to_its_led(mi, parts, cam, n_on):
         si.wi = mi.Vector3f(0.0, 0.0, 1.0)  # the disk's front side
         rad = np.asarray(em.eval(si, True)).ravel()
         np.testing.assert_allclose(rad, w[led_of_emitter[k]] * dome.led_radiance, rtol=1e-5)
+
+
+def test_render_olat_gives_the_built_disks(mi, parts, dome8, cam):
+    """render_olat's set_led_tables (the disks as build_scene made them) equals what the
+    integrator reads back from the scene's emitters."""
+    from vhr.render.olat import set_led_tables
+    from vhr.render.scene import build_scene
+
+    w = np.zeros((dome8.n_leds, 3))
+    w[np.concatenate(dome8.banks)] = 1.0
+    w[dome8.banks[1]] = 0.5
+    scene, led_of_emitter = build_scene(parts, cam, dome=dome8, led_weights=w, spp=1)
+    emitter_of_led = {int(led): k for k, led in enumerate(led_of_emitter) if led >= 0}
+    leds = [int(led) for b in dome8.banks for led in b]
+    integ = mi.load_dict({"type": "vhr_olat", "emitter_ids": ",".join(str(emitter_of_led[i]) for i in leds),
+                          "bank_sizes": ",".join(str(len(b)) for b in dome8.banks)})
+    read = integ._led_geometry(scene)
+    set_led_tables(integ, scene, dome8, leds, w)
+    g = integ._given_geometry(scene)
+    assert g is not None and read["disks"]
+    for k in ("pos", "nrm", "area", "power", "axis_u", "axis_v", "disk_area", "radiance"):
+        np.testing.assert_allclose(g[k], read[k], rtol=1e-5, atol=1e-6, err_msg=k)

@@ -36,6 +36,20 @@ def _free(scene) -> None:
     gc.collect()
 
 
+def set_led_tables(integ, scene, dome: Dome, leds, led_weights: np.ndarray) -> None:
+    """Give ``integ`` (a ``vhr_olat`` integrator of ``scene``) the disks of ``leds`` (dome
+    indices in its ``emitter_ids`` order) as :func:`vhr.render.scene.led_shape` built
+    them, so that its renders do not read them back from the scene's emitters."""
+    from vhr.render.scene import led_shape
+
+    mats, rad = [], []
+    for led in leds:
+        rgb = np.asarray(led_weights[int(led)], dtype=np.float64) * dome.led_radiance
+        mats.append(np.asarray(led_shape(dome, int(led), rgb)["to_world"].matrix, dtype=np.float64))
+        rad.append(rgb)
+    integ.set_led_tables(scene, np.stack(mats), np.stack(rad))
+
+
 def render_olat(parts: Sequence[RenderPart], dome: Dome, camera: Camera, spp: int = 16, seed: int = 0,
                 rfilter: str = "gaussian", max_per_pass: int = 64, show_progress: bool = True,
                 sampler: str = "independent") -> np.ndarray:
@@ -68,6 +82,7 @@ def render_olat(parts: Sequence[RenderPart], dome: Dome, camera: Camera, spp: in
             sizes.append(len(dome.banks[c]))
         integ = mi.load_dict({"type": "vhr_olat", "emitter_ids": ",".join(map(str, ids)),
                               "bank_sizes": ",".join(map(str, sizes))})
+        set_led_tables(integ, scene, dome, [led for c in chunk for led in dome.banks[c]], w)
         img = np.asarray(mi.render(scene, integrator=integ, seed=seed + 7919 * ci, spp=spp))
         aov = img[..., 3:].reshape(camera.height, camera.width, len(chunk), 3)
         out[chunk] = np.moveaxis(aov, 2, 0)
