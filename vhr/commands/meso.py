@@ -121,7 +121,7 @@ def register(subparsers, groups) -> None:
     r = sub.add_parser("refine", help="refine a model's prediction of a dataset sample against its multi-view "
                                       "images in Mitsuba (photometric loss, dr.wrap), scored before/after")
     r.add_argument("--data", required=True, help="a dataset from 'vhr meso dataset' (ground truth for the scores)")
-    r.add_argument("--model", required=True, help="checkpoint from 'vhr meso train' or 'vhr meso evaluate'")
+    r.add_argument("--model", required=True, help="checkpoint from 'vhr meso train' or 'vhr meso evaluate' (<work>/seed<s>/model.pt)")
     r.add_argument("--sample", required=True, help="sample name, e.g. id004_smile (manifest.json lists them)")
     r.add_argument("--views", type=int_list("--views"), default=None,
                    help="rig camera indices (default: the dataset's cameras)")
