@@ -34,6 +34,7 @@ docs/results.md (``scan``, ``scan-fast``; :func:`vhr.io.results.write_results`).
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -53,6 +54,8 @@ from vhr.recon.scan_fusion import (
     scan_displacement,
     write_scan,
 )
+
+log = logging.getLogger(__name__)
 
 FULL = dict(width=2048, views=None, spp=16, res=1024)
 FAST = dict(width=512, views=(1, 2, 3, 4, 8, 9), spp=36, res=256)
@@ -166,8 +169,8 @@ def render_capture(folder: Path, subject, spec: str, *, width: int, views: Seque
         try:
             if json.loads(man.read_text()).get("subject", {}).get("scan_eval_key") == key:
                 return folder, 0.0, True
-        except (OSError, ValueError):
-            pass
+        except (OSError, ValueError) as exc:    # a damaged manifest: the capture is rendered again
+            log.warning("%s: capture.json unreadable (%s); rendering the capture again", folder, exc)
     t0 = time.perf_counter()
     cams = select_cameras(load_rig("mvs-12", width=int(width)), views)
     cams = crop_rig(cams, "face", face_points(subject))
