@@ -193,7 +193,7 @@ def test_bad_input(dome):
         P.PolarizedSettings(arrangement="ma2007", pair_by="lights")
     with pytest.raises(BackendError, match="pip install mitsuba"):
         with P.use_variant("llvm_ad_rgb_polarized"):
-            pass
+            raise AssertionError("a variant that is not compiled in must not be entered")
 
 
 def test_capture_folder_roundtrip(tmp_path, dome):

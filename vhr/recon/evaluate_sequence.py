@@ -157,6 +157,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         pose_weights,
         run_sequence,
         track_sequence,
+        views_in_every_frame,
     )
     from vhr.subject.template import PARTS, load_template
 
@@ -200,7 +201,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     fin = {}
 
     # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
-    wts4 = {k: pose_weights(X4, perf.cameras, k) for k in POSE_MIN_VIEWS}
+    views4 = views_in_every_frame(X4, perf.cameras)
+    wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in POSE_MIN_VIEWS}
 
     gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
 
@@ -241,8 +243,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     w = skin.astype(np.float64)
     Yt = np.asarray(perf.template().vertices, np.float64)
     pro, pro_views, pro_cut, best_e = None, None, None, np.inf
+    views2 = views_in_every_frame(X2, perf.cameras)
     for k in POSE_MIN_VIEWS:        # the baseline gets the same options, chosen the same way
-        wk = pose_weights(X2, perf.cameras, k)
+        wk = pose_weights(X2, perf.cameras, k, views=views2)
         for c in RIGID_CUTS:
             p = robust_procrustes(X2, Yt, wk, c)
             e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations,

@@ -277,31 +277,37 @@ def _skin_weights() -> np.ndarray:
     return (t.vertex_part == PARTS.index("skin")).astype(np.float64)
 
 
-def pose_weights(meshes: np.ndarray, cameras, min_views: int) -> np.ndarray:
+def views_in_every_frame(meshes: np.ndarray, cameras) -> np.ndarray:
+    """(V,) int: for each vertex of the meshes (T, V, 3), the fewest of ``cameras`` that
+    face it in any frame (``vhr.recon.update.view_states``)."""
+    from vhr.recon.update import view_states
+    from vhr.subject.template import PARTS, load_template
+
+    tpl = load_template()
+    shell = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
+    return np.min([np.sum([s.facing > 0 for s in view_states(cameras, x, tpl.faces, shell)], axis=0)
+                   for x in np.asarray(meshes, np.float64)], axis=0)
+
+
+def pose_weights(meshes: np.ndarray, cameras, min_views: int, *, views: np.ndarray | None = None) -> np.ndarray:
     """(V,) rigid-pose weights for the meshes (T, V, 3) seen by ``cameras``: 1 on the skin
     that faces at least ``min_views`` of them in every frame, else 0; ``min_views`` 0: all
-    skin.
+    skin. ``views``: :func:`views_in_every_frame` of the meshes, when the caller has it
+    (several ``min_views`` of one sequence), else computed here.
 
     A vhr option, not the seed's: a vertex no camera sees is placed by the Laplacian
     regularization alone (seed 3.3.2), so its position says little about the skull's pose;
     the seed's PCA weights its vertices by flow confidence for the same reason (eq 3.3).
-    Visibility is taken from the estimated meshes (``vhr.recon.update.view_states``), never
-    from ground truth.
+    Visibility is taken from the estimated meshes, never from ground truth.
     """
-    from vhr.recon.update import view_states
-    from vhr.subject.template import PARTS, load_template
-
     check(isinstance(min_views, (int, np.integer)) and min_views >= 0, "pose_weights()", "min_views",
           "an int >= 0", min_views)
     w = _skin_weights()
     if min_views == 0:
         return w
-    X = np.asarray(meshes, np.float64)
-    tpl = load_template()
-    shell = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
-    for x in X:
-        seen = np.sum([s.facing > 0 for s in view_states(cameras, x, tpl.faces, shell)], axis=0)
-        w = w * (seen >= min_views)
+    if views is None:
+        views = views_in_every_frame(meshes, cameras)
+    w = w * (np.asarray(views) >= min_views)
     check(np.count_nonzero(w) >= 3, "pose_weights()", "min_views",
           "a count of cameras that >= 3 skin vertices face in every frame", min_views)
     return w
