@@ -49,7 +49,9 @@ less. The integrator of that scene is given its LED tables as
 :func:`vhr.render.olat.render_olat` gives them (``set_led_tables``); printed beside it:
 what reading them back from the emitters would add per render (the integrator's path
 for a scene without given tables). Also printed: a film-only render (primary rays, the
-same 3 x C AOVs splatted with the same filter, no other ray).
+same 3 x C AOVs splatted through Mitsuba's film with the same filter, no other ray), and
+the one-pass render through Mitsuba's film (``own_film=False``) against its own film
+(plugins/olat_film.py; same samples, same image), timed interleaved.
 
 The last line printed is exactly ``speedup=<min of cold and warm> floor_ratio=<warm, built
 scene>`` (goals: speedup >= 3, floor_ratio <= 1.5).
@@ -301,8 +303,10 @@ def bare_rays(parts, dome, cam, spp, seed):
 
     def compact(r, ok):
         idx = dr.compress(ok)
+        # (o, d, maxt, time, wavelengths): a shadow ray ends short of its LED (Ray3f(o, d, x)
+        # would take x as the time and trace an unbounded ray)
         out = mi.Ray3f(dr.gather(mi.Point3f, r.o, idx), dr.gather(mi.Vector3f, r.d, idx),
-                       dr.gather(mi.Float, r.maxt, idx))
+                       dr.gather(mi.Float, r.maxt, idx), dr.gather(mi.Float, r.time, idx), mi.Color0f())
         dr.eval(out)
         return out
 
@@ -330,7 +334,10 @@ def bare_rays(parts, dome, cam, spp, seed):
 def render_only(parts, dome, cam, spp, seed):
     """Seconds of (building the one-pass scene, its warm render: the ``mi.render`` call and
     numpy copy of :func:`vhr.render.olat.render_olat`, after a first render of the same
-    scene, best of ``REPEATS``; process CPU seconds of that render)."""
+    scene, best of ``REPEATS``; process CPU seconds of that render; reading the LED tables
+    from the emitters; the same warm render through Mitsuba's film, ``own_film=False``,
+    timed interleaved with it), and (largest difference, largest value) of the two
+    renders of the last seed."""
     import drjit as dr
     import mitsuba as mi
 
@@ -339,12 +346,20 @@ def render_only(parts, dome, cam, spp, seed):
     t_build = time.perf_counter() - t
     np.asarray(mi.render(scene, integrator=integ, seed=seed, spp=spp))
     dr.sync_thread()
-    best = (np.inf, np.inf)
+    best, best_film = (np.inf, np.inf), np.inf
     for k in range(REPEATS):
+        integ.own_film = True
         c, t = time.process_time(), time.perf_counter()
-        np.asarray(mi.render(scene, integrator=integ, seed=seed + 1 + k, spp=spp))
+        img_own = np.asarray(mi.render(scene, integrator=integ, seed=seed + 1 + k, spp=spp))
         dr.sync_thread()
         best = min(best, (time.perf_counter() - t, time.process_time() - c))
+        integ.own_film = False  # the vhr_olat kernel, every sample's AOVs through Mitsuba's film
+        t = time.perf_counter()
+        img_film = np.asarray(mi.render(scene, integrator=integ, seed=seed + 1 + k, spp=spp))
+        dr.sync_thread()
+        best_film = min(best_film, time.perf_counter() - t)
+    diff = (float(np.abs(img_own - img_film).max()), float(np.abs(img_film).max()))  # same seed, same samples
+    integ.own_film = True
     t, c = best
     best = np.inf  # what a render of this scene adds without the given tables: reading them from the emitters
     for _ in range(REPEATS):
@@ -355,7 +370,7 @@ def render_only(parts, dome, cam, spp, seed):
     t_read = best
     del integ, scene
     gc.collect()
-    return t_build, t, c, t_read
+    return t_build, t, c, t_read, best_film, diff
 
 
 def film_only(parts, dome, cam, spp, seed):
@@ -475,11 +490,15 @@ def main(argv=None) -> int:
           f"({n_s} rays = {n_s / max(n_p * C, 1):.1%} of samples x conditions), MIS rays {tb:.2f} s "
           f"({n_b} rays); total {floor:.2f} s", flush=True)
     _, t_film = film_only(parts, dome, cam, spp_eq, 12)
-    t_build, t_render, c_render, t_read = render_only(parts, dome, cam, spp_eq, 12)
+    t_build, t_render, c_render, t_read, t_mfilm, diff = render_only(parts, dome, cam, spp_eq, 12)
     print(f"not rays: building the one-pass scene {t_build:.2f} s; a render with the primary rays and the "
-          f"{3 * C} AOVs splatted ({RFILTER} filter) but no other ray {t_film:.2f} s; the one-pass render "
-          f"on the built scene {t_render:.2f} s (its LED tables given by render_olat; reading them from the "
-          f"emitters instead would add {t_read:.2f} s per render)", flush=True)
+          f"{3 * C} AOVs splatted through Mitsuba's film ({RFILTER} filter) but no other ray {t_film:.2f} s; "
+          f"the one-pass render on the built scene {t_render:.2f} s (its LED tables given by render_olat; "
+          f"reading them from the emitters instead would add {t_read:.2f} s per render)", flush=True)
+    print(f"own film: the one-pass render on the built scene through Mitsuba's film (own_film=false) "
+          f"{t_mfilm:.2f} s, with vhr_olat's own film {t_render:.2f} s = {t_mfilm / max(t_render, 1e-30):.2f}x "
+          f"faster (same seed, same samples: largest difference {diff[0]:.3g} of values up to {diff[1]:.3g})",
+          flush=True)
     sp = {}
     for phase in ("cold", "warm"):
         sp[phase] = times[best][phase] / t_eq[phase]

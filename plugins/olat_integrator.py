@@ -79,6 +79,11 @@ Parameters
    * - analytic_disks
      - |bool| — sample uniform ``area`` disks from tables rather than through the
        emitters (default true; the emitters' calls where any LED is not such a disk).
+   * - own_film
+     - |bool| — splat each visible light sample by itself, 4 floats a packet
+       (:mod:`vhr.plugins.olat_film`; default true, where it applies: an RGB variant, a
+       perspective or orthographic camera, an ``hdrfilm``), or every sample's AOVs
+       through Mitsuba's film (false). Same samples, same image to float rounding.
    * - hide_emitters
      - |bool| — ignored (always hidden), accepted for symmetry with ``direct``.
 
@@ -96,6 +101,7 @@ import hashlib
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from vhr.plugins import olat_film
 
 _SAMPLINGS = ("cosine", "uniform")
 _CDF_CACHE: dict[bytes, mi.Float] = {}  # insertion-ordered: the oldest entry goes first
@@ -160,6 +166,7 @@ class OLATIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"vhr_olat: 'normal_bins' must be in [1, 256], got {self.normal_bins}")
         self.mis = bool(props.get("mis", True))
         self.analytic = bool(props.get("analytic_disks", True))
+        self.own_film = bool(props.get("own_film", True))
         self.defensive = float(props.get("defensive", 0.1))
         if not 0.0 < self.defensive <= 1.0:
             raise ValueError(f"vhr_olat: 'defensive' must be in (0, 1], got {self.defensive}")
@@ -180,6 +187,18 @@ class OLATIntegrator(mi.SamplingIntegrator):
 
     def aov_names(self):
         return self._names
+
+    def render(self, scene: mi.Scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        """The image; with ``own_film`` (default) and where :func:`vhr.plugins.olat_film.supported`
+        allows (an RGB variant, a perspective or orthographic camera, an ``hdrfilm``), each
+        visible light sample is splatted by itself (:mod:`vhr.plugins.olat_film`), else
+        Mitsuba's film splats every sample's AOVs. Same samples, same image."""
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        spp_n = int(spp) or int(sensor.sampler().sample_count())
+        if self.own_film and olat_film.supported(sensor, spp_n) is None:
+            return olat_film.render(self, scene, sensor, int(seed), spp_n, develop, evaluate)
+        return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
 
     def to_string(self):
         return f"OLATIntegrator[conditions={self.n_conditions}, led_sampling={self.led_sampling}]"
@@ -492,6 +511,21 @@ class OLATIntegrator(mi.SamplingIntegrator):
         ok &= dr.any(val != 0.0)
         return si.spawn_ray_to(pt), ok, val
 
+    def visible_light_sample(self, scene: mi.Scene, si: mi.SurfaceInteraction3f, bsdf, sampler: mi.Sampler, c,
+                             nbin, tab, active):
+        """(mask, contribution) of condition ``c``'s light sample: the mask is set where it is
+        non-zero and its shadow ray unoccluded. The ray query sits in a symbolic branch, so a
+        packet of lanes none of which needs a shadow ray makes none."""
+        sray, ok, val = self.light_sample(scene, si, bsdf, sampler, c, nbin, tab, active)
+
+        def occluded(sray, ok):
+            return scene.ray_test(sray, ok)
+
+        def unoccluded(sray, ok):
+            return mi.Bool(False)
+
+        return ok & ~dr.if_stmt(args=(sray, ok), cond=ok, true_fn=occluded, false_fn=unoccluded), val
+
     def prepare(self, scene: mi.Scene, si: mi.SurfaceInteraction3f):
         """(normal bin, per-render tables) for :meth:`light_sample`: the CDF tables
         (placeholders when unused) and, where every LED is a uniform ``area`` disk (and
@@ -537,16 +571,8 @@ class OLATIntegrator(mi.SamplingIntegrator):
         def cond(c, sampler, out, total):
             return (c < n) & active  # camera rays that miss the subject: no iteration
 
-        def occluded(sray, ok):
-            return scene.ray_test(sray, ok)
-
-        def unoccluded(sray, ok):
-            return mi.Bool(False)
-
         def body(c, sampler, out, total):
-            sray, ok, val = self.light_sample(scene, si, bsdf, sampler, c, nbin, tab, active)
-            # a symbolic branch: packets of lanes that need no shadow ray make no ray query
-            ok &= ~dr.if_stmt(args=(sray, ok), cond=ok, true_fn=occluded, false_fn=unoccluded)
+            ok, val = self.visible_light_sample(scene, si, bsdf, sampler, c, nbin, tab, active)
             val = dr.select(ok, val, mi.Color3f(0.0))
             out[c] = val
             total += val
