@@ -55,89 +55,6 @@ BLOCK = 1 << 14  # lanes per list region (a multiple of the SIMD width)
 MAX_RAYS = 1 << 25  # list slots per pass (44 bytes each, of address space: touched as filled), at least one spp
 
 
-class _Film:
-    """Accumulation buffers over the padded crop, and the filter's splat.
-
-    Both buffers hold 4 floats per pixel, written as one packet scatter-add
-    (``dr.ReduceMode.Expand``: per-thread copies, no atomics; Dr.Jit bundles the 4
-    contiguous floats into one vector update): the base, (rows, cols, 4) = ([A], W, 0,
-    0), and the conditions', condition-planar (C, rows, cols, 4) = (R, G, B, 0), so one
-    light sample adds 3 channels to the pixels of its footprint, not 3 x C + 4.
-    :meth:`tensor` interleaves them as Mitsuba's block holds them."""
-
-    EXPAND_BYTES = 4 << 30  # above this (buffers x threads), atomic scatter-adds instead
-
-    def __init__(self, film: mi.Film, n_base: int, n_conditions: int):
-        self.rf = film.rfilter()
-        self.box = self.rf.is_box_filter()
-        self.foot = 1 if self.box else int(math.ceil(2.0 * self.rf.radius()))  # pixels per axis
-        self.pad = self.foot
-        size = film.crop_size()
-        self.width, self.height = int(size[0]), int(size[1])
-        self.wb, self.hb = self.width + 2 * self.pad, self.height + 2 * self.pad
-        self.n_base, self.n_conditions = n_base, n_conditions
-        cells = self.wb * self.hb
-        self.base = dr.zeros(mi.Float, cells * 4)
-        self.cond = dr.zeros(mi.Float, cells * 4 * n_conditions)
-        threads = max(1, dr.thread_count())
-        self.mode = dr.ReduceMode.Expand if cells * 16 * (n_conditions + 1) * threads <= self.EXPAND_BYTES \
-            else dr.ReduceMode.Auto
-
-    def _splat(self, buf, plane, pixel: mi.Point2u, pos: mi.Point2f, value: mi.Vector4f, active) -> mi.Float:
-        """``buf`` plus ``value`` times the filter weight of sample position ``pos``
-        (relative to the crop) at every pixel of its footprint in ``plane``; ``pixel`` is
-        the sample's own pixel (the box filter's footprint)."""
-        cells = self.wb * self.hb
-        if self.box:
-            cell = plane * cells + mi.UInt32(pixel.y + self.pad) * self.wb + mi.UInt32(pixel.x + self.pad)
-            dr.scatter_add(buf, value, cell, active, mode=self.mode)
-            return buf
-        r = self.rf.radius()
-        q0 = mi.Vector2i(dr.floor(pos - (0.5 + r))) + 1  # first pixel whose centre is within r
-        rel = mi.Vector2f(q0) + 0.5 - pos
-        wx = [self.rf.eval(rel.x + i) for i in range(self.foot)]
-        wy = [self.rf.eval(rel.y + j) for j in range(self.foot)]
-        cell0 = plane * cells + mi.UInt32(q0.y + self.pad) * self.wb + mi.UInt32(q0.x + self.pad)
-        for j in range(self.foot):
-            for i in range(self.foot):
-                dr.scatter_add(buf, value * (wy[j] * wx[i]), cell0 + (j * self.wb + i), active, mode=self.mode)
-        return buf
-
-    def splat_base(self, pixel, pos, alpha, active) -> None:
-        """One sample's filter weight (W) and alpha."""
-        self._splat(self.base, mi.UInt32(0), pixel, pos, mi.Vector4f(alpha, 1.0, 0.0, 0.0), active)
-
-    def splat_condition(self, pixel, pos, c, rgb: mi.Color3f, active) -> None:
-        """Condition ``c``'s three channels of one light sample."""
-        self._splat(self.cond, mi.UInt32(c), pixel, pos, mi.Vector4f(rgb.x, rgb.y, rgb.z, 0.0), active)
-
-    def tensor(self) -> mi.TensorXf:
-        """(height, width, n_base + 3 C) as Mitsuba's block holds the crop: R, G, B the sum
-        over the conditions (``sample``'s spectrum), [A], W, then each condition's R, G, B."""
-        p, nb, C = self.pad, self.n_base, self.n_conditions
-        nch = nb + 3 * C
-        cells = self.wb * self.hb
-        idx = dr.arange(mi.UInt32, self.width * self.height * nch)
-        px = idx // nch
-        ch = idx - px * nch
-        row = px // self.width
-        cell = (row + p) * self.wb + (px - row * self.width) + p
-        is_base = ch < nb
-        c = (ch - nb) // 3
-        base_slot = dr.select(ch == nb - 1, 1, 0)  # W in slot 1, A (when nb == 5) in slot 0
-        out = dr.select(is_base & (ch >= 3), dr.gather(mi.Float, self.base, cell * 4 + base_slot, is_base & (ch >= 3)),
-                        dr.gather(mi.Float, self.cond, (c * cells + cell) * 4 + (ch - nb - 3 * c), ~is_base))
-        q = dr.arange(mi.UInt32, self.width * self.height)
-        qr = q // self.width
-        qc = (qr + p) * self.wb + (q - qr * self.width) + p
-        s = mi.Vector4f(0.0)
-        for cc in range(C):
-            s += dr.gather(mi.Vector4f, self.cond, cc * cells + qc)
-        for k in range(3):
-            dr.scatter(out, s[k], q * nch + k)
-        return mi.TensorXf(out, (self.height, self.width, nch))
-
-
 def render(integ, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int, develop: bool,
            evaluate: bool, max_rays: int = MAX_RAYS) -> mi.TensorXf:
     """The image of ``integ`` (a ``vhr_olat`` integrator) as :meth:`mi.Integrator.render`
@@ -150,7 +67,9 @@ def render(integ, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int, devel
     film.prepare(integ.aov_names())
     has_alpha = mi.has_flag(film.flags(), mi.FilmFlags.Alpha)
     first_aov = 5 if has_alpha else 4
-    acc = _Film(film, first_aov, integ.n_conditions)
+    from vhr.plugins.olat_film import PacketFilm  # its splat is the integrator's own film
+
+    acc = PacketFilm(film, first_aov, integ.n_conditions)
     n_px = acc.width * acc.height
     C = integ.n_conditions
     # whole samples per pixel per pass: a list slot for every light sample (at least one sample)
@@ -164,16 +83,7 @@ def render(integ, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int, devel
         _pass(integ, scene, sensor, sampler, acc, k, spp)
         done += k
         p += 1
-    block = mi.ImageBlock(acc.tensor(), offset=mi.ScalarPoint2i(film.crop_offset()),
-                          rfilter=film.rfilter(), border=False)
-    film.put_block(block)
-    if not develop:
-        film.schedule_storage()
-        return mi.TensorXf()
-    img = film.develop()
-    if evaluate:
-        dr.eval(img)
-    return img
+    return acc.develop(film, develop, evaluate)
 
 
 def _pass_seed(seed: int, p: int) -> int:
@@ -184,7 +94,7 @@ def _pass_seed(seed: int, p: int) -> int:
     return h ^ (h >> 12)
 
 
-def _pass(integ, scene, sensor, sampler, acc: _Film, per: int, spp: int) -> int:
+def _pass(integ, scene, sensor, sampler, acc, per: int, spp: int) -> int:
     """One pass of ``per`` samples per pixel into ``acc``; returns the shadow rays traced."""
     C = integ.n_conditions
     n = acc.width * acc.height * per
@@ -228,7 +138,7 @@ def _pass(integ, scene, sensor, sampler, acc: _Film, per: int, spp: int) -> int:
     if integ._use_mis():  # the BSDF-sampled direction, added to the condition whose LED it hits
         cb, hit, val_b = integ.bsdf_sample(scene, si, bsdf, sampler, nbin, tab, active)
         acc.splat_condition(pixel, pos, dr.select(hit, cb, 0), val_b, hit)
-    acc.splat_base(pixel, pos, dr.select(active, 1.0, 0.0), mi.Bool(True))  # R, G, B: _Film.tensor
+    acc.splat_base(pixel, pos, dr.select(active, 1.0, 0.0), mi.Bool(True))  # R, G, B: PacketFilm.tensor
     pos = mi.Point2f(pos)
     dr.eval(acc.base, acc.cond, counts, ro, rd, rt, rv, rl, pos, sampler)
 

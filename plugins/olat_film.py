@@ -46,7 +46,7 @@ def supported(sensor: mi.Sensor, spp: int) -> str | None:
     return None
 
 
-class _Film:
+class PacketFilm:
     """Accumulation buffers over the padded crop, and the filter's splat.
 
     Both buffers hold 4 floats per pixel, written as one packet scatter-add
@@ -102,6 +102,21 @@ class _Film:
         """Condition ``c``'s three channels of one light sample."""
         self._splat(self.cond, mi.UInt32(c), pixel, pos, mi.Vector4f(rgb.x, rgb.y, rgb.z, 0.0), active)
 
+    def develop(self, film: mi.Film, develop: bool, evaluate: bool) -> mi.TensorXf:
+        """Put the accumulated block into ``film`` and, with ``develop``, return its image
+        (an empty tensor otherwise), as :meth:`mi.Integrator.render` does."""
+        film.put_block(mi.ImageBlock(self.tensor(), offset=mi.ScalarPoint2i(film.crop_offset()),
+                                     rfilter=film.rfilter(), border=False))
+        if not develop:
+            film.schedule_storage()
+            if evaluate:
+                dr.eval()
+            return mi.TensorXf()
+        img = film.develop()
+        if evaluate:
+            dr.eval(img)
+        return img
+
     def tensor(self) -> mi.TensorXf:
         """(height, width, n_base + 3 C) as Mitsuba's block holds the crop: R, G, B the sum
         over the conditions (``sample``'s spectrum), [A], W, then each condition's R, G, B."""
@@ -140,7 +155,7 @@ def render(integ, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int, devel
     spp = int(sampler.sample_count())
     sampler.set_samples_per_wavefront(spp)
     film.prepare(integ.aov_names())
-    acc = _Film(film, 5 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 4, integ.n_conditions)
+    acc = PacketFilm(film, 5 if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else 4, integ.n_conditions)
     n = acc.width * acc.height * spp
     sampler.seed(seed, n)
     pix = dr.arange(mi.UInt32, n) // spp
@@ -170,15 +185,4 @@ def render(integ, scene: mi.Scene, sensor: mi.Sensor, seed: int, spp: int, devel
         acc.splat_condition(pixel, pos, dr.select(hit, cb, 0), val_b, hit)
     acc.splat_base(pixel, pos, dr.select(active, 1.0, 0.0), mi.Bool(True))
     dr.schedule(acc.base, acc.cond)
-    block = mi.ImageBlock(acc.tensor(), offset=mi.ScalarPoint2i(film.crop_offset()), rfilter=film.rfilter(),
-                          border=False)
-    film.put_block(block)
-    if not develop:
-        film.schedule_storage()
-        if evaluate:
-            dr.eval()
-        return mi.TensorXf()
-    img = film.develop()
-    if evaluate:
-        dr.eval(img)
-    return img
+    return acc.develop(film, develop, evaluate)
