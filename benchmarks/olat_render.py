@@ -92,8 +92,10 @@ def parse_args(argv=None):
                     help="pixel filter of every method, the reference and the film-only render (default gaussian, "
                          "vhr olat render's default)")
     ap.add_argument("--keep-cache", action="store_true", help="use the normal ~/.drjit kernel cache for the cold runs")
-    ap.add_argument("--subject", choices=("auto", "spheres"), default="auto",
-                    help="auto: vhr.subject.default_subject() if it imports, else two spheres")
+    ap.add_argument("--subject", choices=("auto", "spheres", "diffuse"), default="auto",
+                    help="auto: vhr.subject.default_subject() if it imports, else two spheres; diffuse: the "
+                         "default subject's geometry with a plain diffuse BSDF of its mean albedo and no normal "
+                         "map (what the skin's BSDF costs)")
     a = ap.parse_args(argv)
     if a.quick:
         a.res = 128
@@ -102,7 +104,18 @@ def parse_args(argv=None):
 
 
 def subject_parts(kind: str):
-    """The default subject's render parts, or a head-sized sphere plus a small occluder."""
+    """The default subject's render parts, or a head-sized sphere plus a small occluder;
+    ``diffuse``: the default subject's parts, each with a constant diffuse BSDF."""
+    if kind == "diffuse":
+        from dataclasses import replace
+
+        from vhr.mesh import Material
+        from vhr.subject import default_subject
+
+        parts = [replace(p, material=Material("diffuse", albedo=tuple(
+            np.asarray(p.material.albedo, dtype=np.float64).reshape(-1, 3).mean(0).tolist())))
+                 for p in default_subject().render_parts()]
+        return parts, "vhr.subject.default_subject() geometry, diffuse BSDFs of the mean albedo"
     if kind == "auto":
         try:
             from vhr.subject import default_subject
