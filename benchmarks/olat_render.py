@@ -237,7 +237,6 @@ def one_pass_scene(parts, dome, cam, spp, seed):
     """The scene and integrator :func:`vhr.render.olat.render_olat` builds (one chunk)."""
     import mitsuba as mi
 
-    from vhr.render.olat import set_led_tables
     from vhr.render.scene import build_scene
 
     w = np.zeros((dome.n_leds, 3))
@@ -248,8 +247,19 @@ def one_pass_scene(parts, dome, cam, spp, seed):
     ids = [emitter_of_led[int(led)] for b in dome.banks for led in b]
     integ = mi.load_dict({"type": "vhr_olat", "emitter_ids": ",".join(map(str, ids)),
                           "bank_sizes": ",".join(str(len(b)) for b in dome.banks)})
-    set_led_tables(integ, scene, dome, [led for b in dome.banks for led in b], w)  # as render_olat does
+    give_led_tables(integ, scene, dome)
     return scene, integ
+
+
+def give_led_tables(integ, scene, dome) -> None:
+    """Give ``integ`` (a ``vhr_olat`` integrator of ``scene`` over every bank of ``dome``)
+    the LEDs' disk tables, as :func:`vhr.render.olat.render_olat` does."""
+    from vhr.render.olat import set_led_tables
+
+    w = np.zeros((dome.n_leds, 3))
+    for b in dome.banks:
+        w[b] = 1.0
+    set_led_tables(integ, scene, dome, [led for b in dome.banks for led in b], w)
 
 
 def primary_rays(scene, spp, seed):

@@ -159,31 +159,28 @@ def _pass(integ, scene, sensor, sampler, acc, per: int, spp: int) -> int:
     return total
 
 
-def supported(sensor) -> str | None:
-    """None if :func:`render` applies to ``sensor``, else why not."""
-    film = sensor.film()
-    if not mi.is_rgb or mi.is_polarized:
-        return f"variant {mi.variant()} (RGB only)"
-    if sensor.class_name() not in ("PerspectiveCamera", "OrthographicCamera"):
-        return f"sensor {sensor.class_name()} (its ray weight may differ from 1)"
-    if film.class_name() != "HDRFilm" or film.sample_border() or sensor.shutter_open_time() > 0.0:
-        return "film or shutter"
-    if sensor.needs_aperture_sample() or not str(sensor.sampler()).startswith("IndependentSampler"):
-        return "aperture or sampler"
-    return None
+def supported(sensor, spp: int) -> str | None:
+    """None if :func:`render` applies to ``sensor``, else why not: where the integrator's own
+    film applies (:func:`vhr.plugins.olat_film.supported`) and with the ``independent``
+    sampler (the passes after the first draw other samples)."""
+    from vhr.plugins.olat_film import supported as film_supported
+
+    why = film_supported(sensor, spp)
+    if why is None and not str(sensor.sampler()).startswith("IndependentSampler"):
+        why = f"sampler {sensor.sampler().class_name()}"
+    return why
 
 
 def wavefront_integrator(integ, scene, dome):
     """A ``vhr_olat`` integrator like ``integ`` whose render is :func:`render`."""
+    import olat_render as bench
     from vhr.plugins.olat_integrator import OLATIntegrator
-
-    from vhr.render.olat import set_led_tables
 
     class Wavefront(OLATIntegrator):
         def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
             if isinstance(sensor, int):
                 sensor = scene.sensors()[sensor]
-            why = supported(sensor)
+            why = supported(sensor, int(spp) or int(sensor.sampler().sample_count()))
             if why is not None:
                 raise RuntimeError(f"olat_wavefront: {why}")
             return render(self, scene, sensor, int(seed), int(spp), develop, evaluate)
@@ -192,10 +189,7 @@ def wavefront_integrator(integ, scene, dome):
     p["emitter_ids"] = ",".join(map(str, integ._ids))
     p["bank_sizes"] = ",".join(map(str, integ._sizes))
     wf = Wavefront(p)
-    w = np.zeros((dome.n_leds, 3))
-    for b in dome.banks:
-        w[b] = 1.0
-    set_led_tables(wf, scene, dome, [led for b in dome.banks for led in b], w)
+    bench.give_led_tables(wf, scene, dome)
     return wf
 
 

@@ -74,15 +74,15 @@ class PacketFilm:
         self.mode = dr.ReduceMode.Expand if cells * 16 * (n_conditions + 1) * threads <= self.EXPAND_BYTES \
             else dr.ReduceMode.Auto
 
-    def _splat(self, buf, plane, pixel: mi.Point2u, pos: mi.Point2f, value: mi.Vector4f, active) -> mi.Float:
-        """``buf`` plus ``value`` times the filter weight of sample position ``pos``
+    def _splat(self, buf, plane, pixel: mi.Point2u, pos: mi.Point2f, value: mi.Vector4f, active) -> None:
+        """Add to ``buf`` ``value`` times the filter weight of sample position ``pos``
         (relative to the crop) at every pixel of its footprint in ``plane``; ``pixel`` is
         the sample's own pixel (the box filter's footprint)."""
         cells = self.wb * self.hb
         if self.box:
             cell = plane * cells + mi.UInt32(pixel.y + self.pad) * self.wb + mi.UInt32(pixel.x + self.pad)
             dr.scatter_add(buf, value, cell, active, mode=self.mode)
-            return buf
+            return
         r = self.rf.radius()
         q0 = mi.Vector2i(dr.floor(pos - (0.5 + r))) + 1  # first pixel whose centre is within r
         rel = mi.Vector2f(q0) + 0.5 - pos
@@ -92,7 +92,6 @@ class PacketFilm:
         for j in range(self.foot):
             for i in range(self.foot):
                 dr.scatter_add(buf, value * (wy[j] * wx[i]), cell0 + (j * self.wb + i), active, mode=self.mode)
-        return buf
 
     def splat_base(self, pixel, pos, alpha, active) -> None:
         """One sample's filter weight (W) and alpha."""

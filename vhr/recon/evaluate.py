@@ -152,6 +152,8 @@ def oracle_landmarks(gt: np.ndarray, cameras, rng: np.random.Generator, noise_px
 DEFAULTS = dict(refine_budget_s=60.0, landmarks="auto", iterations=5, polish=4, dense_grid=0, baseline=True,
                 final_stage="warped", refine_mask=True, capture="flat", polarization="ghosh2011")
 CAPTURES = ("flat", "gradients")
+#: LED polarizer arrangements of the gradient capture (of :data:`vhr.render.polarized.ARRANGEMENTS`)
+POLARIZATIONS = ("ghosh2011", "ma2007")
 #: The gradient refinement's settings (``--capture gradients``), chosen on the development frames
 #: (seeds 8 and 9, smile and jaw-open, ``--fast`` rig; docs/recon.md), never on scored frames.
 GRADIENT_REFINE = RefineConfig(iterations=400, lr=1e-4, lambda_=5.0, spp=16, adam_uniform=True, integrator="prb",
@@ -290,8 +292,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     check(final_stage in ("warped", "refined"), "recon.evaluate.run()", "final_stage", "'warped' or 'refined'",
           final_stage)
     check(capture in CAPTURES, "recon evaluate", "capture", f"one of {CAPTURES}", capture)
-    check(polarization in ("ghosh2011", "ma2007"), "recon evaluate", "polarization", "'ghosh2011' or 'ma2007'",
-          polarization)
+    check(polarization in POLARIZATIONS, "recon evaluate", "polarization", f"one of {POLARIZATIONS}", polarization)
     check(polarization == "ghosh2011" or capture == "gradients", "recon evaluate", "polarization",
           "'ghosh2011' unless --capture gradients (only the gradient capture is polarized)", polarization)
     check(capture == "flat" or refine_budget_s is None or refine_budget_s > 0, "recon evaluate", "refine_budget",
