@@ -235,7 +235,7 @@ def test_face_points_and_crop_rig():
     every face point inside every camera's window."""
     from types import SimpleNamespace
 
-    from vhr.recon.captures import crop_rig, face_points
+    from vhr.render.crop import crop_rig, face_points
     from vhr.subject.landmarks import landmark_ids
     from vhr.subject.template import load_template
 

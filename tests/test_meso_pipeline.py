@@ -54,6 +54,14 @@ def test_dataset_layout_split_and_cache(data_dir):
                                                  cameras=(1, 2, 3, 4, 8, 9)),
               show_progress=False)
     assert stamp == {p.name: p.stat().st_mtime_ns for p in (data_dir / "samples").glob("*.npz")}
+    # each sample keeps the seconds it took to make, through the rebuild that reused it
+    cost = mds.render_seconds(mds.Dataset.open(data_dir))
+    assert cost["samples"] == cost["timed"] == 6 and cost["total_s"] > 0
+    assert cost["per_sample_s"] == pytest.approx(cost["total_s"] / 6)
+    assert cost == mds.render_seconds(ds)
+    text = mev.cost_text({"dataset": cost, "seeds": {"0": {"train_full_s": 60.0, "train_single_s": 30.0}},
+                          "total_s": 120.0})
+    assert "6 samples took" in text and "1.5 min per seed" in text and "2.0 min in all" in text
     # the extracted texture is the albedo times the stage light's shading: 1 where the skin faces
     # the horizon (the light is normalized so), brighter facing up, darker facing down
     ev = s["skin"] & s["face"] & (s["best_cos"] > 0.7)
@@ -103,6 +111,39 @@ def test_dataset_config_errors():
         mds.DatasetConfig(res=100)
     with pytest.raises(InputError):
         mds.Dataset.open("/nonexistent/meso")
+    with pytest.raises(InputError, match="'crop' must be None or one of"):
+        mds.DatasetConfig(crop="eyes")
+    # whole frames keep the key of the samples built before crops existed; a crop is another key
+    assert "crop" not in mds.DatasetConfig().sample_key()
+    assert mds.DatasetConfig(crop="face").sample_key()["crop"] == "face"
+
+
+def test_face_cropped_cameras_extract_the_same_texture(monkeypatch):
+    """crop="face": each camera renders only its face window (fewer pixels), and the texture
+    extracted from the windows is the whole frames' texture on the face: they differ as two
+    render seeds of the whole frames do, without a bias."""
+    sizes = []
+    real = mds._render_views
+    shift = {"seed": 0}
+
+    def spy(parts, cameras, cfg, seed):
+        sizes.extend((c.width, c.height) for c in cameras)
+        return real(parts, cameras, cfg, seed + shift["seed"])
+
+    monkeypatch.setattr(mds, "_render_views", spy)
+    kw = dict(identities=2, expressions=1, res=128, width=256, spp=8, cameras=(2, 3))
+    whole = mds.make_sample(0, "neutral", mds.DatasetConfig(**kw))
+    crop = mds.make_sample(0, "neutral", mds.DatasetConfig(**kw, crop="face"))
+    shift["seed"] = 1
+    other = mds.make_sample(0, "neutral", mds.DatasetConfig(**kw))
+    (w0, h0), (w1, h1) = sizes[0], sizes[2]
+    assert (w0, h0) == (256, 256) and w1 * h1 < 0.5 * w0 * h0
+    ev = whole["skin"] & whole["face"] & (whole["best_cos"].astype(np.float32) > 0.6)
+    assert crop["seen"][ev].mean() > 0.99
+    t0, t1, t2 = (d["texture"][ev] for d in (whole, crop, other))
+    d_crop, d_seed = np.median(np.abs(t1 - t0)), np.median(np.abs(t2 - t0))
+    assert d_crop < 1.3 * d_seed, (d_crop, d_seed)
+    assert abs(t1.mean() / t0.mean() - 1) < 0.01
 
 
 def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
@@ -144,6 +185,9 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
     # the report leads with the table and ends with the settings; its figures exist
     assert html.index("<table") < html.index("_maps.png") < html.index("Settings, fits and timings")
     assert (tmp_path / "ev" / "img" / f"{ds.names('test')[0]}_maps.png").is_file()
+    assert html.index("_maps.png") < html.index("_pores.png") < html.index("Settings, fits and timings")
+    assert (tmp_path / "ev" / "img" / f"{ds.names('test')[0]}_pores.png").is_file()
+    assert "Cost: the dataset's 6 samples took" in (tmp_path / "results.md").read_text()
 
     # resumable training: a second call with more epochs continues the checkpoint
     train_d = mds.load_split(ds, "train", TINY.scale)
@@ -241,14 +285,15 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
 
 
 def test_evaluate_default_configuration():
-    """``vhr meso evaluate`` without --fast: the 19 x 6 set at a 1K atlas, the --fast networks
-    for 60 epochs, an input size the U-Net accepts."""
+    """``vhr meso evaluate`` without --fast: the 15 x 3 set in the 2K face chart from face-cropped
+    4096 px cameras, SR x4, the --fast U-Net for 160 epochs, an input size the U-Net accepts."""
     from vhr.commands import meso as mcli
 
     cfg = mds.DatasetConfig(**mcli.FULL_DATA)
-    assert (cfg.identities, cfg.expressions, cfg.res, cfg.held_out) == (19, 6, 1024, 3)
+    assert (cfg.identities, cfg.expressions, cfg.res, cfg.held_out) == (15, 3, 2048, 3)
+    assert (cfg.width, cfg.crop) == (4096, "face")
     st = mcli._settings(False)
-    assert st == Settings.evaluation() and st.t2d_epochs == 60
+    assert st == Settings.evaluation() and (st.t2d_epochs, st.scale) == (160, 4)
     assert ((cfg.res // 2) // st.scale) % 16 == 0
     assert mcli._settings(True, epochs=5).t2d_epochs == 5
     assert mcli._settings(False, seed_settings=True) == Settings()

@@ -30,7 +30,7 @@ def test_split_of_the_fast_and_default_evaluations():
     fast = mev.split_identities(_dataset(**mcli.FAST_DATA))
     assert (fast.train_seeds, fast.val_seeds, fast.test_seeds) == ((0, 1, 2, 3), (4,), (5, 6))
     full = mev.split_identities(_dataset(**mcli.FULL_DATA))
-    assert full.train_seeds == tuple(range(13)) and full.val_seeds == (13, 14, 15) and full.test_seeds == (16, 17, 18)
+    assert full.train_seeds == tuple(range(10)) and full.val_seeds == (10, 11) and full.test_seeds == (12, 13, 14)
     assert full.held_out_validation and fast.held_out_validation
     two = mev.split_identities(_dataset(**mcli.FAST_DATA), validation=2)
     assert (two.train_seeds, two.val_seeds) == ((0, 1, 2), (3, 4))

@@ -245,7 +245,7 @@ def test_scan_cli_end_to_end_small(tmp_path, capsys):
     face, 2 spp) through ``vhr recon scan``: every map written, finite, the seen face's
     normals unit vectors facing the cameras' side."""
     from vhr.io.images import read_exr
-    from vhr.recon.captures import crop_rig, face_points
+    from vhr.render.crop import crop_rig, face_points
     from vhr.render.polarized import PolarizedSettings, write_polarized_captures
     from vhr.stage.presets import load_rig, load_stage
     from vhr.subject import from_spec

@@ -19,8 +19,8 @@
   identities (:func:`vhr.meso.evaluate.split_identities`); writes ``results.json`` and
   ``report.html``; the last line is ``l1_mm=<x> l1_best_baseline_mm=<y> l1_pigment_mm=<z>
   l1_pigment_darkdeep_rms_mm=<w> l1_pigment_best_baseline_mm=<v>``.
-  Default: 19 identities (13 train, 3 validation, 3 test) x 6 expressions at a 1K atlas
-  (:data:`FULL_DATA`) with :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso``
+  Default: 15 identities (10 train, 2 validation, 3 test) x 3 expressions in the 2K face
+  chart, rendered by face-cropped 4096 px cameras, SR x4 (:data:`FULL_DATA`) with :meth:`~vhr.meso.settings.Settings.evaluation`, section ``meso``
   of ``docs/results.md``; ``--fast``: 7 identities (4 train, 1 validation, 2 test) x 3 at 512
   with :meth:`~vhr.meso.settings.Settings.fast`, section ``meso-fast`` (``--epochs`` and a
   ``--data`` set of other settings add a suffix). ``--seeds N`` (default 3, :data:`EVALUATE_SEEDS`;
@@ -64,11 +64,14 @@ from vhr.meso.train import train_model
 # a 512 atlas (the face at about 1.3 mm per texel), the four frontal cameras at 256 pixels
 # (about 1.5 mm per pixel at the head), 16 spp stratified, the flat-lit stage light.
 FAST_DATA = dict(identities=7, expressions=3, held_out=2, res=512, width=256, spp=16, cameras=(2, 3, 8, 9))
-# the default evaluation: 19 identities (0-12 to train on, 13-15 for validation, 16-18 held out for test)
-# x 6 expressions, a 1K atlas (the
-# face at about 0.64 mm per texel), the same four cameras at 512 pixels, 16 spp. The seed's twelve
-# views at full resolution and 36 spp (DatasetConfig's defaults) take hours to render on 2 cores.
-FULL_DATA = dict(identities=19, expressions=6, res=1024, width=512, spp=16, cameras=(2, 3, 8, 9))
+# the default evaluation, at the seed's sampling (issue 18): 15 identities (0-9 to train on,
+# 10-11 for validation, 12-14 held out for test) x 3 expressions (neutral, smile, brow-raise),
+# the 2K face chart (the face at about 0.12 mm per texel, median: the seed's 4K-class maps, the
+# face having a chart of its own), the four frontal cameras at 4096 pixels reading out the face
+# window only (about 0.09 mm per pixel: the pores resolve), 16 spp; with SR x4 the network input
+# is at about 0.5 mm per texel.
+FULL_DATA = dict(identities=15, expressions=3, held_out=3, res=2048, width=4096, crop="face", spp=16,
+                 cameras=(2, 3, 8, 9))
 # the default number of training seeds of 'vhr meso evaluate' (a trained result is a mean and spread)
 EVALUATE_SEEDS = 3
 
@@ -94,6 +97,10 @@ def register(subparsers, groups) -> None:
                    help="render without the relief's micro-occlusion (the normal map alone does not darken "
                         "cavities; see vhr.subject.skin.micro_occlusion)")
     d.add_argument("--cameras", default=None, help="comma-separated indices of the rig's cameras (default all 12)")
+    d.add_argument("--crop", choices=("face",), default=None,
+                   help="'face': each camera renders only the window of its sensor that holds the face, at the "
+                        "sensor's full sampling (with --width 4096 about 0.09 mm per pixel: pores resolve; "
+                        "docs/crop.md); default: whole frames")
     d.add_argument("--out", required=True, help="output folder (samples are cached: a rerun resumes)")
     add_common(d)
     d.set_defaults(func=cmd_dataset)
@@ -102,7 +109,7 @@ def register(subparsers, groups) -> None:
     t.add_argument("--data", required=True, help="a folder from 'vhr meso dataset'")
     t.add_argument("--out", required=True, help="model checkpoint to write")
     t.add_argument("--fast", action="store_true", help="the --fast evaluation's settings (400 epochs); default: "
-                                                    "the default evaluation's (the same networks, 60 epochs, SR x2)")
+                                                    "the default evaluation's (the same networks, 160 epochs, SR x4)")
     t.add_argument("--seed-settings", action="store_true",
                    help="the seed's x4 SR with pix2pix's lr 2e-4 and batch 1, 200 epochs (not measured; at a 512 "
                         "atlas the input is 64 px, whose texel holds little of the map: see 'vhr meso ceiling')")
@@ -138,10 +145,11 @@ def register(subparsers, groups) -> None:
 
     c = sub.add_parser("ceiling", help="the best L1 any method can reach at an atlas size and SR factor "
                                        "(the exact map at the input texel; no rendering)")
-    c.add_argument("--res", type=positive_int("--res"), default=1024,
-                   help="atlas side (default 1024; 4096 takes about a minute and 9 GB per map)")
-    c.add_argument("--identities", type=int_list("--identities"), default=[16, 17, 18],
-                   help="identity seeds (default 16,17,18: the default evaluation's held-out ones)")
+    c.add_argument("--res", type=positive_int("--res"), default=2048,
+                   help="face chart side (default 2048, the default evaluation's; 4096 takes about a minute and "
+                        "9 GB per map)")
+    c.add_argument("--identities", type=int_list("--identities"), default=[12, 13, 14],
+                   help="identity seeds (default 12,13,14: the default evaluation's held-out ones)")
     c.add_argument("--expressions", default="neutral,smile,brow-raise",
                    help="comma-separated expressions (default neutral,smile,brow-raise)")
     c.add_argument("--factors", type=int_list("--factors"), default=[2, 4, 8],
@@ -153,11 +161,12 @@ def register(subparsers, groups) -> None:
                                         "identities, chosen on validation, scored on test")
     e.add_argument("--fast", action="store_true",
                    help="7 identities (4 train, 1 validation, 2 test) x 3 expressions at a 512 atlas; "
-                        "default: 19 identities (13 train, 3 validation, 3 test) x 6 expressions at 1K")
+                        "default: 15 identities (10 train, 2 validation, 3 test) x 3 expressions in the 2K face "
+                        "chart from face-cropped 4096 px cameras, SR x4 (about 0.5 -> 0.12 mm per texel)")
     e.add_argument("--data", default=None, help="an existing dataset (default: build one in --work)")
     e.add_argument("--epochs", type=positive_int("--epochs"), default=None,
-                   help="Texture2Disp epochs (default 400 with --fast, 60 without; scale it with the "
-                        "training set: both are about 1600-1900 steps of 3 pairs)")
+                   help="Texture2Disp epochs (default 400 with --fast, 160 without; scale it with the "
+                        "training set: both are about 1600 steps of 3 pairs)")
     e.add_argument("--seeds", type=positive_int("--seeds"), default=3,
                    help="training seeds 0..N-1 (default 3): the networks are trained once per seed (network init "
                         "and data order) on the same data and split, and scored as mean and sample std over seeds; "
@@ -185,7 +194,8 @@ def cmd_dataset(args) -> int:
             raise InputError(f"meso dataset: '--cameras' must be comma-separated integers, got {args.cameras!r}") from None
     cfg = DatasetConfig(identities=args.identities, expressions=args.expressions, res=args.res,
                         held_out=args.held_out, width=args.width, spp=args.spp, light=args.light,
-                        shading=args.shading, cameras=cams, sampler=args.sampler, occlusion=args.occlusion)
+                        shading=args.shading, cameras=cams, sampler=args.sampler, occlusion=args.occlusion,
+                        crop=args.crop)
     t = time.perf_counter()
     ds = build(args.out, cfg, show_progress=progress_enabled(args))
     print(f"dataset: {len(ds.manifest['samples'])} samples ({len(ds.names('train'))} train, "

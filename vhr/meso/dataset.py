@@ -4,7 +4,8 @@ from multi-view renders of digital humans, with exact ground-truth displacement.
 Per sample (one identity seed, one expression):
 
 * the subject :func:`vhr.subject.make` (``texture_res = res``) is rendered by the
-  ``mvs-12`` rig under flat light, its skin detail shading the images as in a real capture
+  ``mvs-12`` rig (whole frames, or with ``crop="face"`` each camera's face window at the
+  sensor's full sampling) under flat light, its skin detail shading the images as in a real capture
   (``shading="normalmap"``: the exact tangent-space normal map of the total displacement,
   texel-accurate; ``"emboss"``: ``Subject.render_parts(emboss=True)``, the head subdivided
   and displaced, which only carries detail as fine as the subdivided mesh);
@@ -40,7 +41,8 @@ The stored ``albedo`` stays the pigment albedo.
 
 Identities are split by seed: the last ``held_out`` identities are never trained on.
 Samples are cached on disk, one ``.npz`` each (atomic writes), plus ``manifest.json``; an
-existing sample with the same settings is reused, so an interrupted build resumes.
+existing sample with the same settings is reused, so an interrupted build resumes. Each sample
+keeps the seconds it took to make (``render_s`` in the manifest, :func:`render_seconds`).
 
 Reading a split for training and evaluation (seed 4.7; the protocol's choices): every map is
 cropped to one square window around the face (:func:`face_window`: MakeHuman's face region of
@@ -53,6 +55,7 @@ least 0.5, ``pigment`` the pigment-only texels among them (:func:`load_split`).
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -65,6 +68,7 @@ from vhr.io.atomic import atomic_path, write_text
 from vhr.io.images import luminance
 from vhr.meso.resample import area_down
 from vhr.progress import progress
+from vhr.render.crop import CROPS, crop_rig, face_points
 from vhr.render.envmap import latlong_directions
 from vhr.render.olat import render_envmap, render_patterns
 from vhr.render.texture import extract_texture
@@ -97,6 +101,10 @@ class DatasetConfig:
     cos_power: the extraction's cos^k.
     first_seed: the first identity seed.
     cameras: indices of the rig's cameras to use (default all).
+    crop: None: whole frames; "face": every camera reads out the window of its sensor that
+        holds the face, at the sensor's full sampling (:func:`vhr.render.crop.crop_rig`;
+        with ``width`` 4096 the face is sampled at about 0.09 mm per pixel, which resolves
+        the pores: docs/crop.md).
     """
 
     identities: int = 19
@@ -113,6 +121,7 @@ class DatasetConfig:
     cameras: tuple[int, ...] | None = None
     sampler: str = "multijitter"
     occlusion: bool = True
+    crop: str | None = None
 
     def __post_init__(self) -> None:
         w = "DatasetConfig()"
@@ -130,6 +139,7 @@ class DatasetConfig:
         check(self.sampler in SAMPLERS, w, "sampler", f"one of {list(SAMPLERS)}", self.sampler)
         check(self.shading in ("normalmap", "emboss"), w, "shading", "'normalmap' or 'emboss'", self.shading)
         check(isinstance(self.occlusion, (bool, np.bool_)), w, "occlusion", "True or False", self.occlusion)
+        check(self.crop is None or self.crop in CROPS, w, "crop", f"None or one of {list(CROPS)}", self.crop)
         if self.cameras is not None:
             object.__setattr__(self, "cameras", tuple(int(i) for i in self.cameras))
             check(len(self.cameras) >= 1 and min(self.cameras) >= 0, w, "cameras", "non-empty camera indices",
@@ -158,6 +168,8 @@ class DatasetConfig:
             d.pop(k)
         if d["cameras"] is not None:
             d["cameras"] = list(d["cameras"])
+        if d["crop"] is None:  # whole frames: the key of the samples built before crops existed
+            d.pop("crop")
         return d
 
 
@@ -259,6 +271,8 @@ def make_sample(seed: int, expression: str, cfg: DatasetConfig) -> dict:
     if cfg.cameras is not None:
         check(max(cfg.cameras) < len(cams), "make_sample()", "cameras", f"indices below {len(cams)}", cfg.cameras)
         cams = [cams[i] for i in cfg.cameras]
+    if cfg.crop is not None:
+        cams = crop_rig(cams, cfg.crop, face_points(subj))
     imgs = _render_views(parts, cams, cfg, int(seed))
     face = next(p for p in parts if p.name == "face")
     ex = extract_texture(imgs, cams, face, cfg.res, occluders=parts, cos_power=cfg.cos_power)
@@ -310,6 +324,23 @@ def _cached_ok(path: Path, key: dict) -> bool:
     return meta.get("format") == FORMAT and meta.get("settings") == key
 
 
+def _cached_seconds(path: Path) -> float | None:
+    """The seconds a cached sample took to make (None for samples written before they were timed)."""
+    with np.load(path, allow_pickle=False) as z:
+        sec = json.loads(str(z["meta"])).get("seconds")
+    return None if sec is None else float(sec)
+
+
+def render_seconds(ds: "Dataset") -> dict:
+    """The cost of making ``ds``'s samples (render, extraction, ground truth), from its manifest:
+    ``{"total_s", "per_sample_s", "samples", "timed"}`` over the samples that were timed
+    (``timed`` of ``samples``; samples of older builds carry no time)."""
+    secs = [e.get("render_s") for e in ds.manifest.get("samples", [])]
+    timed = [float(x) for x in secs if x is not None]
+    return {"total_s": float(sum(timed)), "per_sample_s": float(np.mean(timed)) if timed else None,
+            "samples": len(secs), "timed": len(timed)}
+
+
 @dataclass
 class Dataset:
     """A built dataset on disk: ``root`` with ``manifest.json`` and ``samples/*.npz``."""
@@ -357,11 +388,16 @@ def build(out, cfg: DatasetConfig, show_progress: bool = True) -> Dataset:
     for seed, expr in progress(jobs, desc="meso dataset", total=len(jobs), disable=not show_progress):
         name = sample_name(seed, expr)
         path = root / "samples" / f"{name}.npz"
-        if not _cached_ok(path, key):
+        if _cached_ok(path, key):
+            seconds = _cached_seconds(path)
+        else:
+            t = time.perf_counter()
             arrays = make_sample(seed, expr, cfg)
-            _write_npz(path, arrays, {"format": FORMAT, "settings": key, "seed": int(seed), "expression": expr})
+            seconds = time.perf_counter() - t
+            _write_npz(path, arrays, {"format": FORMAT, "settings": key, "seed": int(seed), "expression": expr,
+                                      "seconds": seconds})
         entries.append({"name": name, "seed": int(seed), "expression": expr,
-                        "split": "test" if seed in test else "train"})
+                        "split": "test" if seed in test else "train", "render_s": seconds})
     manifest = {"kind": "vhr.meso.dataset", "format": FORMAT, "vhr": __version__, "settings": key,
                 "config": asdict(cfg), "train_seeds": cfg.train_seeds, "test_seeds": cfg.test_seeds,
                 "expressions": cfg.expression_names, "units": {"displacement": "mm"},

@@ -62,7 +62,7 @@ from vhr.errors import check
 from vhr.io.results import key_line, write_results
 from vhr.meso import darkdeep
 from vhr.meso.ceiling import ORACLES, oracle_predictions
-from vhr.meso.dataset import Dataset, load_split
+from vhr.meso.dataset import Dataset, load_split, render_seconds
 from vhr.meso.metrics import metrics, pool
 from vhr.meso.model import load_model
 from vhr.meso.report import COLUMNS, write_report
@@ -95,6 +95,25 @@ class Split:
     val_seeds: tuple[int, ...]
     test_seeds: tuple[int, ...]
     held_out_validation: bool = True
+
+
+def cost_text(timing: dict) -> str:
+    """One sentence on what an evaluation cost (``info["timing_s"]``): the dataset's samples (as
+    they were made, cached ones included), the networks' training per seed in this run (a
+    resumed seed costs only what was left), and the evaluation itself."""
+    d = timing.get("dataset") or {}
+    seeds = list(timing.get("seeds", {}).values())
+    train = [v.get("train_full_s", 0.0) + v.get("train_single_s", 0.0) for v in seeds]
+    parts = []
+    if d.get("timed"):
+        parts.append(f"the dataset's {d['samples']} samples took {d['total_s'] / 60:.1f} min to make "
+                     f"({d['per_sample_s']:.0f} s each: render, texture extraction, ground truth"
+                     + (f"; {d['timed']} of {d['samples']} timed" if d["timed"] < d["samples"] else "") + ")")
+    if train:
+        parts.append(f"training (full + single) {np.mean(train) / 60:.1f} min per seed in this run "
+                     f"(min {min(train) / 60:.1f}, max {max(train) / 60:.1f})")
+    parts.append(f"the evaluation {timing.get('total_s', 0.0) / 60:.1f} min in all, the dataset aside")
+    return "Cost: " + "; ".join(parts) + "."
 
 
 def split_identities(ds: Dataset, validation: int | None = None) -> Split:
@@ -394,7 +413,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   "neutral": "the identity's own neutral texture"} if dd2 is not None else
                                  {"not_run": f"identities {missing} have no neutral texture of their own"}),
             "goals": goals, "settings": asdict(st)}
-    info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0}
+    info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0, "dataset": render_seconds(ds)}
     write_report(out, test_d, preds, per, summary, info, spread=agg, per_seed=per_seed_test)
     info["timing_s"]["total_s"] = time.perf_counter() - t0
     config = {"atlas_res": ares, "window": list(train_d["window"]), "input_size": info["input_size"],
@@ -413,7 +432,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   "validation data and the prior only) and are the same each seed. Best baseline "
                                   f"chosen on validation: {best['l1']} (L1), {best['l1_pigment']} (pigment L1); "
                                   "every baseline but zero and train_mean adds the networks' atlas prior. "
-                                  + beats_line(goals) + ". Report with error maps (seed "
+                                  + beats_line(goals) + ". " + cost_text(info["timing_s"]) + " Report with error maps (seed "
                                   f"{seeds[0]}), pigment close-ups and raking-light reliefs: report.html beside "
                                   "results.json."),
                            extra={"info": info, "methods": summary, "spread": agg,
@@ -424,5 +443,5 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
 
 
 __all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NETWORK_METHODS", "Split", "aggregate", "beats_line",
-           "choose_best_baselines", "evaluate", "final_line", "goal_checks", "key_summary", "missing_neutrals",
+           "choose_best_baselines", "cost_text", "evaluate", "final_line", "goal_checks", "key_summary", "missing_neutrals",
            "seed_line", "split_identities", "table_rows", "table_rows_spread"]

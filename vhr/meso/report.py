@@ -14,6 +14,8 @@ on the skin, the settings last.
 4. per shown sample, a close-up of the window with the most pigment spots (freckles, flat
    moles: small parts of the ground truth's pigment mask, outlined): texture, ground truth
    and the methods side by side, where a shading heuristic turns pigment into false depth;
+   and a close-up of about 8 mm where the true high band (pores, fine creases) is strongest
+   (:func:`pore_figure`), displacement and raking light;
 5. the settings, fits and timings.
 
 Raking light (:func:`raking`): a shaded relief of the displacement alone, not a render of the
@@ -119,6 +121,14 @@ def sample_figure(path: Path, i: int, test: dict, preds: dict, per: dict, method
     return {"displacement_mm": dlim, "error_mm": elim}
 
 
+def _energy_window(weight: np.ndarray, size: int) -> tuple[int, int]:
+    """(row0, col0) of the ``size`` window with the largest sum of ``weight``."""
+    c = np.pad(np.cumsum(np.cumsum(weight.astype(np.float64), 0), 1), ((1, 0), (1, 0)))
+    s = c[size:, size:] - c[:-size, size:] - c[size:, :-size] + c[:-size, :-size]
+    r, q = np.unravel_index(int(np.argmax(s)), s.shape)
+    return int(r), int(q)
+
+
 def _spots(pig: np.ndarray, size: int) -> np.ndarray:
     """The pigment-only texels in spots (freckles, moles: connected parts of at most
     ``(size // 6)^2`` texels, brows and stubble patches left out); all of them if none is."""
@@ -131,12 +141,6 @@ def _spots(pig: np.ndarray, size: int) -> np.ndarray:
     return m if m.any() else pig
 
 
-def _pigment_window(pig: np.ndarray, size: int) -> tuple[int, int]:
-    """(row0, col0) of the ``size`` window holding the most texels of ``pig``."""
-    c = np.pad(np.cumsum(np.cumsum(pig.astype(np.int64), 0), 1), ((1, 0), (1, 0)))
-    s = c[size:, size:] - c[:-size, size:] - c[size:, :-size] + c[:-size, :-size]
-    r, q = np.unravel_index(int(np.argmax(s)), s.shape)
-    return int(r), int(q)
 
 
 def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool:
@@ -149,7 +153,7 @@ def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool
     plt = _plt()
     side = pig.shape[0]
     size = max(16, side // 4)
-    r0, c0 = _pigment_window(_spots(pig, size), size)
+    r0, c0 = _energy_window(_spots(pig, size), size)
     win = (slice(r0, r0 + size), slice(c0, c0 + size))
     gt, tm = test["total"][i][win], test["mm_per_texel"]
     dlim = max(float(np.percentile(np.abs(gt), 99)), 1e-3)
@@ -179,6 +183,44 @@ def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool
                  "pigment outlined in black); second row raking light", fontsize=10)
     _save(fig, path)
     return True
+
+
+PORE_WINDOW_MM = 8.0
+
+
+def pore_figure(path: Path, i: int, test: dict, preds: dict, methods, window_mm: float = PORE_WINDOW_MM) -> None:
+    """Close-up of about ``window_mm`` of sample ``i`` where the true high band (pores, fine
+    creases) is strongest on scored, pigment-free texels: texture, ground truth and ``methods``;
+    first row the displacement minus its window mean (one colour bar), second row raking light."""
+    plt = _plt()
+    side, tm = test["total"][i].shape[0], test["mm_per_texel"]
+    size = int(np.clip(round(window_mm / max(tm, 1e-6)), 16, max(16, side // 4)))
+    w = np.where(test["eval"][i] & ~test["pigment"][i], test["high"][i].astype(np.float64) ** 2, 0.0)
+    r0, c0 = _energy_window(w, size)
+    win = (slice(r0, r0 + size), slice(c0, c0 + size))
+    gt = test["total"][i][win]
+    gt = gt - gt.mean()
+    dlim = max(float(np.percentile(np.abs(gt), 99)), 1e-3)
+    cols = ["texture", "ground truth"] + list(methods)
+    fig, ax = plt.subplots(2, len(cols), figsize=(2.0 * len(cols) + 1.2, 4.6), dpi=80, squeeze=False)
+    im = None
+    for j, c in enumerate(cols):
+        if c == "texture":
+            ax[0, j].imshow(_tex_rgb(test["tex"][i][win]), interpolation="nearest")
+            ax[1, j].imshow(raking(test["total"][i][win], tm), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+            ax[1, j].set_title("ground truth, raking", fontsize=8)
+        else:
+            d = gt if c == "ground truth" else preds[c][i][win] - preds[c][i][win].mean()
+            im = ax[0, j].imshow(d, cmap="RdBu_r", vmin=-dlim, vmax=dlim, interpolation="nearest")
+            ax[1, j].imshow(raking(d, tm), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+        ax[0, j].set_title(c, fontsize=9)
+        for r in range(2):
+            ax[r, j].set_xticks([])
+            ax[r, j].set_yticks([])
+    fig.colorbar(im, ax=list(ax[0]), fraction=0.02, pad=0.01, label="displacement - window mean, mm")
+    fig.suptitle(f"{test['name'][i]}: pore close-up, {size * tm:.1f} mm ({size} texels of {tm:.3f} mm; rows "
+                 f"{r0}-{r0 + size}, cols {c0}-{c0 + size}); second row raking light", fontsize=10)
+    _save(fig, path)
 
 
 def shown_samples(seeds, n_show: int) -> list[int]:
@@ -279,6 +321,8 @@ def write_report(out: Path, test: dict, preds: dict, per: dict, summary: dict, i
         parts += [f"<h2>{name}</h2>", f"<p><img src='img/{name}_maps.png'></p>"]
         if pigment_figure(img / f"{name}_pigment.png", i, test, preds, pshow):
             parts.append(f"<p><img src='img/{name}_pigment.png'></p>")
+        pore_figure(img / f"{name}_pores.png", i, test, preds, show)
+        parts.append(f"<p><img src='img/{name}_pores.png'></p>")
     parts += ["<p>Raking light: a shaded relief of each displacement map alone (Lambertian, true scale, light "
               f"{RAKING_ELEVATION_DEG:.0f} degrees above the surface from the upper left; flat skin mid grey), "
               "not a render of the face.</p>",

@@ -69,12 +69,13 @@ class Settings:
 
     @staticmethod
     def evaluation() -> "Settings":
-        """The default ``vhr meso evaluate`` and ``vhr meso train``: the --fast networks for 60
-        epochs (the 1K atlas's larger training set gives about as many steps), SR x2. The input
-        texel has to be fine for the map to be learnable at all: the seed's x4 at this input
-        texel would need a 2K atlas (:func:`vhr.meso.ceiling.texel_ceiling`, ``vhr meso
-        ceiling``, gives the bound for any atlas and factor without rendering)."""
-        return replace(Settings.fast(), t2d_epochs=60)
+        """The default ``vhr meso evaluate`` and ``vhr meso train``, at the seed's sampling: SR x4
+        (seed 4.5) from the face window's input at about 0.5 mm per texel to its 2K face chart
+        at about 0.12 mm; the --fast U-Net and optimizer on whole 256 px inputs, 160 epochs (about
+        1600 steps of 3 pairs on the default data's 30 training pairs, as --fast has); the SR network on
+        32-texel patches (128 output texels) overlapping by 8, 20 epochs of 100 steps of 16."""
+        return replace(Settings.fast(), scale=4, t2d_epochs=160, sr_epochs=20, sr_steps=100, sr_batch=16,
+                       sr_patch=32, sr_overlap=8)
 
 
 __all__ = ["Settings"]

@@ -23,8 +23,8 @@ optional ``eye_pivots`` (2, 3).
   then without ground_truth.npz or template.npz, which need vhr's template topology).
   With ``crop`` every camera reads out one window of its sensor at the full sensor's
   sampling (:meth:`vhr.stage.camera.Camera.crop`, rendered through Mitsuba's film crop
-  window): "face" (:func:`crop_rig`, one window size for all cameras, placed on each
-  camera's view of :func:`face_points`) or an explicit (x0, y0, width, height). The
+  window): "face" (:func:`~vhr.render.crop.crop_rig`, one window size for all cameras, placed on each
+  camera's view of :func:`~vhr.render.crop.face_points`) or an explicit (x0, y0, width, height). The
   calibration then holds the cropped cameras and capture.json the windows.
 - :func:`read_captures`, :func:`read_template` read them back with one-line
   :class:`~vhr.errors.InputError` for disagreeing calibration/image counts, images of
@@ -44,6 +44,7 @@ import numpy as np
 
 from vhr.errors import InputError, check
 from vhr.io.atomic import atomic_path
+from vhr.render.crop import CROPS, FACE_BOX_MM, crop_rig, face_points  # noqa: F401 - their home is vhr.render.crop
 from vhr.stage.camera import Camera
 
 IMAGE_EXTS = (".exr", ".png", ".jpg", ".jpeg", ".hdr")
@@ -246,68 +247,6 @@ def select_cameras(cameras: Sequence[Camera], views: Sequence[int] | None) -> li
     check(len(idx) >= 2 and all(0 <= v < len(cams) for v in idx) and len(set(idx)) == len(idx),
           "select_cameras()", "views", f">= 2 distinct indices in [0, {len(cams)})", idx)
     return [cams[v] for v in idx]
-
-
-#: The face window's box in the neutral template's frame (mm; origin between the eye
-#: pivots, +Y up, +Z out of the face): ear to ear (|x| < 75; the jaw ends are at
-#: x = +-71.9), chin to hairline (the chin is at y = -111.6, the brows at 25.7; the neck
-#: below is left out), in front of the jaw ends (z = -58.7) so that the back of the head
-#: and most of the ears are left out.
-FACE_BOX_MM = {"x": 75.0, "y": (-118.0, 90.0), "z_min": -60.0}
-CROPS = ("face",)
-
-
-def _in_face_box(p_mm: np.ndarray) -> np.ndarray:
-    b = FACE_BOX_MM
-    return (np.abs(p_mm[:, 0]) < b["x"]) & (p_mm[:, 1] > b["y"][0]) & (p_mm[:, 1] < b["y"][1]) & (p_mm[:, 2] > b["z_min"])
-
-
-def face_points(subject) -> np.ndarray:
-    """(N, 3) world points (m) of the subject's face: the skin vertices of the neutral
-    template inside :data:`FACE_BOX_MM`, at the subject's posed positions, plus its 68
-    landmarks. A scan (a list of render parts) has no template topology: its vertices in
-    that box of vhr's frame (a scan moved there with ``--align``)."""
-    where = "face_points()"
-    if isinstance(subject, (list, tuple)):
-        V = np.concatenate([np.asarray(p.vertices, np.float64).reshape(-1, 3) for p in subject])
-        P = V[_in_face_box(V * 1000.0)]
-        check(len(P) > 0, where, "subject", "a scan in vhr's frame (face at the origin, facing +Z: --align)",
-              "no vertex in the face box")
-        return P
-    from vhr.subject.template import load_template
-
-    t = load_template()
-    ids = t.skin_vertices[_in_face_box(t.vertices[t.skin_vertices] * 1000.0)]
-    V = np.asarray(subject.vertices, np.float64)
-    return np.vstack([V[ids], V[np.asarray(subject.landmark_ids)]])
-
-
-def crop_rig(cameras: Sequence[Camera], crop, points: np.ndarray | None = None, *,
-             margin_px: float | None = None, multiple: int = 8) -> list[Camera]:
-    """The cameras cropped to one window each (:meth:`Camera.crop`), all of one size.
-
-    crop: "face": each camera's window is centred on its view of ``points`` (N, 3) world
-    metres (:func:`face_points`; those in front of the camera), the size the largest
-    such box over the cameras grown by ``margin_px`` (default 2 % of the sensor width,
-    at least 8 px) and rounded up to a multiple of ``multiple``, shifted inside the
-    sensor; one size keeps :func:`read_captures`' one-image-size rule. A tuple (x0, y0,
-    width, height): that window of every camera.
-    """
-    where = "crop_rig()"
-    cams = list(cameras)
-    if isinstance(crop, str):
-        check(crop in CROPS, where, "crop", f"one of {CROPS} or (x0, y0, width, height)", crop)
-        check(points is not None, where, "points", "the face's world points for crop 'face'", None)
-        out = []
-        for c in cams:
-            m = max(8.0, 0.02 * c.sensor_size[0]) if margin_px is None else float(margin_px)
-            out.append(c.crop_to(points, margin_px=m, multiple=multiple))
-        size = (max(c.width for c in out), max(c.height for c in out))
-        return [c.crop_to(points, size=(min(size[0], c.width), min(size[1], c.height))) for c in cams]
-    win = tuple(crop) if isinstance(crop, (tuple, list)) else ()
-    check(len(win) == 4 and all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in win),
-          where, "crop", f"one of {CROPS} or (x0, y0, width, height) integers", crop)
-    return [c.crop(*win) for c in cams]
 
 
 def write_captures(folder: str | os.PathLike, subject, *, rig: str = DEFAULT_RIG, width: int = 512,

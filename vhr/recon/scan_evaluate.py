@@ -157,7 +157,8 @@ def render_capture(folder: Path, subject, spec: str, *, width: int, views: Seque
                    seed: int = 0, show_progress: bool = True) -> tuple[Path, float, bool]:
     """(folder, seconds, reused): the polarized gradient capture of ``subject`` (module
     docstring, step 1), reused when ``folder/capture.json`` records the same settings."""
-    from vhr.recon.captures import DEFAULT_STAGE, crop_rig, face_points, select_cameras
+    from vhr.recon.captures import DEFAULT_STAGE, select_cameras
+    from vhr.render.crop import crop_rig, face_points
     from vhr.render.polarized import PolarizedSettings, write_polarized_captures
     from vhr.stage.presets import load_rig, load_stage
 
