@@ -100,6 +100,15 @@ def test_pigment_mask_is_dark_and_flat():
     assert 0 < m.sum() < 0.2 * subj.skin.mask.sum()
     y = luminance(subj.albedo)
     assert y[m].mean() < y[subj.skin.mask & ~m].mean()
+    # nothing within the anatomy margin of the lips (lighter than the skin: their surround would
+    # make plain skin beside them look dark), eyelids, ears or mouth
+    from vhr.subject.skin import surface_maps
+
+    near = mds.anatomy_margin(128)
+    lips = surface_maps(128).regions["lips"] >= 0.1
+    assert not (m & near).any() and near[lips].all() and near.sum() > 1.3 * lips.sum()
+    wider = mds.anatomy_margin(128, 2 * mds.ANATOMY_MARGIN_MM)
+    assert wider.sum() > near.sum() and not (near & ~wider).any()
 
 
 def test_dataset_config_errors():

@@ -49,11 +49,13 @@ cropped to one square window around the face (:func:`face_window`: MakeHuman's f
 the shared UV atlas, ``res / 2`` texels a side); the network input is the window's texture
 box-downsampled by the SR factor (:func:`vhr.meso.resample.area_down`); the ``eval`` mask keeps the texels of
 the window that are skin, in the face region and seen by the rig with a best cosine of at
-least 0.5, ``pigment`` the pigment-only texels among them (:func:`load_split`).
+least 0.5, ``pigment`` the pigment-only texels among them, away from the lips, eyelids, ears
+and mouth (:func:`anatomy_margin`; :func:`load_split`).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -183,8 +185,9 @@ def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     The albedo of :mod:`vhr.subject.skin` carries no shading, so its local darkening is
     pigment: texels whose albedo luminance is more than ``threshold`` below its Gaussian
     surrounding (sigma 4 mm) are freckles, flat moles, brows and stubble. Removed: lips,
-    eyelids, ears, the mouth interior (regions where tone changes are anatomy, not spots),
-    and the raised moles of the ground truth (they are geometry too), with a 1.3x radius.
+    eyelids, ears, the mouth interior and the skin within :data:`ANATOMY_MARGIN_MM` of them
+    (:func:`anatomy_margin`: tone changes there are anatomy, not spots), and the raised moles
+    of the ground truth (they are geometry too), with a 1.3x radius.
     """
     import cv2  # lazy, as everywhere in vhr.meso: keeps the package import light
 
@@ -196,14 +199,34 @@ def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     sig = max(4.0 / max(mm_per_texel, 1e-6), 1.0)
     base = cv2.GaussianBlur(y.astype(np.float32), (0, 0), sig, borderType=cv2.BORDER_REFLECT)
     dark = y < (1.0 - threshold) * base
-    reg = sm.regions
-    keep = sm.mask & (reg["lips"] < 0.1) & (reg["eyelids"] < 0.1) & (reg["ears"] < 0.1) & \
-        (reg["inside-mouth"] < 0.1)
-    m = dark & keep
+    m = dark & sm.mask & ~anatomy_margin(res)
     P = sm.position_mm
     for s in (s for s in sk.spots if s.raised):
         m &= np.linalg.norm(P - np.asarray(s.position_mm, np.float32), axis=-1) > 1.3 * s.radius_mm
     return m
+
+
+#: Skin this close to the lips, eyelids, ears or mouth interior is left out of the pigment-only
+#: texels: the lips are lighter than the skin (less melanin), so the 4 mm surround of the skin
+#: beside them is brighter than that skin, and plain skin next to the lips reads as dark spots.
+ANATOMY_MARGIN_MM = 3.0
+
+
+@functools.lru_cache(maxsize=4)
+def anatomy_margin(res: int, margin_mm: float = ANATOMY_MARGIN_MM) -> np.ndarray:
+    """(res, res) bool: face-chart texels in, or within ``margin_mm`` of, the lips, eyelids, ears
+    or mouth interior (region weight >= 0.1), measured in the chart (its median texel size)."""
+    import cv2  # lazy, as everywhere in vhr.meso
+
+    sm = surface_maps(res)
+    reg = np.zeros(sm.mask.shape, bool)
+    for name in ("lips", "eyelids", "ears", "inside-mouth"):
+        reg |= sm.regions[name] >= 0.1
+    mm = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[sm.mask], axis=-1)))
+    dist = cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 5) * mm
+    out = dist < float(margin_mm)
+    out.flags.writeable = False
+    return out
 
 
 def stage_environment(height: int = 64, full_deg: float = 30.0, zero_deg: float = -30.0) -> np.ndarray:
@@ -450,7 +473,8 @@ def load_split(ds: Dataset, split: str, scale: int, window=None) -> dict:
         out["medium"].append(s["disp_medium"][win])
         out["high"].append(s["disp_high"][win])
         out["eval"].append(ev[win])
-        out["pigment"].append((ev & s["pigment"])[win])
+        # samples made before the anatomy margin keep their stored mask: the margin applies here too
+        out["pigment"].append((ev & s["pigment"] & ~anatomy_margin(ds.res))[win])
         out["seed"].append(e["seed"])
         out["expression"].append(e["expression"])
         out["name"].append(e["name"])

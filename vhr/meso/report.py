@@ -143,6 +143,26 @@ def _spots(pig: np.ndarray, size: int) -> np.ndarray:
 
 
 
+def _closeup(tex: np.ndarray, methods, interpolation: str = "antialiased"):
+    """(fig, ax, cols) of a two-row close-up: columns the texture (drawn top left), the ground
+    truth and ``methods``."""
+    cols = ["texture", "ground truth"] + list(methods)
+    fig, ax = _plt().subplots(2, len(cols), figsize=(2.0 * len(cols) + 1.2, 4.6), dpi=80, squeeze=False)
+    ax[0, 0].imshow(_tex_rgb(tex), interpolation=interpolation)
+    ax[0, 0].set_title("texture", fontsize=9)
+    return fig, ax, cols
+
+
+def _finish_closeup(path: Path, fig, ax, im, label: str, title: str) -> None:
+    """No ticks, one colour bar over the first row, the title; saved to ``path``."""
+    for a in ax.ravel():
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.colorbar(im, ax=list(ax[0]), fraction=0.02, pad=0.01, label=label)
+    fig.suptitle(title, fontsize=10)
+    _save(fig, path)
+
+
 def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool:
     """Close-up of the window of sample ``i`` with the most pigment spots (:func:`_spots`):
     texture, ground truth and ``methods``
@@ -150,19 +170,16 @@ def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool
     pig = test["pigment"][i]
     if not pig.any():
         return False
-    plt = _plt()
     side = pig.shape[0]
     size = max(16, side // 4)
     r0, c0 = _energy_window(_spots(pig, size), size)
     win = (slice(r0, r0 + size), slice(c0, c0 + size))
     gt, tm = test["total"][i][win], test["mm_per_texel"]
     dlim = max(float(np.percentile(np.abs(gt), 99)), 1e-3)
-    cols = ["texture", "ground truth"] + list(methods)
-    fig, ax = plt.subplots(2, len(cols), figsize=(2.0 * len(cols) + 1.2, 4.6), dpi=80, squeeze=False)
+    fig, ax, cols = _closeup(test["tex"][i][win], methods)
     im = None
     for j, c in enumerate(cols):
         if c == "texture":
-            ax[0, j].imshow(_tex_rgb(test["tex"][i][win]))
             ax[1, j].imshow(pig[win], cmap="gray", vmin=0, vmax=1)
             ax[1, j].set_title("pigment-only texels", fontsize=8)
         else:
@@ -175,13 +192,9 @@ def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool
                 err = d[g] - gt[g]
                 ax[1, j].set_title(f"pigment bias {err.mean():+.4f}\nL1 {np.abs(err).mean():.4f} mm", fontsize=7)
         ax[0, j].set_title(c, fontsize=9)
-        for r in range(2):
-            ax[r, j].set_xticks([])
-            ax[r, j].set_yticks([])
-    fig.colorbar(im, ax=list(ax[0]), fraction=0.02, pad=0.01, label="displacement mm")
-    fig.suptitle(f"{test['name'][i]}: pigment close-up (window rows {r0}-{r0 + size}, cols {c0}-{c0 + size}; "
-                 "pigment outlined in black); second row raking light", fontsize=10)
-    _save(fig, path)
+    _finish_closeup(path, fig, ax, im, "displacement mm",
+                    f"{test['name'][i]}: pigment close-up (window rows {r0}-{r0 + size}, cols {c0}-{c0 + size}; "
+                    "pigment outlined in black); second row raking light")
     return True
 
 
@@ -191,8 +204,8 @@ PORE_WINDOW_MM = 8.0
 def pore_figure(path: Path, i: int, test: dict, preds: dict, methods, window_mm: float = PORE_WINDOW_MM) -> None:
     """Close-up of about ``window_mm`` of sample ``i`` where the true high band (pores, fine
     creases) is strongest on scored, pigment-free texels: texture, ground truth and ``methods``;
-    first row the displacement minus its window mean (one colour bar), second row raking light."""
-    plt = _plt()
+    first row the displacement minus its window mean (one colour bar), second row raking light
+    (under the texture: the network's input, the texture at the input texel)."""
     side, tm = test["total"][i].shape[0], test["mm_per_texel"]
     size = int(np.clip(round(window_mm / max(tm, 1e-6)), 16, max(16, side // 4)))
     w = np.where(test["eval"][i] & ~test["pigment"][i], test["high"][i].astype(np.float64) ** 2, 0.0)
@@ -201,26 +214,22 @@ def pore_figure(path: Path, i: int, test: dict, preds: dict, methods, window_mm:
     gt = test["total"][i][win]
     gt = gt - gt.mean()
     dlim = max(float(np.percentile(np.abs(gt), 99)), 1e-3)
-    cols = ["texture", "ground truth"] + list(methods)
-    fig, ax = plt.subplots(2, len(cols), figsize=(2.0 * len(cols) + 1.2, 4.6), dpi=80, squeeze=False)
+    fig, ax, cols = _closeup(test["tex"][i][win], methods, interpolation="nearest")
     im = None
     for j, c in enumerate(cols):
         if c == "texture":
-            ax[0, j].imshow(_tex_rgb(test["tex"][i][win]), interpolation="nearest")
-            ax[1, j].imshow(raking(test["total"][i][win], tm), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
-            ax[1, j].set_title("ground truth, raking", fontsize=8)
+            k = test["tex"][i].shape[0] // test["tex_in"][i].shape[0]      # the SR factor
+            x_in = test["tex_in"][i][r0 // k:(r0 + size) // k, c0 // k:(c0 + size) // k]
+            ax[1, j].imshow(_tex_rgb(x_in), interpolation="nearest")
+            ax[1, j].set_title(f"network input (x{k} coarser)", fontsize=8)
         else:
             d = gt if c == "ground truth" else preds[c][i][win] - preds[c][i][win].mean()
             im = ax[0, j].imshow(d, cmap="RdBu_r", vmin=-dlim, vmax=dlim, interpolation="nearest")
             ax[1, j].imshow(raking(d, tm), cmap="gray", vmin=0, vmax=1, interpolation="nearest")
         ax[0, j].set_title(c, fontsize=9)
-        for r in range(2):
-            ax[r, j].set_xticks([])
-            ax[r, j].set_yticks([])
-    fig.colorbar(im, ax=list(ax[0]), fraction=0.02, pad=0.01, label="displacement - window mean, mm")
-    fig.suptitle(f"{test['name'][i]}: pore close-up, {size * tm:.1f} mm ({size} texels of {tm:.3f} mm; rows "
-                 f"{r0}-{r0 + size}, cols {c0}-{c0 + size}); second row raking light", fontsize=10)
-    _save(fig, path)
+    _finish_closeup(path, fig, ax, im, "displacement - window mean, mm",
+                    f"{test['name'][i]}: pore close-up, {size * tm:.1f} mm ({size} texels of {tm:.3f} mm; rows "
+                    f"{r0}-{r0 + size}, cols {c0}-{c0 + size}); second row raking light")
 
 
 def shown_samples(seeds, n_show: int) -> list[int]:
