@@ -179,6 +179,11 @@ def sample_name(seed: int, expression: str) -> str:
     return f"id{int(seed):03d}_{expression}"
 
 
+def _median_texel_mm(sm) -> float:
+    """Median texel size (mm, along u) over the covered texels of a :func:`surface_maps` chart."""
+    return float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[sm.mask], axis=-1)))
+
+
 def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     """(H, W) bool: skin texels whose darkness is pigment only (no displacement of its own).
 
@@ -195,8 +200,7 @@ def pigment_mask(subject, threshold: float = 0.12) -> np.ndarray:
     res = sk.res
     sm = surface_maps(res)
     y = luminance(sk.albedo)
-    mm_per_texel = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[sm.mask], axis=-1)))
-    sig = max(4.0 / max(mm_per_texel, 1e-6), 1.0)
+    sig = max(4.0 / max(_median_texel_mm(sm), 1e-6), 1.0)
     base = cv2.GaussianBlur(y.astype(np.float32), (0, 0), sig, borderType=cv2.BORDER_REFLECT)
     dark = y < (1.0 - threshold) * base
     m = dark & sm.mask & ~anatomy_margin(res)
@@ -222,8 +226,7 @@ def anatomy_margin(res: int, margin_mm: float = ANATOMY_MARGIN_MM) -> np.ndarray
     reg = np.zeros(sm.mask.shape, bool)
     for name in ("lips", "eyelids", "ears", "inside-mouth"):
         reg |= sm.regions[name] >= 0.1
-    mm = float(np.median(np.linalg.norm(np.gradient(sm.position_mm, axis=1)[sm.mask], axis=-1)))
-    dist = cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 5) * mm
+    dist = cv2.distanceTransform((~reg).astype(np.uint8), cv2.DIST_L2, 5) * _median_texel_mm(sm)
     out = dist < float(margin_mm)
     out.flags.writeable = False
     return out
@@ -336,22 +339,17 @@ def read_sample(path) -> dict:
     return out
 
 
-def _cached_ok(path: Path, key: dict) -> bool:
+def _cached_meta(path: Path, key: dict) -> dict | None:
+    """The meta of a cached sample made with ``key``'s settings (None: missing, unreadable or
+    other settings: rebuild it). Its ``seconds`` is None for samples made before they were timed."""
     if not path.is_file():
-        return False
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
     except Exception:  # noqa: BLE001 - unreadable: rebuild
-        return False
-    return meta.get("format") == FORMAT and meta.get("settings") == key
-
-
-def _cached_seconds(path: Path) -> float | None:
-    """The seconds a cached sample took to make (None for samples written before they were timed)."""
-    with np.load(path, allow_pickle=False) as z:
-        sec = json.loads(str(z["meta"])).get("seconds")
-    return None if sec is None else float(sec)
+        return None
+    return meta if meta.get("format") == FORMAT and meta.get("settings") == key else None
 
 
 def render_seconds(ds: "Dataset") -> dict:
@@ -411,8 +409,9 @@ def build(out, cfg: DatasetConfig, show_progress: bool = True) -> Dataset:
     for seed, expr in progress(jobs, desc="meso dataset", total=len(jobs), disable=not show_progress):
         name = sample_name(seed, expr)
         path = root / "samples" / f"{name}.npz"
-        if _cached_ok(path, key):
-            seconds = _cached_seconds(path)
+        meta = _cached_meta(path, key)
+        if meta is not None:
+            seconds = meta.get("seconds")
         else:
             t = time.perf_counter()
             arrays = make_sample(seed, expr, cfg)
