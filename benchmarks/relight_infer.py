@@ -27,7 +27,7 @@ after a warm-up call each; the median per path), so a changing load falls on all
   ``--threads`` threads (``vhr relight video --backend onnx``);
 - ``torch.compile`` (``--compile``) of the library path, its compile time printed.
 
-``--sweep`` adds a table of smaller networks (depth, base width, max width, head kernel:
+``--sweep`` adds a table of other networks (depth, base width, max width, head kernel, output stride:
 GMAC per frame and frames/s on the library path) to show what size reaches a frame rate.
 The last line printed is exactly ``fps_512=<default> fps_512_seed=<seed>``: each the
 frames/s of the faster float32 library backend that runs here (torch, or ONNX Runtime
@@ -48,9 +48,10 @@ import time
 import numpy as np
 from _timing import interleaved_medians, median_time  # benchmarks/_timing.py
 
-SWEEP = [  # (depth, base_width, max_width, head_kernel)
-    (10, 32, 512, 1), (7, 16, 256, 1), (5, 16, 128, 3), (5, 16, 128, 1), (6, 8, 128, 1), (5, 8, 64, 1),
-    (5, 8, 64, 3), (4, 8, 64, 1), (5, 4, 64, 1), (4, 4, 32, 1),
+SWEEP = [  # (depth, base_width, max_width, head_kernel, output_stride)
+    (10, 32, 512, 1, 1), (7, 16, 256, 1, 1), (6, 16, 128, 1, 1), (5, 16, 128, 1, 1), (6, 8, 128, 1, 1),
+    (5, 8, 64, 1, 1), (4, 8, 64, 1, 1), (4, 4, 32, 1, 1), (6, 16, 128, 1, 2), (5, 16, 128, 1, 2),
+    (5, 32, 128, 1, 2), (4, 16, 128, 1, 4),
 ]
 
 
@@ -103,7 +104,7 @@ def main(argv=None) -> int:
         has_onnx = False
     dc = default_config()
     nets = {"default": UNetConfig(depth=dc.depth, base_width=dc.base_width, max_width=dc.max_width,
-                                  output=dc.output, head_kernel=dc.head_kernel),
+                                  output=dc.output, head_kernel=dc.head_kernel, output_stride=dc.output_stride),
             "seed": UNetConfig()}
     rng = np.random.default_rng(0)
     w = rng.uniform(0, 0.05, size=(41, 3)).astype(np.float32)
@@ -217,14 +218,15 @@ def main(argv=None) -> int:
     if args.sweep:
         print(f"# sweep: the library path, float32, batch {args.batch}, ratio head; frames/s with torch"
               + (" and with onnxruntime" if has_onnx else ""))
-        print(f"{'depth':>5s} {'base':>4s} {'max':>4s} {'head':>4s} {'M params':>8s} {'GMAC':>6s} {'torch':>8s}"
+        print(f"{'depth':>5s} {'base':>4s} {'max':>4s} {'head':>4s} {'stride':>6s} {'M params':>8s} {'GMAC':>6s} "
+              f"{'torch':>8s}"
               + (f" {'onnxrt':>8s}" if has_onnx else ""))
         rls, fns = {}, {}
         for key in SWEEP:
-            depth, base, mx, hk = key
-            if args.res % 2 ** (depth - 1) == 0:
+            depth, base, mx, hk, st = key
+            if args.res % (st * 2 ** (depth - 1)) == 0:
                 rl = rls[key] = make_relighter(UNetConfig(depth=depth, base_width=base, max_width=mx, head_kernel=hk,
-                                                          output="ratio"))
+                                                          output="ratio", output_stride=st))
                 for be in ("torch", "onnx") if has_onnx else ("torch",):
                     fns[key + (be,)] = (lambda rl=rl, be=be: rl.relit_frames(frames[:args.batch], masks[:args.batch],
                                                                              w, backend=be))
@@ -232,7 +234,7 @@ def main(argv=None) -> int:
         for key, rl in rls.items():
             cols = " ".join(f"{args.batch / tt[key + (be,)]:8.3f}" for be in (("torch", "onnx") if has_onnx
                                                                               else ("torch",)))
-            print(f"{key[0]:5d} {key[1]:4d} {key[2]:4d} {key[3]:4d} "
+            print(f"{key[0]:5d} {key[1]:4d} {key[2]:4d} {key[3]:4d} {key[4]:6d} "
                   f"{sum(p.numel() for p in rl.model.parameters()) / 1e6:8.2f} {conv_gmac(rl.model, args.res):6.1f} "
                   f"{cols}", flush=True)
 

@@ -75,7 +75,8 @@ def main(argv=None) -> int:
     mask = torch.ones(b, s, s)
     w = torch.as_tensor(rng.uniform(0, 0.05, (c, 3)).astype(np.float32))
     model = UNet(UNetConfig(depth=cfg.depth, base_width=cfg.base_width, max_width=cfg.max_width, out_conditions=c,
-                            output=cfg.output, head_kernel=cfg.head_kernel, ratio_max=2.0))
+                            output=cfg.output, head_kernel=cfg.head_kernel, output_stride=cfg.output_stride,
+                            ratio_max=2.0))
     model.train()
     loss = RelightLoss(RelightRenderer(w, backend="torch"), extractor=EfficientNetFeatures() if cfg.features else False)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

@@ -46,7 +46,7 @@ def test_seed_depth_reaches_1x1_at_512():
 
 def test_input_size_must_match_depth():
     net = UNet(UNetConfig(depth=4, base_width=2, max_width=4, out_conditions=2))
-    with pytest.raises(InputError, match="divisible by 2\\^\\(depth-1\\) = 8"):
+    with pytest.raises(InputError, match="divisible by output_stride \\* 2\\^\\(depth-1\\) = 8"):
         net(torch.rand(1, 3, 20, 16))
     with pytest.raises(InputError, match="'x'"):
         net(torch.rand(1, 4, 16, 16))
@@ -119,14 +119,15 @@ def test_head_kernel_one_is_cheaper_and_loads_back(tmp_path):
         load_unet(tmp_path / "b.pt", config=a.config)
 
 
-@pytest.mark.parametrize("output", ["olat", "ratio"])
-def test_relit_and_inference_copy_equal_the_network(output):
-    """UNet.relit is the weighted sum of forward's OLAT set (shared and per-image weights), and
-    inference_copy (batch norm folded, channels-last) computes the same function."""
+@pytest.mark.parametrize("output,stride", [("olat", 1), ("ratio", 1), ("ratio", 2), ("ratio", 4)])
+def test_relit_and_inference_copy_equal_the_network(output, stride):
+    """UNet.relit is the weighted sum of forward's OLAT set (shared and per-image weights; at an
+    output stride > 1 the sum is upsampled once instead of every map), and inference_copy
+    (batch norm folded, channels-last) computes the same function."""
     from vhr.relight.unet import inference_copy
 
     torch.manual_seed(1)
-    net = UNet(UNetConfig(depth=3, base_width=4, max_width=8, output=output, ratio_max=1.5))
+    net = UNet(UNetConfig(depth=3, base_width=4, max_width=8, output=output, ratio_max=1.5, output_stride=stride))
     for m in net.modules():
         if isinstance(m, torch.nn.BatchNorm2d):
             m.running_mean.uniform_(-0.3, 0.3)
@@ -134,7 +135,7 @@ def test_relit_and_inference_copy_equal_the_network(output):
             m.weight.data.uniform_(0.5, 1.5)
             m.bias.data.uniform_(-0.2, 0.2)
     net.eval()
-    x = torch.rand(2, 3, 16, 20)
+    x = torch.rand(2, 3, 16, 48)
     w = torch.rand(2, 41, 3)
     fast = inference_copy(net)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
@@ -192,3 +193,41 @@ def test_relit_frames_onnx_backend_matches_torch(monkeypatch):
     pytest.importorskip("onnx")
     np.testing.assert_allclose(rl.relit_frames(f, m, w, backend="onnx"), ref, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(rl.relit_frames(f[:1], m[:1], w[0], backend="onnx"), ref[:1], rtol=1e-5, atol=1e-6)
+
+
+def test_output_stride_predicts_quotients_at_a_coarser_grid(tmp_path):
+    """output_stride 2: the network runs on the frame folded into 12 channels at half
+    resolution; the OLAT set has the frame's size, its quotient maps OLAT_i / frame are the
+    bilinear upsampling of half-resolution maps, every input pixel reaches the network, and
+    the setting is checked and saved with the weights."""
+    torch.manual_seed(3)
+    cfg = UNetConfig(depth=3, base_width=4, max_width=8, out_conditions=5, output="ratio", ratio_max=2.0,
+                     output_stride=2)
+    net = UNet(cfg).eval()
+    assert net.encoder[0][0].in_channels == 12 and cfg.multiple == 8
+    x = torch.rand(1, 3, 16, 24)
+    with torch.no_grad():
+        y = net(x)
+        q = y / x[:, None]                                               # (1, 5, 3, 16, 24) quotients
+        coarse = torch.sigmoid(net.head(net._decode(x))) * 2.0          # (1, 15, 8, 12)
+        up = torch.nn.functional.interpolate(coarse, size=(16, 24), mode="bilinear", align_corners=False)
+        torch.testing.assert_close(q, up.reshape(1, 5, 3, 16, 24), rtol=1e-4, atol=1e-5)
+        x1 = x.clone()
+        x1[..., 3, 5] += 0.5                                             # an odd pixel: the fold keeps it
+        assert not torch.allclose(net(x1)[..., 0, 0], y[..., 0, 0])
+    with pytest.raises(InputError, match="divisible by output_stride"):
+        net(torch.rand(1, 3, 16, 20))
+    with pytest.raises(InputError, match="output_stride"):
+        UNetConfig(output_stride=3, output="ratio")
+    with pytest.raises(InputError, match="output_stride"):
+        UNetConfig(output_stride=2, output="olat")
+    save_unet(net, tmp_path / "s2.pt")
+    assert load_unet(tmp_path / "s2.pt").config.output_stride == 2
+    ckpt = torch.load(tmp_path / "s2.pt", weights_only=True)             # a checkpoint from before the field
+    del ckpt["config"]["output_stride"]
+    ckpt["config"]["output_stride"] = 1
+    ckpt["state_dict"] = UNet(UNetConfig(depth=3, base_width=4, max_width=8, out_conditions=5, output="ratio",
+                                         ratio_max=2.0)).state_dict()
+    legacy = {**ckpt, "config": {k: v for k, v in ckpt["config"].items() if k != "output_stride"}}
+    torch.save(legacy, tmp_path / "old.pt")
+    assert load_unet(tmp_path / "old.pt").config.output_stride == 1

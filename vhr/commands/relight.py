@@ -69,7 +69,10 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--preset", choices=["default", "seed"], default=None,
                    help="the schedule and network of 'vhr relight evaluate --preset' (default: 'default')")
     p.add_argument("--epochs", type=int, default=None, help="total epochs (default: the schedule's)")
-    p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: the preset's, 6; --fast: 4; seed: 10)")
+    p.add_argument("--depth", type=int, default=None, help="U-Net depth (default: the preset's, 5; --fast: 4; seed: 10)")
+    p.add_argument("--output-stride", type=int, choices=[1, 2, 4], default=None,
+                   help="the quotient maps at 1/N of the frame's resolution (default: the preset's, 2; "
+                        "--fast and seed: 1)")
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
@@ -92,6 +95,10 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--frames", dest="frames_n", type=int, default=None, help="override the number of video frames")
     p.add_argument("--spp", type=int, default=None, help="override the samples per pixel")
     p.add_argument("--epochs", type=int, default=None, help="override the total epochs")
+    p.add_argument("--depth", type=int, default=None, help="override the U-Net depth (default 5; --fast: 4; seed: 10)")
+    p.add_argument("--output-stride", type=int, choices=[1, 2, 4], default=None,
+                   help="override the output stride: the quotient maps at 1/N of the frame's resolution "
+                        "(default 2; --fast and seed: 1)")
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
@@ -165,6 +172,10 @@ def _eval_config(args):
         cfg = replace(cfg, epochs=int(args.epochs))
     if getattr(args, "head", None):
         cfg = replace(cfg, output=args.head)
+    if getattr(args, "depth", None):
+        cfg = replace(cfg, depth=int(args.depth))
+    if getattr(args, "output_stride", None):
+        cfg = replace(cfg, output_stride=int(args.output_stride))
     return cfg
 
 
@@ -182,6 +193,7 @@ def _overrides(args) -> dict:
     given = {"size": getattr(args, "size", None), "frames": getattr(args, "frames_n", None),
              "spp": getattr(args, "spp", None), "epochs": getattr(args, "epochs", None),
              "head": getattr(args, "head", None), "seeds": getattr(args, "seeds", None),
+             "depth": getattr(args, "depth", None), "output-stride": getattr(args, "output_stride", None),
              "preset": getattr(args, "preset", None)}
     return {k: v for k, v in given.items() if v}
 
@@ -215,11 +227,10 @@ def cmd_train(args) -> int:
     _threads(args.threads)
     ds = load_dataset(args.data)
     cfg = _eval_config(args)
-    if args.depth:
-        cfg = replace(cfg, depth=int(args.depth))
-    m = cfg.depth
-    check(ds.size[0] % 2 ** (m - 1) == 0, "vhr relight train", "--depth",
-          f"such that the data set's size {ds.size[0]} is divisible by 2^(depth-1)", m)
+    m, st = cfg.depth, cfg.output_stride
+    check(ds.size[0] % (st * 2 ** (m - 1)) == 0, "vhr relight train", "--depth",
+          f"such that the data set's size {ds.size[0]} is divisible by output_stride * 2^(depth-1) "
+          f"(output stride {st})", m)
     cal = fit_calibration(ds, "single" if args.variant == "no-dual-gamma" else "dual")
     print(f"calibration: g1={cal.g1:.4f} g2={cal.g2:.4f} scale={cal.scale:.4f} rms={cal.rms:.4f}")
     _, ckdir = train_variant(ds, cal, cfg, args.variant, show_progress=progress_enabled(args),

@@ -44,6 +44,8 @@ class EvalConfig:
     supervised_epochs, video_epochs, batch_size, lr: :class:`~vhr.relight.train.TrainConfig`.
     features: the EfficientNet-Lite0 feature terms in the losses (False: L1 only).
     head_kernel: the last convolution's kernel size.
+    output_stride: the ``"ratio"`` head's quotient maps at 1/output_stride of the frame
+        (:class:`~vhr.relight.unet.UNetConfig`; 1: the seed's full resolution).
     output: the U-Net's head, ``"ratio"`` (quotient images, default) or ``"olat"`` (the
         seed's direct sigmoid output); see :class:`~vhr.relight.unet.UNetConfig`.
     hdris: the three target environments. seed: the first training seed.
@@ -69,6 +71,7 @@ class EvalConfig:
     features: bool = True
     output: str = "ratio"
     head_kernel: int = 3
+    output_stride: int = 1
     hdris: tuple = HDRIS
     seed: int = 0
     split: tuple | None = None
@@ -84,6 +87,12 @@ class EvalConfig:
                   w, "split", f"three counts (transductive, choose, inductive) >= 0 summing to data.frames = "
                   f"{self.data.frames}, with a scored frame", self.split)
             object.__setattr__(self, "split", sp)
+        check(self.output_stride in (1, 2, 4) and (self.output_stride == 1 or self.output == "ratio"), w,
+              "output_stride", "1, 2 or 4 (more than 1 only with output='ratio')", self.output_stride)
+        m = self.output_stride * 2 ** (self.depth - 1)
+        check(self.data.size % m == 0, w, "depth",
+              f"such that the crop size {self.data.size} is divisible by output_stride * 2^(depth-1) "
+              f"(output stride {self.output_stride}; depth {self.depth} needs a multiple of {m})", self.depth)
         object.__setattr__(self, "lrs", tuple(float(v) for v in self.lrs))
         check(all(v > 0 for v in self.lrs), w, "lrs", "learning rates > 0", self.lrs)
         check(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", "an int >= 1", self.seeds)
@@ -138,15 +147,18 @@ def seed_config() -> EvalConfig:
 
 
 def default_config() -> EvalConfig:
-    """The default (``vhr relight evaluate``): sized for 2 CPU cores, 3 hours and 12 GB (the
-    measured step time puts it at about 2.2 h and under 2 GB; one real run on a loaded
-    machine took twice its estimate: docs/relight.md, "Cost"): 128 x 128, 6 exemplars (16 spp), 32
-    video frames (8 spp, 12 frames/s) split 14 / 6 / 12, a depth-6 U-Net (widths 16 .. 128,
-    1 x 1 head), 132 epochs (12 cycles of 10 + 1) at batch 2, L1 losses, Adam lr from
-    {1e-3, 3e-4} per variant on the choose frames, 3 seeds."""
+    """The default (``vhr relight evaluate``): sized for 2 CPU cores, 3 hours and 12 GB (what it
+    takes is measured in docs/relight.md, "Cost"): 128 x 128, 6 exemplars (16 spp), 32
+    video frames (8 spp, 12 frames/s) split 14 / 6 / 12, a depth-5 U-Net (widths 16 .. 128,
+    1 x 1 head) at output stride 2 (the frame folded into 12 channels at half resolution,
+    the quotient maps predicted there and upsampled: what lets the default run at video
+    rate at 512 x 512, ``benchmarks/relight_infer.py``), 132 epochs (12 cycles of 10 + 1)
+    at batch 2, L1 losses, Adam lr from {1e-3, 3e-4} per variant on the choose frames,
+    3 seeds."""
     return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=32, spp=16, video_spp=8, texture_res=512,
                                       probe_res=256, probe_spp=32, fps=12.0),
-                      depth=6, base_width=16, max_width=128, head_kernel=1, epochs=132, supervised_epochs=10,
+                      depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=132,
+                      supervised_epochs=10,
                       video_epochs=1, batch_size=2, lr=1e-3, lrs=(1e-3, 3e-4), features=False,
                       split=(14, 6, 12), seeds=3)
 

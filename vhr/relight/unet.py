@@ -68,6 +68,13 @@ class UNetConfig:
     ratio_max: the largest quotient the ``"ratio"`` head can output (its sigmoid's scale).
     head_kernel: kernel size of the last convolution (seed: 3; 1 costs a ninth: at full
         resolution with 123 outputs it is most of the network's arithmetic).
+    output_stride: 1 (the seed) or 2, 4: with the ``"ratio"`` head, the network runs at
+        1/output_stride of the frame's resolution (its input the frame's pixels folded
+        into channels by ``pixel_unshuffle``, so no pixel is dropped) and predicts the
+        quotient maps there; they are upsampled bilinearly to the frame and multiply it.
+        The frame's own detail still comes from the frame; only how each light changes
+        it is predicted at the coarser grid. H and W must then be divisible by
+        ``output_stride * 2^(depth-1)``.
     """
 
     depth: int = 10  # encoder / decoder blocks (seed 10)
@@ -80,6 +87,7 @@ class UNetConfig:
     output: str = "olat"  # "olat" (seed) or "ratio"
     ratio_max: float = 1.0  # "ratio" head scale
     head_kernel: int = 3  # last convolution (seed 3)
+    output_stride: int = 1  # quotient maps at 1/output_stride of the frame (1: the seed)
 
     def __post_init__(self):
         where = "UNetConfig()"
@@ -98,6 +106,9 @@ class UNetConfig:
               "1 with output='ratio' (the quotient multiplies the one input frame)", self.in_conditions)
         check(float(self.ratio_max) > 0, where, "ratio_max", "> 0", self.ratio_max)
         check(self.head_kernel in (1, 3, 5), where, "head_kernel", "1, 3 or 5", self.head_kernel)
+        check(self.output_stride in (1, 2, 4), where, "output_stride", "1, 2 or 4", self.output_stride)
+        check(self.output_stride == 1 or self.output == "ratio", where, "output_stride",
+              "1 with output='olat' (only quotient maps are predicted at a coarser grid)", self.output_stride)
 
     @property
     def widths(self) -> tuple[int, ...]:
@@ -106,8 +117,8 @@ class UNetConfig:
 
     @property
     def multiple(self) -> int:
-        """H and W must be divisible by this (``2^(depth-1)``)."""
-        return 2 ** (self.depth - 1)
+        """H and W must be divisible by this (``output_stride * 2^(depth-1)``)."""
+        return self.output_stride * 2 ** (self.depth - 1)
 
 
 class BlurPool2d(nn.Module):
@@ -145,7 +156,7 @@ class UNet(nn.Module):
         super().__init__()
         self.config = cfg = config or UNetConfig()
         w = cfg.widths
-        cin = cfg.in_conditions * cfg.channels
+        cin = cfg.in_conditions * cfg.channels * cfg.output_stride ** 2
         slope = cfg.negative_slope
         enc = [nn.Sequential(nn.Conv2d(cin, w[0], 7, padding=3), nn.LeakyReLU(slope))]
         for i in range(1, cfg.depth):
@@ -172,15 +183,15 @@ class UNet(nn.Module):
               f"of shape (B, {cin}, H, W)", tuple(x.shape))
         h, w = x.shape[-2:]
         check(h % cfg.multiple == 0 and w % cfg.multiple == 0, "UNet.forward()", "x",
-              f"of H and W divisible by 2^(depth-1) = {cfg.multiple} for depth {cfg.depth} "
-              f"(pad or crop the input)", tuple(x.shape))
+              f"of H and W divisible by output_stride * 2^(depth-1) = {cfg.multiple} for depth {cfg.depth}, "
+              f"output_stride {cfg.output_stride} (pad or crop the input)", tuple(x.shape))
 
     def _decode(self, x):
         """The decoder's last activation (B, 2 * widths[0], H, W), the head's input."""
         self.check_input(x)
         cfg = self.config
         skips = []
-        h = x
+        h = F.pixel_unshuffle(x, cfg.output_stride) if cfg.output_stride > 1 else x
         for block in self.encoder:
             h = block(h)
             skips.append(h)
@@ -191,9 +202,15 @@ class UNet(nn.Module):
             d = torch.cat([block(d), skip], dim=1)
         return d
 
+    def _upsample(self, m, x):
+        """Maps ``m`` at the network's grid to the frame ``x``'s (bilinear; identity at stride 1)."""
+        if self.config.output_stride == 1:
+            return m
+        return F.interpolate(m, size=x.shape[-2:], mode="bilinear", align_corners=False)
+
     def forward(self, x):
         cfg = self.config
-        out = torch.sigmoid(self.head(self._decode(x)))
+        out = self._upsample(torch.sigmoid(self.head(self._decode(x))), x)
         b, _, hh, ww = out.shape
         out = out.reshape(b, cfg.out_conditions, cfg.channels, hh, ww)
         if cfg.output == "ratio":   # OLAT_i = frame * r_i, r_i in (0, ratio_max)
@@ -207,7 +224,9 @@ class UNet(nn.Module):
         Equals ``einsum("bik,bikhw->bkhw", weights, forward(x))`` without forming the
         (B, C, channels, H, W) set: the head's maps, channels-last, times a
         block-diagonal (C * channels, channels) weight matrix in one batched product
-        (the ``"ratio"`` head's factor ``ratio_max * x`` applied once, to the sum)."""
+        (the ``"ratio"`` head's factor ``ratio_max * x`` applied once, to the sum; with
+        ``output_stride`` > 1 the sum is formed at the network's grid and upsampled once,
+        which equals upsampling every map because bilinear interpolation is linear)."""
         cfg = self.config
         b = x.shape[0]
         w = torch.as_tensor(weights, dtype=x.dtype, device=x.device)
@@ -220,6 +239,7 @@ class UNet(nn.Module):
         wb = (w.expand(b, *w.shape[-2:])[..., None] * torch.eye(cfg.channels, dtype=x.dtype, device=x.device))
         s = s.permute(0, 2, 3, 1).reshape(b, hh * ww, n)                # a view when s is channels-last
         out = torch.bmm(s, wb.reshape(b, n, cfg.channels)).reshape(b, hh, ww, cfg.channels).permute(0, 3, 1, 2)
+        out = self._upsample(out, x)
         if cfg.output == "ratio":
             out = out * (cfg.ratio_max * x)
         return out

@@ -64,7 +64,8 @@ def exemplar_ratios(ds: RelightDataset, weights) -> tuple[np.ndarray, float]:
 
 def _unet_config(cfg: EvalConfig, c: int, ratio_max: float = 1.0):
     return UNetConfig(depth=cfg.depth, base_width=cfg.base_width, max_width=cfg.max_width, out_conditions=c,
-                      output=cfg.output, head_kernel=cfg.head_kernel, ratio_max=float(ratio_max) if cfg.output == "ratio" else 1.0)
+                      output=cfg.output, head_kernel=cfg.head_kernel, output_stride=cfg.output_stride,
+                      ratio_max=float(ratio_max) if cfg.output == "ratio" else 1.0)
 
 
 def init_head_bias(model, ds: RelightDataset, weights=None) -> None:
