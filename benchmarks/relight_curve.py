@@ -12,6 +12,11 @@ Usage::
 
     python benchmarks/relight_curve.py default [DATA_ROOT]      # about 20 min on 2 loaded cores
     python benchmarks/relight_curve.py fast [DATA_ROOT] --no-train
+    python benchmarks/relight_curve.py default size=256 depth=6 epochs=264   # another size or schedule
+
+``NAME=VALUE`` arguments replace a field of the preset's ``EvalConfig`` or of its
+``DataConfig`` (``size``, ``frames``, ...), to see where a larger preset's margin goes on
+the choose frames before sizing a preset (the scored frames stay unseen).
 
 The last line printed is ``best=<full's best> nearest=<nearest+flow> sh=<sh-lambert>``.
 """
@@ -20,6 +25,24 @@ from __future__ import annotations
 
 import sys
 import time
+
+
+def with_overrides(cfg, pairs):
+    """``cfg`` with each ``NAME=VALUE`` applied to the EvalConfig or its DataConfig (the field's type)."""
+    from dataclasses import fields, replace
+
+    data = cfg.data
+    for pair in pairs:
+        k, v = pair.split("=", 1)
+        target = data if k in {f.name for f in fields(data)} else cfg
+        if k not in {f.name for f in fields(target)}:
+            raise SystemExit(f"relight_curve: {k!r} must be a field of EvalConfig or DataConfig")
+        val = type(getattr(target, k))(v) if not isinstance(getattr(target, k), bool) else v in ("1", "true", "True")
+        if target is data:
+            data = replace(data, **{k: val})
+        else:
+            cfg = replace(cfg, **{k: val})
+    return replace(cfg, data=data)
 
 
 def main(argv=None) -> int:
@@ -39,7 +62,9 @@ def main(argv=None) -> int:
     from vhr.stage.presets import load_stage
 
     torch.set_num_threads(2)
-    cfg = preset_config(argv[0] if argv else "fast")
+    over = [a for a in argv if "=" in a]
+    argv = [a for a in argv if "=" not in a]
+    cfg = with_overrides(preset_config(argv[0] if argv else "fast"), over)
     root = argv[1] if len(argv) > 1 and not argv[1].startswith("--") else cache_root()
     path = build_dataset(cfg.data, root, show_progress=False)
     ds = load_dataset(path)
@@ -80,6 +105,7 @@ def main(argv=None) -> int:
         best = sel["best_score"]
         print(f"# full, seed {cfg.seed}, lr 1e-3, {time.perf_counter() - t0:.0f} s: "
               + ", ".join(f"epoch {e}: {v:.2f}" for e, v in zip(sel["epochs"], sel["scores"])))
+    print(f"# {', '.join(over) or 'the preset as it is'}")
     print(f"best={best:.2f} nearest={p_near:.2f} sh={p_sh:.2f}")
     return 0
 

@@ -152,12 +152,15 @@ def default_config() -> EvalConfig:
     video frames (8 spp, 12 frames/s) split 14 / 6 / 12, a depth-5 U-Net (widths 16 .. 128,
     1 x 1 head) at output stride 2 (the frame folded into 12 channels at half resolution,
     the quotient maps predicted there and upsampled: what lets the default run at video
-    rate at 512 x 512, ``benchmarks/relight_infer.py``), 132 epochs (12 cycles of 10 + 1)
+    rate at 512 x 512, ``benchmarks/relight_infer.py``), 528 epochs (48 cycles of 10 + 1)
     at batch 2, L1 losses, Adam lr from {1e-3, 3e-4} per variant on the choose frames,
-    3 seeds."""
+    3 seeds. The schedule's length was set on the choose frames and the budget: the choose
+    frames' relit PSNR of ``full`` (seed 0) levels off by about epoch 264
+    (``benchmarks/relight_curve.py default epochs=528``), and 528 epochs keep the whole
+    evaluation within 3 hours on a machine twice as loaded as the one that measured it."""
     return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=32, spp=16, video_spp=8, texture_res=512,
                                       probe_res=256, probe_spp=32, fps=12.0),
-                      depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=132,
+                      depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=528,
                       supervised_epochs=10,
                       video_epochs=1, batch_size=2, lr=1e-3, lrs=(1e-3, 3e-4), features=False,
                       split=(14, 6, 12), seeds=3)

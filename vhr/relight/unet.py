@@ -19,6 +19,15 @@ all 10 blocks would need 1024x1024 input). Inputs of another size raise
 :class:`~vhr.errors.InputError` (no silent padding: pad or crop the crops yourself, the
 seed pads its crops to 512x512).
 
+Output stride (an option of vhr, not the seed's; ``UNetConfig.output_stride``): with the
+quotient head the whole network can run at 1/2 or 1/4 of the frame's resolution, its
+input the frame's pixels folded into channels (``pixel_unshuffle``), the quotient maps
+upsampled bilinearly and multiplied by the full-resolution frame. The quotient
+OLAT_i / frame cancels the albedo and texture, which come from the frame itself; what is
+left, how each light changes the shading, varies more slowly. At 512 x 512 the
+full-resolution level is most of the cost on a CPU (its 123 head maps, their sigmoid and
+sum are memory traffic, not arithmetic); ``benchmarks/relight_infer.py`` times both.
+
 Checkpoints (:func:`save_unet`, :func:`load_unet`) store the :class:`UNetConfig` beside
 the weights; loading into a network of another architecture raises InputError naming
 the fields that differ.
