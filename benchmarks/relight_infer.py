@@ -242,7 +242,9 @@ def main(argv=None) -> int:
 
     enc = (frames[0] ** (1 / 2.2)).astype(np.float32)
     print(f"# apart from the network: GrabCut mask of one {args.res} x {args.res} frame "
-          f"{1000 * median_time(lambda: grabcut_mask(enc), args.reps):.1f} ms")
+          f"{1000 * median_time(lambda: grabcut_mask(enc), args.reps):.1f} ms at full resolution, "
+          f"{1000 * median_time(lambda: grabcut_mask(enc, max_size=256), args.reps):.1f} ms shrunk to 256 "
+          f"(vhr relight video's default --mask-size)")
     best = {k: max(v.values()) for k, v in fps.items()}
     for k, v in fps.items():
         print(f"# {k}: fastest float32 library backend {max(v, key=v.get)} ({best[k]:.3f} frames/s)")

@@ -84,6 +84,21 @@ def test_grabcut_on_a_disk():
     assert mask_iou(disk, disk) == 1.0 and mask_iou(np.zeros((2, 2)), np.zeros((2, 2))) == 1.0
 
 
+def test_grabcut_on_a_shrunk_frame():
+    """max_size: GrabCut on the frame shrunk to that size, its mask scaled back to the frame."""
+    h, w = 192, 160
+    yy, xx = np.mgrid[:h, :w]
+    disk = (yy - 100) ** 2 + (xx - 76) ** 2 < 60 ** 2
+    img = np.zeros((h, w, 3))
+    img[disk] = (0.8, 0.55, 0.4)
+    img = np.clip(img + np.random.default_rng(1).normal(0, 0.02, img.shape), 0, 1)
+    m = grabcut_mask(img, max_size=96)                       # half size: the edge one pixel coarser
+    assert m.shape == (h, w) and m.dtype == bool and mask_iou(m, disk) > 0.95
+    assert np.array_equal(grabcut_mask(img[:40, :40], max_size=48), grabcut_mask(img[:40, :40]))  # small: as is
+    with pytest.raises(InputError, match="max_size"):
+        grabcut_mask(img, max_size=8)
+
+
 def test_calibration_runs(tiny):
     from vhr.relight.calibration import fit_calibration, linearize_frames
 

@@ -55,6 +55,9 @@ def register(sub, groups: dict) -> None:
                    "video's, else 30)")
     p.add_argument("--bf16", action="store_true", help="run the network in bfloat16 (faster on CPUs with "
                    "bfloat16 matrix units, e.g. AMX; results differ by bfloat16 rounding)")
+    p.add_argument("--mask-size", type=int, default=256, help="GrabCut (the foreground mask of every frame) runs "
+                   "on the frame shrunk to this longer side, its mask scaled back (default 256; 0: full "
+                   "resolution, slower)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="run the network in torch, or "
                    "exported to ONNX Runtime (pip install 'vhr[onnx]')")
     p.add_argument("--out", required=True, help="output directory, or an .mp4 file (H.264)")
@@ -247,7 +250,7 @@ def cmd_video(args) -> int:
     t0 = time.perf_counter()
     res = relight_video(rl, args.frames, args.hdri, args.out, rotate_per_frame=args.rotate_per_frame,
                         batch=args.batch, show_progress=progress_enabled(args), fps=args.fps,
-                        bf16=args.bf16, backend=args.backend)
+                        bf16=args.bf16, backend=args.backend, mask_size=args.mask_size or None)
     dt = time.perf_counter() - t0
     print(f"relit {res.frames} frames under {args.hdri} -> {args.out} in {dt:.1f} s "
           f"({res.frames / max(dt, 1e-9):.2f} frames/s)")

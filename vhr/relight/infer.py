@@ -310,7 +310,7 @@ class RelitVideo:
 
 def relight_video(relighter: Relighter, frames, hdri, out, rotate_per_frame: float = 0.0,
                   batch: int = 4, show_progress: bool = True, fps: float | None = None,
-                  bf16: bool = False, backend: str = "torch") -> RelitVideo:
+                  bf16: bool = False, backend: str = "torch", mask_size: int | None = 256) -> RelitVideo:
     """Relight every frame of ``frames`` (a directory of frames or a video file) with ``hdri``.
 
     ``out`` ending in ``.mp4``: one H.264 MP4 (:class:`vhr.relight.video_io.VideoWriter`) at
@@ -318,8 +318,12 @@ def relight_video(relighter: Relighter, frames, hdri, out, rotate_per_frame: flo
     ``relit_<t>.exr`` / ``.png``. The HDRI's weights are scaled once (on the first frame:
     its relit foreground's 99.5th percentile maps to 0.7), so a rotating environment
     changes brightness naturally. ``bf16``, ``backend``: see :meth:`Relighter.relit_frames`.
+    ``mask_size``: GrabCut runs on frames shrunk to this longer side
+    (:func:`~vhr.relight.masks.grabcut_mask`'s ``max_size``; None: full resolution).
     """
     check(batch >= 1, "vhr relight video", "--batch", ">= 1", batch)
+    check(mask_size is None or int(mask_size) >= 16, "vhr relight video", "--mask-size",
+          "0 (full resolution) or an int >= 16", mask_size)
     check(backend in BACKENDS, "vhr relight video", "--backend", f"one of {BACKENDS}", backend)
     if backend == "onnx":
         require_onnxruntime()
@@ -339,7 +343,7 @@ def relight_video(relighter: Relighter, frames, hdri, out, rotate_per_frame: flo
             (writer if writer is not None else contextlib.nullcontext()):
         for lin, enc in src.batches(relighter, batch):
             relighter._check_size(lin.shape[1:3], "--frames")
-            masks = np.stack([grabcut_mask(e) for e in enc]).astype(np.float32)
+            masks = np.stack([grabcut_mask(e, max_size=mask_size) for e in enc]).astype(np.float32)
             ws = np.stack([hdri_condition_weights(relighter.stage, hdri, rotate_per_frame * (t + i))
                            for i in range(len(lin))]).astype(np.float32)
             relit = relighter.relit_frames(lin, masks, ws, bf16=bf16, backend=backend)
