@@ -75,3 +75,6 @@ def test_relight_evaluate(tmp_path):
     assert all(np.isfinite(float(v)) and 0 < float(v) < 100 for v in kv.values())
     rec = json.loads((tmp_path / "o" / "results.json").read_text())
     assert rec["name"] == "relight-fast-size32-frames2-spp2-epochs2" and rec["key_line"] == lines[-1]
+    page = (tmp_path / "o" / "report.html").read_text()          # the page: key line, table, relit frames
+    assert lines[-1] in page and "<table>" in page and 'src="relit.png"' in page
+    assert (tmp_path / "o" / "relit.png").stat().st_size > 1000 and "examples" not in rec["results"]

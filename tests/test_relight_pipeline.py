@@ -419,3 +419,32 @@ def test_evaluate_cli_ends_with_the_key_line(tmp_path):
     assert rec["name"] == "relight-fast-epochs3" and rec["key_line"] == line
     assert rec["command"] == "vhr relight evaluate --fast --epochs 3" and len(rec["table"]) == len(METHODS)
     assert "<!-- vhr-results:relight-fast-epochs3 begin -->" in (tmp_path / "results.md").read_text()
+
+
+def test_report_html_page(tmp_path):
+    """report.html: the key line and table first, relit frames with error maps, the choose
+    frames' training curves with the baselines, the settings last; figures are PNGs."""
+    from vhr.relight.report_html import write_report_html
+
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(0, 0.5, (2, 16, 16, 3))
+    ex = {"frames": [0, 5], "splits": ["transductive", "inductive"], "hdri": "courtyard",
+          "alpha": np.ones((2, 16, 16)), "input": rng.uniform(0, 1, (2, 16, 16, 3)),
+          "images": {"ground truth": gt, "full (seed 0)": gt + 0.01, "sh-lambert": gt * 0.9}}
+    res = {"choice": {"full": {"curves": {0: {"epochs": [1, 2, 3], "scores": [20.0, 22.0, 21.0]},
+                                          1: {"epochs": [1, 2, 3], "scores": [19.0, 21.5, 22.5]}}}}}
+    rec = {"name": "relight-test", "command": "vhr relight evaluate", "commit": "abc", "date": "today",
+           "machine": "m", "key_line": "psnr_olat=1.00 psnr_relit=2.00 psnr_sh=3.00 psnr_nearest=4.00",
+           "table": [{"method": "full", "relit_psnr_pooled": "2.00 ± 0.10"}], "split": "train / choose / score",
+           "config": {"depth": 5, "output_stride": 2}}
+    page = write_report_html(tmp_path, rec, res, ex, ["beats (pooled ...): sh-lambert: NO"], {"sh-lambert": 21.0})
+    text = page.read_text()
+    assert text.index(rec["key_line"]) < text.index("relit.png") < text.index("choose_curves.png") \
+        < text.index("output_stride")
+    assert "2.00 ± 0.10" in text and "sh-lambert: NO" in text
+    for name in ("relit.png", "choose_curves.png"):
+        assert (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    assert not list(tmp_path.glob("*.tmp*"))
+    (tmp_path / "choose_curves.png").unlink()
+    write_report_html(tmp_path, rec, {"choice": {}}, None, [], None)      # nothing chosen, no examples
+    assert not (tmp_path / "choose_curves.png").exists() and "relit.png" not in (tmp_path / "report.html").read_text()

@@ -204,7 +204,14 @@ def _overrides(args) -> dict:
 def cmd_evaluate(args) -> int:
     from vhr.io.atomic import write_text
     from vhr.relight.evaluate import evaluate
-    from vhr.relight.report import command_line, format_report, section_name, write_record
+    from vhr.relight.report import (
+        beats_lines,
+        command_line,
+        format_report,
+        section_name,
+        write_record,
+    )
+    from vhr.relight.report_html import write_report_html
 
     _threads(args.threads)
     check(not (args.fast and args.preset), "vhr relight evaluate", "--preset", "not given with --fast",
@@ -212,9 +219,12 @@ def cmd_evaluate(args) -> int:
     cfg = _eval_config(args)
     t0 = time.perf_counter()
     res = evaluate(cfg, root=args.data_root, show_progress=progress_enabled(args))
+    examples = res.pop("examples", None)     # arrays for the page, not for results.json
     over = _overrides(args)
-    write_record(res, args.out, section_name(args.fast, over), command_line(args.fast, over),
-                 seconds=time.perf_counter() - t0)
+    record = write_record(res, args.out, section_name(args.fast, over), command_line(args.fast, over),
+                          seconds=time.perf_counter() - t0)
+    page = write_report_html(args.out, record, res, examples, beats_lines(res), res.get("choose_baselines"))
+    log.info("report: %s", page)
     if args.json:
         write_text(args.json, json.dumps(res, indent=1, default=str))
     log.info("evaluate took %.1f s; results: %s", time.perf_counter() - t0, Path(args.out) / "results.json")

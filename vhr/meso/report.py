@@ -31,7 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vhr.io.atomic import atomic_path, write_text
+from vhr.io.atomic import write_text
+from vhr.io.plots import pyplot as _plt
+from vhr.io.plots import save_figure
 from vhr.meso.emboss import normal_map
 
 SHOWN = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "train_mean")
@@ -64,19 +66,8 @@ def pigment_bias(preds: dict, test: dict) -> dict:
     return out
 
 
-def _plt():
-    import matplotlib  # lazy: matplotlib only when a report is drawn
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _save(fig, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    _plt().close(fig)
+    save_figure(fig, path)
 
 
 def _tex_rgb(tex: np.ndarray) -> np.ndarray:

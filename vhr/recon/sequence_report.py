@@ -19,16 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr.io.plots import pyplot as _plt
+
 VMAX_MM = 5.0
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def series_figure(path: Path, times: np.ndarray, series: dict, title: str, ylabel: str,

@@ -102,7 +102,13 @@ def beats(rows: dict, method: str = "full", baselines=BASELINES) -> dict:
 
 
 def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=print) -> dict:
-    """Run the whole evaluation; return a dict of results (see :func:`vhr.relight.report.format_report`)."""
+    """Run the whole evaluation; return a dict of results (see :func:`vhr.relight.report.format_report`).
+
+    ``"examples"`` (arrays, for the HTML page; not JSON): the first transductive and the first
+    inductive scored frame relit under the first HDRI by the ground truth, ``full`` (first
+    seed) and the baselines, ``{"frames", "splits", "hdri", "alpha" (F, H, W), "input"
+    (F, H, W, 3) encoded, "images": {name: (F, H, W, 3) linear}}``. ``choice[variant]["curves"]``:
+    every seed's checkpoint evaluations on the choose frames."""
     t0 = time.perf_counter()
     times = {}
     root = Path(root) if root is not None else cache_root()
@@ -173,6 +179,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
         if ch:
             choice[variant]["epochs"][seeds[0]] = tried[lr_best][1]["best_epoch"]
             choice[variant]["scores"][seeds[0]] = tried[lr_best][1]["best_score"]
+            choice[variant]["curves"] = {seeds[0]: _curve(tried[lr_best][1])}
         for s in seeds[1:]:
             t2 = time.perf_counter()
             m, ck = train_variant(ds, c, cfg, variant, show_progress=show_progress, lr=lr_best, seed=s,
@@ -181,6 +188,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             sel = selection_of(ck) if ch else None
             if sel:
                 choice[variant]["epochs"][s], choice[variant]["scores"][s] = sel["best_epoch"], sel["best_score"]
+                choice[variant]["curves"][s] = _curve(sel)
             log_fn(f"trained {variant} lr {lr_best:g} seed {s} in {time.perf_counter() - t2:.1f} s"
                    + (f": choose relit PSNR {sel['best_score']:.2f} at epoch {sel['best_epoch']}" if sel else ""))
         log_fn(f"{variant}: lr {lr_best:g} chosen on the choose frames (" + ", ".join(
@@ -198,34 +206,28 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     gt_relit = {h: np.clip(relit(gt, ws[h]), 0, 1) for h in cfg.hdris}
     h0 = cfg.hdris[0]
     per = {}
-    for (variant, _s), m in models.items():
+    shown = [idx[k][0] for k in ("transductive", "inductive") if k in idx]
+    examples = {"frames": [sc[i] for i in shown], "splits": [_split_of(i, idx) for i in shown], "hdri": h0,
+                "alpha": a_sc[shown], "input": ds.video_encoded[sc][shown],
+                "images": {"ground truth": gt_relit[h0][shown]}}   # (F, H, W, 3) each
+    for (variant, s_), m in models.items():
         p = predict_olat(m, lin[id(cal_of[variant])][sc], gc_sc)
-        fs = frame_scores(p, gt, {h: relit(p, ws[h]) for h in cfg.hdris}, gt_relit, a_sc, feat_hdri=h0)
+        rel = {h: relit(p, ws[h]) for h in cfg.hdris}
+        fs = frame_scores(p, gt, rel, gt_relit, a_sc, feat_hdri=h0)
         per.setdefault(variant, []).append(_split_means(fs, idx))
+        if variant == "full" and s_ == seeds[0]:
+            examples["images"][f"full (seed {s_})"] = rel[h0][shown]
     # baselines (no training seed)
-    x = lin[id(cal)][sc]
-    ex_lin = linearize_frames(ds.exemplar_encoded, cal)
-    near, picks = [], []
-    for t in range(len(sc)):
-        o, k = bl.nearest_olat(x[t], gc_sc[t], ex_lin, ds.exemplar_grabcut, ds.exemplar_olat)
-        near.append(o)
-        picks.append(int(k))
-    near = np.stack(near)
-    fs = frame_scores(near, gt, {h: relit(near, ws[h]) for h in cfg.hdris}, gt_relit, a_sc, feat_hdri=h0)
-    per["nearest+flow"] = [_split_means(fs, idx)]
-    # SH baseline: interview irradiance from the probe's lat-long map (in the normalized units)
-    a = float(np.median(ds.interview_weights * ds.condition_power[:, None] / np.maximum(ds.probe_weights, 1e-30)))
-    src = a * bl.sh_project_latlong(ds.probe_latlong)
-    nrm = ds.video_normals[sc]
-    sh_olat = np.stack([bl.sh_olat(x[t], nrm[t], src, ds.condition_dirs,
-                                   ds.condition_power[:, None] * np.ones((1, 3))) for t in range(len(sc))])
-    cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
-    sh_rel = {}
-    for h in cfg.hdris:   # the SH projection of the 41-condition lighting the ground truth uses
-        dst = bl.sh_project_conditions(cond_sh, ws[h], ds.condition_power)
-        sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(sc))])
-    fs = frame_scores(sh_olat, gt, sh_rel, gt_relit, a_sc, feat_hdri=h0)
-    per["sh-lambert"] = [_split_means(fs, idx)]
+    base, picks = baseline_olat_relit(ds, cal, lin[id(cal)], sc, ws)
+    for name, (olat_b, rel_b) in base.items():
+        fs = frame_scores(olat_b, gt, rel_b, gt_relit, a_sc, feat_hdri=h0)
+        per[name] = [_split_means(fs, idx)]
+        examples["images"][name] = rel_b[h0][shown]
+    choose_base = {}
+    if ch:   # the baselines on the choose frames too, for the page's training curves (not scored)
+        base_ch, _ = baseline_olat_relit(ds, cal, lin[id(cal)], ch, ws)
+        choose_base = {name: float(np.mean([psnr_images(np.clip(rel_b[h], 0, 1), gt_ch_relit[h], alpha[ch]).mean()
+                                            for h in cfg.hdris])) for name, (_, rel_b) in base_ch.items()}
     rows = {name: _aggregate(per[name]) for name in METHODS}
     times["metrics"] = time.perf_counter() - t1
     times["total"] = time.perf_counter() - t0
@@ -235,7 +237,45 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             "hidden": {"g1": hid["g1"], "g2": hid["g2"]}, "gamma_errors": [e1, e2], "grabcut_iou": iou["mean"],
             "nearest_picks": {str(f): k for f, k in zip(sc, picks)}, "times": times, "dataset": str(path),
             "config": asdict(cfg), "torch_threads": torch.get_num_threads(),
-            "feature_layers": list(EVAL_FEATURE_LAYERS)}
+            "feature_layers": list(EVAL_FEATURE_LAYERS), "choose_baselines": choose_base, "examples": examples}
+
+
+def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict):
+    """The two baselines on video ``frames``: ``({"nearest+flow": (olat, {hdri: relit}),
+    "sh-lambert": (olat, {hdri: relit})}, nearest picks)``; olat (F, C, H, W, 3).
+
+    nearest+flow: the nearest exemplar's OLAT set warped by optical flow. sh-lambert: the
+    frame's albedo under exact normals and 2nd-order SH of the probe, relit by the SH
+    projection of the 41-condition lighting the ground truth uses (in the normalized units)."""
+    x, gc = lin_video[frames], ds.video_grabcut[frames]
+    ex_lin = linearize_frames(ds.exemplar_encoded, cal)
+    near, picks = [], []
+    for t in range(len(frames)):
+        o, k = bl.nearest_olat(x[t], gc[t], ex_lin, ds.exemplar_grabcut, ds.exemplar_olat)
+        near.append(o)
+        picks.append(int(k))
+    near = np.stack(near)
+    a = float(np.median(ds.interview_weights * ds.condition_power[:, None] / np.maximum(ds.probe_weights, 1e-30)))
+    src = a * bl.sh_project_latlong(ds.probe_latlong)
+    nrm = ds.video_normals[frames]
+    sh_olat = np.stack([bl.sh_olat(x[t], nrm[t], src, ds.condition_dirs,
+                                   ds.condition_power[:, None] * np.ones((1, 3))) for t in range(len(frames))])
+    cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
+    sh_rel = {}
+    for h, w in ws.items():
+        dst = bl.sh_project_conditions(cond_sh, w, ds.condition_power)
+        sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(frames))])
+    return {"nearest+flow": (near, {h: relit(near, w) for h, w in ws.items()}),
+            "sh-lambert": (sh_olat, sh_rel)}, picks
+
+
+def _curve(sel: dict) -> dict:
+    """A run's checkpoint evaluations on the choose frames: {"epochs": [...], "scores": [...]}."""
+    return {"epochs": [int(e) for e in sel["epochs"]], "scores": [float(v) for v in sel["scores"]]}
+
+
+def _split_of(i: int, idx: dict) -> str:
+    return next((k for k in ("transductive", "inductive") if i in idx.get(k, ())), "pooled")
 
 
 def _span(idx) -> str:

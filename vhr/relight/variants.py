@@ -135,7 +135,10 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
     loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
                        lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
     vf = None if video_frames is None or sup_only else [int(v) for v in video_frames]
-    tag = hashlib.sha1(json.dumps([asdict(tcfg), asdict(model.config), cfg.features, calib.to_dict()]
+    arch = asdict(model.config)
+    if arch.get("output_stride") == 1:   # added later with the old behaviour as 1: older runs keep their key
+        del arch["output_stride"]
+    tag = hashlib.sha1(json.dumps([asdict(tcfg), arch, cfg.features, calib.to_dict()]
                                   + ([vf, select_key if selector is not None else None]
                                      if vf is not None or selector is not None else []),
                                   sort_keys=True, default=str).encode()).hexdigest()[:12]
