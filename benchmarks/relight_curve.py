@@ -50,16 +50,15 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from vhr.relight import baselines as bl
     from vhr.relight.calibration import fit_calibration, linearize_frames
     from vhr.relight.capture import build_dataset
     from vhr.relight.config import cache_root, preset_config, split_frames
     from vhr.relight.dataset import load_dataset, load_heldout
+    from vhr.relight.evaluate import baseline_olat_relit
     from vhr.relight.infer import predict_olat
     from vhr.relight.metrics import psnr_images
     from vhr.relight.scoring import hdri_weights, relit
     from vhr.relight.variants import selection_of, train_variant
-    from vhr.stage.presets import load_stage
 
     torch.set_num_threads(2)
     over = [a for a in argv if "=" in a]
@@ -80,16 +79,8 @@ def main(argv=None) -> int:
     def psnr(rel):
         return float(np.mean([psnr_images(np.clip(rel[h], 0, 1), gtr[h], alpha).mean() for h in cfg.hdris]))
 
-    ex = linearize_frames(ds.exemplar_encoded, cal)
-    near = np.stack([bl.nearest_olat(x[t], m[t], ex, ds.exemplar_grabcut, ds.exemplar_olat)[0]
-                     for t in range(len(ch))])
-    p_near = psnr({h: relit(near, ws[h]) for h in cfg.hdris})
-    a = float(np.median(ds.interview_weights * ds.condition_power[:, None] / np.maximum(ds.probe_weights, 1e-30)))
-    src = a * bl.sh_project_latlong(ds.probe_latlong)
-    nrm = ds.video_normals[ch]
-    cs = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
-    p_sh = psnr({h: np.stack([bl.sh_relight(x[t], nrm[t], src, bl.sh_project_conditions(cs, ws[h], ds.condition_power))
-                              for t in range(len(ch))]) for h in cfg.hdris})
+    base, _ = baseline_olat_relit(ds, cal, linearize_frames(ds.video_encoded, cal), ch, ws)
+    p_near, p_sh = (psnr(base[n][1]) for n in ("nearest+flow", "sh-lambert"))
     print(f"# choose frames {ch}: nearest+flow {p_near:.2f}, sh-lambert {p_sh:.2f}")
     best = float("nan")
     if "--no-train" not in argv:
