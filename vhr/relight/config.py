@@ -127,14 +127,17 @@ def fast_config() -> EvalConfig:
     exemplars (16 spp), 16 video frames (4 spp) at 6 frames/s (every 4th frame of the 24
     frames/s performance, so the 16 frames span 2.5 s of motion) split 6 / 4 / 6
     (transductive / choose / inductive); a depth-4 U-Net (widths 8 .. 64, 1 x 1 head) with
-    the ratio head; 48 epochs (8 cycles of 5 + 1) at batch 1, L1 losses; Adam at the seed's
+    the ratio head; 144 epochs (24 cycles of 5 + 1) at batch 1, L1 losses; Adam at the seed's
     lr 1e-3 (not chosen: a grid does not fit the budget), the checkpoint chosen on the
     choose frames at the end of every cycle; 3 training seeds.
 
-    Sizes chosen for the time budget (measured in docs/relight.md), not on scores."""
+    Sizes chosen for the time budget (measured in docs/relight.md, about 7 minutes cold on
+    an idle 2-core machine), not on scored frames; the schedule's length from the choose
+    frames' curve (``benchmarks/relight_curve.py fast epochs=144``: seed 0 rises from
+    23.7 dB at epoch 48 to 25.3 at 144)."""
     return EvalConfig(data=DataConfig(size=64, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
                                       probe_res=256, probe_spp=32, fps=6.0),
-                      depth=4, base_width=8, max_width=64, head_kernel=1, epochs=48, supervised_epochs=5,
+                      depth=4, base_width=8, max_width=64, head_kernel=1, epochs=144, supervised_epochs=5,
                       video_epochs=1, batch_size=1, lr=1e-3, lrs=(), features=False,
                       split=(6, 4, 6), seeds=3)
 
