@@ -339,13 +339,23 @@ def relight_video(relighter: Relighter, frames, hdri, out, rotate_per_frame: flo
     written = []
     scale = None
     t = 0
+    cache = {}
+
+    def weights_at(deg: float) -> np.ndarray:
+        """The HDRI's condition weights at one rotation, computed once per angle (a fixed HDRI:
+        once per video)."""
+        if deg not in cache:
+            if len(cache) >= 64:      # a rotating HDRI: every frame its own angle, keep a few
+                cache.clear()
+            cache[deg] = hdri_condition_weights(relighter.stage, hdri, deg)
+        return cache[deg]
+
     with progress(total=src.frames, desc="relight video", unit="frame", disable=not show_progress) as bar, \
             (writer if writer is not None else contextlib.nullcontext()):
         for lin, enc in src.batches(relighter, batch):
             relighter._check_size(lin.shape[1:3], "--frames")
             masks = np.stack([grabcut_mask(e, max_size=mask_size) for e in enc]).astype(np.float32)
-            ws = np.stack([hdri_condition_weights(relighter.stage, hdri, rotate_per_frame * (t + i))
-                           for i in range(len(lin))]).astype(np.float32)
+            ws = np.stack([weights_at(rotate_per_frame * (t + i)) for i in range(len(lin))]).astype(np.float32)
             relit = relighter.relit_frames(lin, masks, ws, bf16=bf16, backend=backend)
             for i in range(len(lin)):
                 img = relit[i] * masks[i][..., None]
