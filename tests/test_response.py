@@ -45,23 +45,6 @@ def test_srgb_matches_colour(np_rng):
     assert c.apply(np.float32(0.5)).dtype == np.float32
 
 
-def test_to_srgb8_equals_rounding_the_curve(np_rng):
-    """to_srgb8 (a search among the codes' linear thresholds) equals rounding colour-science's
-    sRGB encoding times 255, clipped, at random values, near every threshold, out of range,
-    in float32 and with an exposure."""
-    from vhr.io.images import _srgb8_thresholds, srgb_encode, to_srgb8
-
-    th = _srgb8_thresholds()
-    x = np.concatenate([np_rng.uniform(-0.2, 1.3, 200000), th * (1 - 1e-9), th * (1 + 1e-9), [0.0, 1.0, 5.0, -1.0]])
-    ref = np.rint(srgb_encode(x) * 255.0).astype(np.uint8)
-    np.testing.assert_array_equal(to_srgb8(x), ref)
-    np.testing.assert_array_equal(to_srgb8(x.astype(np.float32)), np.rint(
-        srgb_encode(x.astype(np.float32).astype(np.float64)) * 255.0).astype(np.uint8))
-    np.testing.assert_array_equal(to_srgb8(x, exposure=0.5), np.rint(srgb_encode(x * 0.5) * 255.0).astype(np.uint8))
-    img = np_rng.random((7, 5, 3))
-    assert to_srgb8(img).shape == (7, 5, 3) and to_srgb8(img).dtype == np.uint8
-
-
 @pytest.mark.parametrize("g1,g2", [(1.0, 1.0), (1.8, 2.4), (2.4, 1.5), (1.0, 3.0), (4.0, 1.0), (0.7, 0.9)])
 def test_dual_gamma_round_trip(g1, g2):
     c = DualGammaCurve(g1, g2)

@@ -11,7 +11,6 @@ ship without OpenEXR) and 8-bit sRGB PNG (OpenCV); every write is atomic.
 from __future__ import annotations
 
 import os
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -113,24 +112,9 @@ def read_exr(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-@lru_cache(maxsize=1)
-def _srgb8_thresholds() -> np.ndarray:
-    """(255,) float64: the linear value where 8-bit sRGB code k becomes k + 1, the sRGB decoding
-    (colour-science) of (k + 0.5) / 255."""
-    return srgb_decode((np.arange(255) + 0.5) / 255.0)
-
-
 def to_srgb8(img: np.ndarray, exposure: float = 1.0) -> np.ndarray:
-    """Linear float -> 8-bit sRGB (IEC 61966-2-1), clipped.
-
-    Equals ``rint(srgb_encode(img * exposure) * 255)`` (ties aside, which a float lands on
-    with probability zero) by finding each value among the 255 linear thresholds of the codes:
-    one binary search per value instead of the curve's powers (about 30x faster at
-    512 x 512 x 3, which a video writer pays per frame)."""
-    x = np.asarray(img, dtype=np.float64)
-    if exposure != 1.0:
-        x = x * exposure
-    return np.searchsorted(_srgb8_thresholds(), x, side="right").astype(np.uint8)
+    """Linear float -> 8-bit sRGB (IEC 61966-2-1), clipped."""
+    return np.rint(srgb_encode(np.asarray(img, dtype=np.float64) * exposure) * 255.0).astype(np.uint8)
 
 
 def write_png(path: str | os.PathLike, img: np.ndarray, exposure: float = 1.0, linear: bool = True) -> Path:
