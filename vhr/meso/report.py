@@ -66,10 +66,6 @@ def pigment_bias(preds: dict, test: dict) -> dict:
     return out
 
 
-def _save(fig, path: Path) -> None:
-    save_figure(fig, path)
-
-
 def _tex_rgb(tex: np.ndarray) -> np.ndarray:
     """Linear texture -> displayable sRGB-ish [0, 1] (normalised to its 99th percentile)."""
     x = np.clip(tex / max(float(np.percentile(tex, 99)), 1e-6), 0, 1)
@@ -108,7 +104,7 @@ def sample_figure(path: Path, i: int, test: dict, preds: dict, per: dict, method
     fig.colorbar(ims[2], ax=list(ax[2]), fraction=0.02, pad=0.01, label="raking light")
     fig.suptitle(f"{test['name'][i]}: displacement, |error| on the scored texels (grey: not scored), "
                  f"raking light {RAKING_ELEVATION_DEG:.0f} deg", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
     return {"displacement_mm": dlim, "error_mm": elim}
 
 
@@ -151,7 +147,7 @@ def _finish_closeup(path: Path, fig, ax, im, label: str, title: str) -> None:
         a.set_yticks([])
     fig.colorbar(im, ax=list(ax[0]), fraction=0.02, pad=0.01, label=label)
     fig.suptitle(title, fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def pigment_figure(path: Path, i: int, test: dict, preds: dict, methods) -> bool:

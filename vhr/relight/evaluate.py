@@ -147,16 +147,16 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     gt_ch_relit = {h: np.clip(relit(gt_ch, ws[h]), 0, 1) for h in cfg.hdris} if ch else None
     key = f"choose={ch} hdris={list(cfg.hdris)} relit-psnr"
 
+    def choose_psnr(olat) -> float:
+        """Mean relit PSNR of an OLAT set of the choose frames under the HDRIs (what is chosen on)."""
+        return float(np.mean([psnr_images(np.clip(relit(olat, ws[h]), 0, 1), gt_ch_relit[h], alpha[ch]).mean()
+                              for h in cfg.hdris]))
+
     def selector(c):
         if not ch:
             return None
         x, m = lin[id(c)][ch], ds.video_grabcut[ch]
-
-        def score(model):
-            p = predict_olat(model, x, m)
-            return float(np.mean([psnr_images(np.clip(relit(p, ws[h]), 0, 1), gt_ch_relit[h], alpha[ch]).mean()
-                                  for h in cfg.hdris]))
-        return score
+        return lambda model: choose_psnr(predict_olat(model, x, m))
 
     seeds = [cfg.seed + k for k in range(cfg.seeds)]
     models, choice = {}, {}
@@ -206,8 +206,9 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     gt_relit = {h: np.clip(relit(gt, ws[h]), 0, 1) for h in cfg.hdris}
     h0 = cfg.hdris[0]
     per = {}
-    shown = [idx[k][0] for k in ("transductive", "inductive") if k in idx]
-    examples = {"frames": [sc[i] for i in shown], "splits": [_split_of(i, idx) for i in shown], "hdri": h0,
+    first = {k: idx[k][0] for k in ("transductive", "inductive") if k in idx}   # split -> position in sc
+    shown = list(first.values())
+    examples = {"frames": [sc[i] for i in shown], "splits": list(first), "hdri": h0,
                 "alpha": a_sc[shown], "input": ds.video_encoded[sc][shown],
                 "images": {"ground truth": gt_relit[h0][shown]}}   # (F, H, W, 3) each
     for (variant, s_), m in models.items():
@@ -226,8 +227,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     choose_base = {}
     if ch:   # the baselines on the choose frames too, for the page's training curves (not scored)
         base_ch, _ = baseline_olat_relit(ds, cal, lin[id(cal)], ch, ws)
-        choose_base = {name: float(np.mean([psnr_images(np.clip(rel_b[h], 0, 1), gt_ch_relit[h], alpha[ch]).mean()
-                                            for h in cfg.hdris])) for name, (_, rel_b) in base_ch.items()}
+        choose_base = {name: choose_psnr(olat_b) for name, (olat_b, _) in base_ch.items()}
     rows = {name: _aggregate(per[name]) for name in METHODS}
     times["metrics"] = time.perf_counter() - t1
     times["total"] = time.perf_counter() - t0
@@ -273,9 +273,6 @@ def _curve(sel: dict) -> dict:
     """A run's checkpoint evaluations on the choose frames: {"epochs": [...], "scores": [...]}."""
     return {"epochs": [int(e) for e in sel["epochs"]], "scores": [float(v) for v in sel["scores"]]}
 
-
-def _split_of(i: int, idx: dict) -> str:
-    return next((k for k in ("transductive", "inductive") if i in idx.get(k, ())), "pooled")
 
 
 def _span(idx) -> str:

@@ -339,16 +339,10 @@ def relight_video(relighter: Relighter, frames, hdri, out, rotate_per_frame: flo
     written = []
     scale = None
     t = 0
-    cache = {}
 
+    @lru_cache(maxsize=64)     # once per angle: a fixed HDRI costs one computation per video
     def weights_at(deg: float) -> np.ndarray:
-        """The HDRI's condition weights at one rotation, computed once per angle (a fixed HDRI:
-        once per video)."""
-        if deg not in cache:
-            if len(cache) >= 64:      # a rotating HDRI: every frame its own angle, keep a few
-                cache.clear()
-            cache[deg] = hdri_condition_weights(relighter.stage, hdri, deg)
-        return cache[deg]
+        return hdri_condition_weights(relighter.stage, hdri, deg)
 
     with progress(total=src.frames, desc="relight video", unit="frame", disable=not show_progress) as bar, \
             (writer if writer is not None else contextlib.nullcontext()):

@@ -38,6 +38,9 @@ from vhr.relight.unet import UNet, UNetConfig, load_unet, save_unet  # noqa: E40
 __all__ = ["VARIANTS", "to_train_data", "exemplar_ratios", "init_head_bias", "train_variant", "selection_of"]
 
 VARIANTS = ("full", "supervised-only", "no-dual-gamma")
+# UNetConfig fields added after runs were cached, with the value that reproduces the old
+# network: at that value a field stays out of the run's cache key, so older runs keep theirs
+KEY_LATER_FIELDS = {"output_stride": 1}
 
 
 def to_train_data(ds: RelightDataset, calib: Calibration, video: bool = True):
@@ -135,9 +138,7 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
     loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
                        lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
     vf = None if video_frames is None or sup_only else [int(v) for v in video_frames]
-    arch = asdict(model.config)
-    if arch.get("output_stride") == 1:   # added later with the old behaviour as 1: older runs keep their key
-        del arch["output_stride"]
+    arch = {k: v for k, v in asdict(model.config).items() if KEY_LATER_FIELDS.get(k, object()) != v}
     tag = hashlib.sha1(json.dumps([asdict(tcfg), arch, cfg.features, calib.to_dict()]
                                   + ([vf, select_key if selector is not None else None]
                                      if vf is not None or selector is not None else []),
