@@ -125,6 +125,10 @@ def test_selector_keeps_the_best_checkpoint_and_caches_it(tiny3, tmp_path):
     sel = selection_of(ck)
     assert sel["epochs"] == [2, 4] and sel["best_epoch"] == 4 and sel["complete"]   # a cycle is 2 epochs
     assert all(torch.equal(v, seen[1][k]) for k, v in m.state_dict().items())
+    # with a weight average (the --fast preset's) the average is what is scored and kept
+    last = torch.load(ck / "last.pt", weights_only=True)                   # saved after epoch 4
+    assert cfg.ema > 0 and all(torch.equal(v, last["averaged"]["state_dict"][k]) for k, v in seen[1].items())
+    assert not all(torch.equal(v, last["model"]["state_dict"][k]) for k, v in seen[1].items())
     # cached: the selector is not called again, the best checkpoint comes back
     m2, _ = train_variant(ds, cal, cfg, "full", show_progress=False, checkpoint_dir=tmp_path / "m",
                           video_frames=[0], selector=lambda _: pytest.fail("retrained"), select_key="test")

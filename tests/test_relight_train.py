@@ -165,3 +165,64 @@ def test_bad_inputs():
         TrainData(data.exemplar_olat, data.exemplar_input, data.exemplar_mask[:, :4])
     with pytest.raises(InputError, match="'betas'"):
         TrainConfig(betas=(0.9, 1.0))
+
+
+def test_ema_update_known_answer():
+    from vhr.relight.train import _ema_update
+
+    torch.manual_seed(0)
+    cfg = UNetConfig(depth=2, base_width=2, max_width=2, out_conditions=4)
+    a, m = UNet(cfg), UNet(cfg)
+    for b in m.buffers():
+        b.add_(3) if b.is_floating_point() else b.fill_(7)
+    before = {k: v.clone() for k, v in a.state_dict().items()}
+    _ema_update(a, m, 0.75)
+    for k, v in a.state_dict().items():
+        want = m.state_dict()[k] if not v.is_floating_point() else 0.75 * before[k] + 0.25 * m.state_dict()[k]
+        assert torch.allclose(v, want, atol=1e-7), k
+
+
+def _ema_run(tmp, stop_at=None, resume=False, ema=0.9):
+    data, weights = _data(c=4, e=2, t=2, h=8, w=8, seed=1)
+    torch.manual_seed(0)
+    model = UNet(UNetConfig(depth=2, base_width=4, max_width=4, out_conditions=4))
+    loss = RelightLoss(RelightRenderer(weights, backend="torch"), extractor=False)
+    cfg = TrainConfig(epochs=6, supervised_epochs=2, video_epochs=1, lr=1e-2, seed=0, checkpoint_every=3, ema=ema)
+
+    def stop(done, record):
+        if done == stop_at:
+            raise KeyboardInterrupt
+
+    res = run_training(model, data, weights, cfg, checkpoint_dir=tmp, resume=resume, loss=loss,
+                       on_epoch_end=stop, show_progress=False)
+    return model, res
+
+
+def test_weight_average_resumes_bit_identical_and_is_the_product(tmp_path):
+    from vhr.relight.unet import load_unet
+
+    model, ref = _ema_run(tmp_path / "a")
+    avg = ref.averaged
+    assert avg is not None and avg is not model
+    # the average lags the weights: it is not the trained model, nor the start
+    assert not torch.equal(avg.state_dict()["head.weight"], model.state_dict()["head.weight"])
+    final = load_unet(tmp_path / "a" / "final.pt").state_dict()
+    for k, v in avg.state_dict().items():
+        assert torch.equal(final[k], v), k
+    with pytest.raises(KeyboardInterrupt):
+        _ema_run(tmp_path / "b", stop_at=5)            # last checkpoint after epoch 3
+    ck = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+    assert ck["ema_steps"] == 6 and "averaged" in ck   # 3 epochs of 2 steps
+    _, res = _ema_run(tmp_path / "b", resume=True)
+    for k, v in avg.state_dict().items():
+        assert torch.equal(res.averaged.state_dict()[k], v), k
+    # without an average nothing is averaged, and a checkpoint from before the field resumes
+    _, plain = _ema_run(tmp_path / "c", ema=0.0)
+    assert plain.averaged is None
+    ck = torch.load(tmp_path / "c" / "last.pt", weights_only=True)
+    assert "averaged" not in ck
+    del ck["train_config"]["ema"]
+    torch.save(ck, tmp_path / "c" / "last.pt")
+    _ema_run(tmp_path / "c", ema=0.0, resume=True)     # no InputError: a missing field is its default
+    with pytest.raises(InputError, match="'ema'"):
+        TrainConfig(ema=1.0)

@@ -79,14 +79,17 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
+    p.add_argument("--ema", type=float, default=None, metavar="DECAY",
+                   help="decay per step of an exponential moving average of the weights, which becomes the "
+                        "trained network (0: none; default: the preset's)")
 
     p = leaf("evaluate", "simulate the capture, train, and score against held-out ground truth", cmd_evaluate,
              "Render (or load cached) exemplars and a video in the simulated stage, fit the dual gamma, train the "
              "U-Net and two ablations, and score predicted OLATs and HDRI relighting of the video frames "
              "against ground truth, with two baselines. Writes results.json (--out) and its section of "
              "docs/results.md; the last line is machine-readable.")
-    p.add_argument("--fast", action="store_true", help="64x64, 6 exemplars, 16 frames, depth 4, 144 epochs, 3 seeds "
-                   "(about 7 minutes on 2 idle cores, cold)")
+    p.add_argument("--fast", action="store_true", help="64x64, 6 exemplars, 16 frames, depth 4 at "
+                   "output stride 2, 216 epochs, 3 seeds (under 10 minutes on 2 idle cores, cold)")
     p.add_argument("--preset", choices=["default", "seed"], default=None,
                    help="'default': sized for 2 CPU cores (3 h, 12 GB); 'seed': the seed's 512x512, depth 10, "
                         "1040 epochs (a GPU run: the backend picks CUDA when it works)")
@@ -105,6 +108,9 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
+    p.add_argument("--ema", type=float, default=None, metavar="DECAY",
+                   help="decay per step of an exponential moving average of the weights, which becomes the "
+                        "trained network (0: none; default: the preset's)")
     p.add_argument("--out", default="relight-eval", help="folder of results.json")
     p.add_argument("--json", default=None, help="also write all results to this JSON file")
 
@@ -179,6 +185,8 @@ def _eval_config(args):
         cfg = replace(cfg, depth=int(args.depth))
     if getattr(args, "output_stride", None):
         cfg = replace(cfg, output_stride=int(args.output_stride))
+    if getattr(args, "ema", None) is not None:
+        cfg = replace(cfg, ema=float(args.ema))
     return cfg
 
 
@@ -198,7 +206,10 @@ def _overrides(args) -> dict:
              "head": getattr(args, "head", None), "seeds": getattr(args, "seeds", None),
              "depth": getattr(args, "depth", None), "output-stride": getattr(args, "output_stride", None),
              "preset": getattr(args, "preset", None)}
-    return {k: v for k, v in given.items() if v}
+    out = {k: v for k, v in given.items() if v}
+    if getattr(args, "ema", None) is not None:      # --ema 0 is a setting too
+        out["ema"] = args.ema
+    return out
 
 
 def cmd_evaluate(args) -> int:

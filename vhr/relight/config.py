@@ -57,6 +57,8 @@ class EvalConfig:
     seeds: training seeds (``seed`` .. ``seed + seeds - 1``); every score is their mean.
     select_every: epochs between checkpoint evaluations on the choose frames (0: once per
         cycle of ``supervised_epochs + video_epochs``); the best one is the variant's model.
+    ema: decay per step of the weight average (:class:`~vhr.relight.train.TrainConfig`; 0:
+        none); with it the averaged network is the one evaluated, chosen and scored.
     """
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -78,6 +80,7 @@ class EvalConfig:
     lrs: tuple = ()
     seeds: int = 1
     select_every: int = 0
+    ema: float = 0.0
 
     def __post_init__(self):
         w = "EvalConfig()"
@@ -98,6 +101,7 @@ class EvalConfig:
         check(isinstance(self.seeds, int) and self.seeds >= 1, w, "seeds", "an int >= 1", self.seeds)
         check(isinstance(self.select_every, int) and self.select_every >= 0, w, "select_every", "an int >= 0",
               self.select_every)
+        check(0.0 <= self.ema < 1.0, w, "ema", "a decay in [0, 1) (0: no weight average)", self.ema)
 
     @property
     def lr_grid(self) -> tuple:
@@ -127,19 +131,20 @@ def fast_config() -> EvalConfig:
     exemplars (16 spp), 16 video frames (4 spp) at 6 frames/s (every 4th frame of the 24
     frames/s performance, so the 16 frames span 2.5 s of motion) split 6 / 4 / 6
     (transductive / choose / inductive); a depth-4 U-Net (widths 8 .. 64, 1 x 1 head) with
-    the ratio head; 144 epochs (24 cycles of 5 + 1) at batch 1, L1 losses; Adam at the seed's
-    lr 1e-3 (not chosen: a grid does not fit the budget), the checkpoint chosen on the
-    choose frames at the end of every cycle; 3 training seeds.
+    the ratio head at output stride 2; 216 epochs (36 cycles of 5 + 1) at batch 1, L1
+    losses; Adam at the seed's lr 1e-3 (not chosen: a grid does not fit the budget); a
+    moving average of the weights (decay 0.99), the averaged network's checkpoint chosen
+    on the choose frames at the end of every cycle; 3 training seeds.
 
-    Sizes chosen for the time budget (measured in docs/relight.md, about 7 minutes cold on
-    an idle 2-core machine), not on scored frames; the schedule's length from the choose
-    frames' curve (``benchmarks/relight_curve.py fast epochs=144``: seed 0 rises from
-    23.7 dB at epoch 48 to 25.3 at 144)."""
+    Sizes chosen for the time budget (measured in docs/relight.md, under 10 minutes cold on
+    an idle 2-core machine), not on scored frames; the stride, the average and the
+    schedule's length from the choose frames' curves (``benchmarks/relight_curve.py fast
+    output_stride=2 epochs=288 ema=0.99``, seed 0, in docs/relight.md)."""
     return EvalConfig(data=DataConfig(size=64, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
                                       probe_res=256, probe_spp=32, fps=6.0),
-                      depth=4, base_width=8, max_width=64, head_kernel=1, epochs=144, supervised_epochs=5,
-                      video_epochs=1, batch_size=1, lr=1e-3, lrs=(), features=False,
-                      split=(6, 4, 6), seeds=3)
+                      depth=4, base_width=8, max_width=64, head_kernel=1, output_stride=2, epochs=216,
+                      supervised_epochs=5, video_epochs=1, batch_size=1, lr=1e-3, lrs=(), features=False,
+                      split=(6, 4, 6), seeds=3, ema=0.99)
 
 
 def seed_config() -> EvalConfig:
@@ -157,16 +162,19 @@ def default_config() -> EvalConfig:
     the quotient maps predicted there and upsampled: what lets the default run at video
     rate at 512 x 512, ``benchmarks/relight_infer.py``), 528 epochs (48 cycles of 10 + 1)
     at batch 2, L1 losses, Adam lr from {1e-3, 3e-4} per variant on the choose frames,
-    3 seeds. The schedule's length was set on the choose frames and the budget: the choose
-    frames' relit PSNR of ``full`` (seed 0) levels off by about epoch 264
-    (``benchmarks/relight_curve.py default epochs=528``), and 528 epochs keep the whole
-    evaluation within 3 hours on a machine twice as loaded as the one that measured it."""
+    a moving average of the weights (decay 0.99; the averaged network is evaluated, chosen
+    and scored), 3 seeds. The schedule's length was set on the choose frames and the
+    budget: the choose frames' relit PSNR of ``full`` (seed 0) levels off by about epoch
+    264 (``benchmarks/relight_curve.py default epochs=528``), and 528 epochs keep the whole
+    evaluation within 3 hours on a machine twice as loaded as the one that measured it.
+    The average was chosen on the same frames (``... default ema=0.99``: the successive
+    checkpoints' 2-4 dB swings become a steady rise)."""
     return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=32, spp=16, video_spp=8, texture_res=512,
                                       probe_res=256, probe_spp=32, fps=12.0),
                       depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=528,
                       supervised_epochs=10,
                       video_epochs=1, batch_size=2, lr=1e-3, lrs=(1e-3, 3e-4), features=False,
-                      split=(14, 6, 12), seeds=3)
+                      split=(14, 6, 12), seeds=3, ema=0.99)
 
 
 def preset_config(name: str) -> EvalConfig:

@@ -21,7 +21,7 @@ __all__ = ["format_report", "key_summary", "table_rows", "beats_lines", "section
            "split_text", "write_record"]
 
 # flags of ``vhr relight evaluate`` that change the configuration, in the order they name a section
-CONFIG_FLAGS = ("size", "frames", "spp", "epochs", "depth", "output-stride", "head", "seeds")
+CONFIG_FLAGS = ("size", "frames", "spp", "epochs", "depth", "output-stride", "head", "ema", "seeds")
 
 
 SPLIT_LABEL = {"transductive": "trans", "inductive": "ind", "pooled": "pooled"}

@@ -19,10 +19,15 @@ epoch and phase counters, the loss history and the :class:`TrainConfig`.
 ``resume=True`` continues from ``last.pt``; on the CPU a run killed after any epoch and
 resumed ends with weights bit-identical to an uninterrupted run with the same seed
 (tested). ``epochs`` may be raised on resume; every other setting must match.
+
+``ema`` > 0 also keeps an exponential moving average of the weights and batch-norm
+statistics (Polyak averaging; not in the seed): the averaged network is what the run
+produces (``final.pt``, :attr:`TrainResult.averaged`), and it is saved in ``last.pt``.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import random
 from dataclasses import asdict, dataclass, field
@@ -67,6 +72,10 @@ class TrainConfig:
     seed: seeds torch, numpy, python and the shuffling generator.
     checkpoint_every: epochs between checkpoints (the last epoch is always saved).
     render_backend: ``"drjit"`` or ``"torch"`` for eq. 5.3.
+    ema: decay per optimizer step of the weight average (0: none). The decay at step t
+        (from 0) is ``min(ema, (1 + t) / (10 + t))``, as TensorFlow's
+        ``ExponentialMovingAverage`` with ``num_updates``: early on the average spans about
+        the last tenth of the steps, so it forgets the start; later ``1 / (1 - ema)`` steps.
     """
 
     epochs: int = 1040
@@ -81,6 +90,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     render_backend: str = "drjit"
+    ema: float = 0.0
 
     def __post_init__(self):
         w = "TrainConfig()"
@@ -100,6 +110,7 @@ class TrainConfig:
               "checkpoint_every", "an int >= 1", self.checkpoint_every)
         check(self.render_backend in BACKENDS, w, "render_backend", f"one of {BACKENDS}",
               self.render_backend)
+        check(0.0 <= self.ema < 1.0, w, "ema", "a decay in [0, 1) (0: no weight average)", self.ema)
 
 
 def phase_of_epoch(epoch: int, cfg: TrainConfig) -> str:
@@ -165,11 +176,13 @@ class TrainData:
 class TrainResult:
     """``history``: one dict per epoch run in this process or restored (epoch, phase,
     loss, rec, render; means over the epoch's steps); ``epochs_done``; ``checkpoint``:
-    path of ``last.pt`` or None."""
+    path of ``last.pt`` or None; ``averaged``: the weight-averaged network (``ema`` > 0)
+    or None."""
 
     history: list = field(default_factory=list)
     epochs_done: int = 0
     checkpoint: Path | None = None
+    averaged: UNet | None = None
 
 
 def _rng_state(shuffle: torch.Generator) -> dict:
@@ -191,14 +204,30 @@ def _set_rng_state(state: dict, shuffle: torch.Generator) -> None:
 
 def _config_diff(saved: dict, cfg: TrainConfig) -> dict:
     now = asdict(cfg)
-    return {k: (saved.get(k), now[k]) for k in now
-            if k != "epochs" and (tuple(saved[k]) if isinstance(saved.get(k), (list, tuple))
-                                  else saved.get(k)) != now[k]}
+    old = {k: saved.get(k, TrainConfig.__dataclass_fields__[k].default) for k in now}  # later fields: defaults
+    return {k: (old[k], now[k]) for k in now
+            if k != "epochs" and (tuple(old[k]) if isinstance(old[k], (list, tuple)) else old[k]) != now[k]}
 
 
-def _save(path: Path, model, opt, shuffle, done, cfg, history) -> None:
+def _ema_update(avg: UNet, model: UNet, decay: float) -> None:
+    """``avg`` <- decay * avg + (1 - decay) * model, parameters and float buffers (batch-norm
+    running statistics); integer buffers are copied. Written here rather than with
+    ``torch.optim.swa_utils.AveragedModel``, whose wrapper renames the state dict's keys
+    and whose buffer averaging does not handle the integer ``num_batches_tracked``."""
+    with torch.no_grad():
+        pa, pm = list(avg.parameters()), list(model.parameters())
+        torch._foreach_lerp_(pa, pm, 1.0 - decay)
+        for ba, bm in zip(avg.buffers(), model.buffers()):
+            if ba.is_floating_point():
+                ba.lerp_(bm, 1.0 - decay)
+            else:
+                ba.copy_(bm)
+
+
+def _save(path: Path, model, opt, shuffle, done, cfg, history, avg=None, steps=0) -> None:
     ckpt = {"kind": CHECKPOINT_KIND, "format": CHECKPOINT_FORMAT,
             "model": checkpoint_dict(model), "optimizer": opt.state_dict(),
+            **({"averaged": checkpoint_dict(avg), "ema_steps": int(steps)} if avg is not None else {}),
             "rng": _rng_state(shuffle), "epochs_done": int(done),
             "phase": phase_of_epoch(done - 1, cfg) if done else None,
             "next_phase": phase_of_epoch(done, cfg), "history": list(history),
@@ -207,7 +236,7 @@ def _save(path: Path, model, opt, shuffle, done, cfg, history) -> None:
         torch.save(ckpt, tmp)
 
 
-def _load(path: Path, model, opt, shuffle, cfg) -> tuple[int, list]:
+def _load(path: Path, model, opt, shuffle, cfg, avg=None) -> tuple[int, list, int]:
     where = "run_training()"
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if not (isinstance(ckpt, dict) and ckpt.get("kind") == CHECKPOINT_KIND
@@ -219,16 +248,18 @@ def _load(path: Path, model, opt, shuffle, cfg) -> tuple[int, list]:
         raise InputError(f"{where}: 'cfg' must match the checkpoint's TrainConfig to resume "
                          f"(only 'epochs' may change); differ (saved, given): {diff}")
     load_state_checked(model, ckpt["model"], where)
+    if avg is not None:
+        load_state_checked(avg, ckpt["averaged"], where)
     opt.load_state_dict(ckpt["optimizer"])
     _set_rng_state(ckpt["rng"], shuffle)
-    return int(ckpt["epochs_done"]), list(ckpt["history"])
+    return int(ckpt["epochs_done"]), list(ckpt["history"]), int(ckpt.get("ema_steps", 0))
 
 
 def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None = None, *,
                  checkpoint_dir: str | os.PathLike | None = None, resume: bool = False,
                  loss: RelightLoss | None = None,
                  on_epoch_end: Callable[[int, dict], None] | None = None,
-                 show_progress: bool = True) -> TrainResult:
+                 show_progress: bool = True, averaged: UNet | None = None) -> TrainResult:
     """Train ``model`` with the schedule of 5.2.3 (see the module docstring).
 
     Parameters
@@ -245,6 +276,9 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
     on_epoch_end: called as ``on_epoch_end(epochs_done, record)`` after every epoch
         (after its checkpoint); an exception there stops training (as a kill would).
     show_progress: a ``vhr.progress`` bar over the epochs.
+    averaged: with ``cfg.ema`` > 0, the network that holds the weight average (a copy of
+        ``model``'s architecture; its weights are replaced by ``model``'s at the start, or
+        restored on resume), so ``on_epoch_end`` can evaluate it; None: one is made.
     """
     where = "run_training()"
     cfg = cfg or TrainConfig()
@@ -271,8 +305,16 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas)
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir is not None else None
     start, history = 0, []
+    avg = None
+    if cfg.ema > 0:
+        check(averaged is None or (isinstance(averaged, UNet) and averaged.config == model.config), where,
+              "averaged", "None or a UNet with the model's UNetConfig", getattr(averaged, "config", averaged))
+        avg = averaged if averaged is not None else copy.deepcopy(model)
+        avg.load_state_dict(model.state_dict())
+        avg.eval()
+    ema_steps = 0
     if resume and ckpt_path.exists():
-        start, history = _load(ckpt_path, model, opt, shuffle, cfg)
+        start, history, ema_steps = _load(ckpt_path, model, opt, shuffle, cfg, avg)
 
     epochs = range(start, cfg.epochs)
     bar = progress(epochs, desc="relight train", total=len(epochs)) if show_progress else epochs
@@ -295,6 +337,9 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
             opt.zero_grad(set_to_none=True)
             terms.total.backward()
             opt.step()
+            if avg is not None:
+                _ema_update(avg, model, min(cfg.ema, (1 + ema_steps) / (10 + ema_steps)))
+                ema_steps += 1
             steps += 1
             sums["loss"] += float(terms.total.detach())
             sums["render"] += float(terms.render.detach())
@@ -305,11 +350,11 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
         if hasattr(bar, "set_postfix"):
             bar.set_postfix(phase=ph, loss=f"{record['loss']:.4g}")
         if ckpt_path is not None and (done % cfg.checkpoint_every == 0 or done == cfg.epochs):
-            _save(ckpt_path, model, opt, shuffle, done, cfg, history)
+            _save(ckpt_path, model, opt, shuffle, done, cfg, history, avg, ema_steps)
         if on_epoch_end is not None:
             on_epoch_end(done, record)
     if ckpt_path is not None:
-        save_unet(model, ckpt_path.parent / "final.pt")
+        save_unet(avg if avg is not None else model, ckpt_path.parent / "final.pt")
     done = max(start, cfg.epochs)
-    return TrainResult(history=history, epochs_done=done, checkpoint=ckpt_path)
+    return TrainResult(history=history, epochs_done=done, checkpoint=ckpt_path, averaged=avg)
 

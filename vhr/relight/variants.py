@@ -41,6 +41,7 @@ VARIANTS = ("full", "supervised-only", "no-dual-gamma")
 # UNetConfig fields added after runs were cached, with the value that reproduces the old
 # network: at that value a field stays out of the run's cache key, so older runs keep theirs
 KEY_LATER_FIELDS = {"output_stride": 1}
+TRAIN_KEY_LATER_FIELDS = {"ema": 0.0}      # the same for TrainConfig
 
 
 def to_train_data(ds: RelightDataset, calib: Calibration, video: bool = True):
@@ -117,12 +118,12 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
         # checkpoints evaluated after the same supervised epochs as the full schedule's
         sel_every = max(1, round(every * cfg.supervised_epochs / cycle)) if selector is not None else 10
         tcfg = TrainConfig(epochs=max(1, epochs), supervised_epochs=cfg.supervised_epochs, video_epochs=0,
-                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every)
+                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every, ema=cfg.ema)
     else:
         sel_every = every
         tcfg = TrainConfig(epochs=cfg.epochs, supervised_epochs=cfg.supervised_epochs,
                            video_epochs=cfg.video_epochs, lr=lr, batch_size=cfg.batch_size, seed=seed,
-                           checkpoint_every=sel_every)
+                           checkpoint_every=sel_every, ema=cfg.ema)
     data = to_train_data(ds, calib, video=not sup_only)
     if video_frames is not None and not sup_only:
         idx = torch.as_tensor(list(video_frames), dtype=torch.long)
@@ -139,7 +140,8 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
                        lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
     vf = None if video_frames is None or sup_only else [int(v) for v in video_frames]
     arch = {k: v for k, v in asdict(model.config).items() if KEY_LATER_FIELDS.get(k, object()) != v}
-    tag = hashlib.sha1(json.dumps([asdict(tcfg), arch, cfg.features, calib.to_dict()]
+    tkey = {k: v for k, v in asdict(tcfg).items() if TRAIN_KEY_LATER_FIELDS.get(k, object()) != v}
+    tag = hashlib.sha1(json.dumps([tkey, arch, cfg.features, calib.to_dict()]
                                   + ([vf, select_key if selector is not None else None]
                                      if vf is not None or selector is not None else []),
                                   sort_keys=True, default=str).encode()).hexdigest()[:12]
@@ -154,11 +156,13 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
         model.eval()
         return model, ckdir
     best = {"state": None}
+    # with a weight average the averaged network is the one scored, kept and returned
+    net = copy.deepcopy(model) if tcfg.ema > 0 else model
 
     def on_epoch_end(done, record):
         if done % sel_every and done != tcfg.epochs:
             return
-        score = float(selector(model))
+        score = float(selector(net))
         model.train()
         if done in sel["epochs"]:          # re-run after a resume
             k = sel["epochs"].index(done)
@@ -167,14 +171,16 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
         sel["scores"].append(score)
         if sel["best_score"] is None or score > sel["best_score"]:
             sel["best_score"], sel["best_epoch"] = score, int(done)
-            best["state"] = copy.deepcopy(model.state_dict())
+            best["state"] = copy.deepcopy(net.state_dict())
             if ckdir is not None:
-                save_unet(model, ckdir / "best.pt")
+                save_unet(net, ckdir / "best.pt")
         if ckdir is not None:
             write_text(sel_path, json.dumps(sel, indent=1))
 
     run_training(model, data, calib.weights, tcfg, checkpoint_dir=ckdir, resume=ckdir is not None, loss=loss,
-                 show_progress=show_progress, on_epoch_end=on_epoch_end if selector is not None else None)
+                 show_progress=show_progress, on_epoch_end=on_epoch_end if selector is not None else None,
+                 averaged=net if net is not model else None)
+    model = net
     if ckdir is not None:
         write_text(ckdir / "calibration.json", json.dumps(
             {**calib.to_dict(), "stage": ds.manifest.get("config", {}).get("stage", "ndt-931"),
