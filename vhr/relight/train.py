@@ -75,7 +75,7 @@ class TrainConfig:
     ema: decay per optimizer step of the weight average (0: none). The decay at step t
         (from 0) is ``min(ema, (1 + t) / (10 + t))``, as TensorFlow's
         ``ExponentialMovingAverage`` with ``num_updates``: early on the average spans about
-        the last tenth of the steps, so it forgets the start; later ``1 / (1 - ema)`` steps.
+        the last (10 + t) / 9 steps, so it forgets the start; later ``1 / (1 - ema)`` steps.
     """
 
     epochs: int = 1040
@@ -212,8 +212,9 @@ def _config_diff(saved: dict, cfg: TrainConfig) -> dict:
 def _ema_update(avg: UNet, model: UNet, decay: float) -> None:
     """``avg`` <- decay * avg + (1 - decay) * model, parameters and float buffers (batch-norm
     running statistics); integer buffers are copied. Written here rather than with
-    ``torch.optim.swa_utils.AveragedModel``, whose wrapper renames the state dict's keys
-    and whose buffer averaging does not handle the integer ``num_batches_tracked``."""
+    ``torch.optim.swa_utils.AveragedModel``: its EMA function has one fixed decay (no
+    warm-up), and its wrapper adds ``n_averaged`` and a ``module.`` prefix to the state
+    dict, where the checkpoints hold a plain :class:`~vhr.relight.unet.UNet`."""
     with torch.no_grad():
         pa, pm = list(avg.parameters()), list(model.parameters())
         torch._foreach_lerp_(pa, pm, 1.0 - decay)
