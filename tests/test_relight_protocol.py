@@ -145,7 +145,7 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
     import vhr.relight.evaluate as ev
 
     log = []
-    real_heldout, real_train = ev.load_heldout, ev.train_variant
+    real_heldout, real_train, real_base = ev.load_heldout, ev.train_variant, ev.baseline_olat_relit
 
     def heldout(path, frames=None):
         log.append(("heldout", list(frames)))
@@ -155,15 +155,24 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
         log.append(("train", variant, kw["seed"], kw["lr"], list(kw["video_frames"])))
         return real_train(ds, c, cfg, variant, **kw)
 
+    def base(ds, cal, lin, frames, ws, sh_form="projection"):
+        log.append(("baseline", list(frames), sh_form))
+        return real_base(ds, cal, lin, frames, ws, sh_form=sh_form)
+
     monkeypatch.setattr(ev, "load_heldout", heldout)
     monkeypatch.setattr(ev, "train_variant", train)
+    monkeypatch.setattr(ev, "baseline_olat_relit", base)
     res = ev.evaluate(_tiny_cfg(), root=tiny3.parent, show_progress=False, log_fn=lambda *_: None)
     assert log[0] == ("heldout", [1])                              # the choose frame, before training
     trains = [e for e in log if e[0] == "train"]
     assert len(trains) == 3 * (2 + 1)                              # per variant: 2 lrs on seed 0, then seed 1
     assert all(e[4] == [0] for e in trains)                        # the video epochs see the transductive frame
     last_train = max(i for i, e in enumerate(log) if e[0] == "train")
-    assert log[last_train + 1:] == [("heldout", [0, 2])]           # scored frames: once, after every choice
+    sh = res["sh_form"]                                            # the SH baseline's best form on the choose frame
+    assert set(sh["choose_scores"]) == set(ev.SH_FORMS) and sh["form"] == max(sh["choose_scores"],
+                                                                             key=sh["choose_scores"].get)
+    assert log[last_train + 1:] == [("baseline", [1], f) for f in ev.SH_FORMS] + [
+        ("heldout", [0, 2]), ("baseline", [0, 2], sh["form"])]     # scored frames: once, after every choice
     for v, c in res["choice"].items():
         assert f"{c['lr']:g}" == max(c["lr_scores"], key=c["lr_scores"].get)   # the best on the choose frame
         assert [e[3] for e in trains if e[1] == v and e[2] == 1] == [c["lr"]]   # seed 1 uses the chosen lr

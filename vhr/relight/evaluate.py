@@ -6,7 +6,8 @@ with the semi-supervised schedule (:mod:`vhr.relight.variants`) for the full met
 two ablations (supervised only: no video epochs; no dual gamma: a single gamma 2.2), with
 ``cfg.seeds`` training seeds each; score them and two baselines
 (:mod:`vhr.relight.baselines`; the SH baseline is relit with the order-2 SH projection of
-the same 41-condition lighting the ground truth is relit with) against the held-out
+the same 41-condition lighting the ground truth is relit with, in the form its choose
+frames score best, :data:`SH_FORMS`) against the held-out
 ground truth (:mod:`vhr.relight.scoring`: masked PSNR / SSIM with the exact alpha mask,
 and a feature distance with EfficientNet-Lite0 layers that no loss uses, on the first HDRI).
 
@@ -51,13 +52,18 @@ torch = require_torch()
 from vhr.relight.infer import predict_olat  # noqa: E402
 from vhr.relight.variants import VARIANTS, selection_of, train_variant  # noqa: E402
 
-__all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES"]
+__all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES", "SH_FORMS", "baseline_olat_relit"]
 
 METHODS = ("full", "supervised-only", "no-dual-gamma", "nearest+flow", "sh-lambert")
 
 
 SCORED = ("transductive", "inductive", "pooled")
 BASELINES = ("nearest+flow", "sh-lambert")
+# the SH baseline's two ways to relight a frame under the 41-condition lighting: the SH
+# projection of the conditions' summed lighting (each condition's LEDs projected), or its
+# OLAT set (each condition a point light at its direction) relit like the network's;
+# the choose frames pick one, as they pick the network's settings
+SH_FORMS = ("projection", "olat")
 STATS = ("olat_psnr", "olat_ssim", "relit_psnr", "relit_ssim", "feat")
 
 
@@ -147,9 +153,11 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     gt_ch_relit = {h: np.clip(relit(gt_ch, ws[h]), 0, 1) for h in cfg.hdris} if ch else None
     key = f"choose={ch} hdris={list(cfg.hdris)} relit-psnr"
 
-    def choose_psnr(olat) -> float:
-        """Mean relit PSNR of an OLAT set of the choose frames under the HDRIs (what is chosen on)."""
-        return float(np.mean([psnr_images(np.clip(relit(olat, ws[h]), 0, 1), gt_ch_relit[h], alpha[ch]).mean()
+    def choose_psnr(olat=None, rel=None) -> float:
+        """Mean relit PSNR of the choose frames under the HDRIs (what is chosen on), of an OLAT
+        set relit with the HDRIs' weights or of relit images ``rel`` ({hdri: (F, H, W, 3)})."""
+        rel = rel if rel is not None else {h: relit(olat, ws[h]) for h in cfg.hdris}
+        return float(np.mean([psnr_images(np.clip(rel[h], 0, 1), gt_ch_relit[h], alpha[ch]).mean()
                               for h in cfg.hdris]))
 
     def selector(c):
@@ -194,6 +202,15 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
         log_fn(f"{variant}: lr {lr_best:g} chosen on the choose frames (" + ", ".join(
             f"{k}: {v:.2f}" for k, v in choice[variant]["lr_scores"].items() if v is not None) + ")")
     times["train"] = time.perf_counter() - t1
+    # the SH baseline's form, chosen on the choose frames like the network's settings
+    sh_scores, choose_base = {}, {}
+    for form in SH_FORMS if ch else ():
+        b, _ = baseline_olat_relit(ds, cal, lin[id(cal)], ch, ws, sh_form=form)
+        sh_scores[form] = choose_psnr(rel=b["sh-lambert"][1])
+        choose_base["nearest+flow"] = choose_psnr(rel=b["nearest+flow"][1])
+    sh_form = max(sh_scores, key=sh_scores.get) if sh_scores else SH_FORMS[0]
+    if sh_scores:
+        choose_base["sh-lambert"] = sh_scores[sh_form]
 
     # scoring: the scored frames' ground truth is read only now, after every choice
     t1 = time.perf_counter()
@@ -219,15 +236,11 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
         if variant == "full" and s_ == seeds[0]:
             examples["images"][f"full (seed {s_})"] = rel[h0][shown]
     # baselines (no training seed)
-    base, picks = baseline_olat_relit(ds, cal, lin[id(cal)], sc, ws)
+    base, picks = baseline_olat_relit(ds, cal, lin[id(cal)], sc, ws, sh_form=sh_form)
     for name, (olat_b, rel_b) in base.items():
         fs = frame_scores(olat_b, gt, rel_b, gt_relit, a_sc, feat_hdri=h0)
         per[name] = [_split_means(fs, idx)]
         examples["images"][name] = rel_b[h0][shown]
-    choose_base = {}
-    if ch:   # the baselines on the choose frames too, for the page's training curves (not scored)
-        base_ch, _ = baseline_olat_relit(ds, cal, lin[id(cal)], ch, ws)
-        choose_base = {name: choose_psnr(olat_b) for name, (olat_b, _) in base_ch.items()}
     rows = {name: _aggregate(per[name]) for name in METHODS}
     times["metrics"] = time.perf_counter() - t1
     times["total"] = time.perf_counter() - t0
@@ -237,16 +250,21 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             "hidden": {"g1": hid["g1"], "g2": hid["g2"]}, "gamma_errors": [e1, e2], "grabcut_iou": iou["mean"],
             "nearest_picks": {str(f): k for f, k in zip(sc, picks)}, "times": times, "dataset": str(path),
             "config": asdict(cfg), "torch_threads": torch.get_num_threads(),
-            "feature_layers": list(EVAL_FEATURE_LAYERS), "choose_baselines": choose_base, "examples": examples}
+            "feature_layers": list(EVAL_FEATURE_LAYERS), "choose_baselines": choose_base, "examples": examples,
+            "sh_form": {"form": sh_form, "choose_scores": sh_scores}}
 
 
-def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict):
+def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict, sh_form: str = "projection"):
     """The two baselines on video ``frames``: ``({"nearest+flow": (olat, {hdri: relit}),
     "sh-lambert": (olat, {hdri: relit})}, nearest picks)``; olat (F, C, H, W, 3).
 
     nearest+flow: the nearest exemplar's OLAT set warped by optical flow. sh-lambert: the
-    frame's albedo under exact normals and 2nd-order SH of the probe, relit by the SH
-    projection of the 41-condition lighting the ground truth uses (in the normalized units)."""
+    frame's albedo under exact normals and 2nd-order SH of the probe, relit under the
+    41-condition lighting the ground truth uses (in the normalized units), by
+    ``sh_form`` (:data:`SH_FORMS`): ``"projection"``, the SH projection of that lighting
+    (each condition's LEDs); ``"olat"``, its OLAT set (each condition a point light)
+    relit with the HDRI's weights."""
+    check(sh_form in SH_FORMS, "baseline_olat_relit()", "sh_form", f"one of {SH_FORMS}", sh_form)
     x, gc = lin_video[frames], ds.video_grabcut[frames]
     ex_lin = linearize_frames(ds.exemplar_encoded, cal)
     near, picks = [], []
@@ -263,6 +281,9 @@ def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict):
     cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
     sh_rel = {}
     for h, w in ws.items():
+        if sh_form == "olat":
+            sh_rel[h] = relit(sh_olat, w)
+            continue
         dst = bl.sh_project_conditions(cond_sh, w, ds.condition_power)
         sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(frames))])
     return {"nearest+flow": (near, {h: relit(near, w) for h, w in ws.items()}),

@@ -88,6 +88,15 @@ def command_line(fast: bool, overrides: dict | None = None) -> str:
                     + [f"--{k} {o[k]}" for k in CONFIG_FLAGS if o.get(k) is not None])
 
 
+def _sh_text(res: dict) -> str:
+    """``, and the SH baseline's form (...)`` when the choose frames chose it."""
+    sh = res.get("sh_form") or {}
+    if not sh.get("choose_scores"):
+        return ""
+    return (f", and the SH baseline's form ({sh['form']}; choose relit PSNR "
+            + ", ".join(f"{k} {v:.2f}" for k, v in sh["choose_scores"].items()) + ")")
+
+
 def split_text(res: dict) -> str:
     """Which data trained, chose the settings and was scored."""
     d = res["config"]["data"]
@@ -101,7 +110,7 @@ def split_text(res: dict) -> str:
             f"of the video, never trained on, their held-out OLAT sets relit under "
             f"{', '.join(res['config']['hdris'])} choose each variant's Adam learning rate from "
             f"{res['config']['lrs'] or [res['config']['lr']]} (seed {res['seeds'][0]}; chosen: {lrs}) and every "
-            f"run's checkpoint; scored once, after every choice: transductive {span(f['transductive'])} (seen "
+            f"run's checkpoint{_sh_text(res)}; scored once, after every choice: transductive {span(f['transductive'])} (seen "
             f"unlabelled in training, as in the seed) and inductive {span(f['inductive'])} (never seen; the end of "
             f"the video); the key line is the pooled scored frames (both sets, each frame alike); every value is "
             f"the mean ± sample std (ddof 1) over training seeds {res['seeds']} (baselines: no training seed, std 0); "
@@ -152,6 +161,10 @@ def format_report(res: dict) -> str:
             continue
         lines.append(f"chosen on the choose frames: {v}: lr {c['lr']:g} (choose relit PSNR " + ", ".join(sc)
                      + "); checkpoint epochs " + ", ".join(f"seed {k}: {e}" for k, e in c["epochs"].items()))
+    sh = res.get("sh_form") or {}
+    if sh.get("choose_scores"):
+        lines.append(f"chosen on the choose frames: sh-lambert: form {sh['form']} (choose relit PSNR "
+                     + ", ".join(f"{k}: {v:.2f}" for k, v in sh["choose_scores"].items()) + ")")
     lines += beats_lines(res)
     t = res["times"]
     lines.append("times (s): " + ", ".join(f"{k} {v:.1f}" for k, v in t.items()))
