@@ -76,12 +76,7 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--output-stride", type=int, choices=[1, 2, 4], default=None,
                    help="the quotient maps at 1/N of the frame's resolution (default: the preset's, 2; "
                         "--fast and seed: 1)")
-    p.add_argument("--head", choices=["ratio", "olat"], default=None,
-                   help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
-                        "or 'olat' (the seed's direct sigmoid output)")
-    p.add_argument("--ema", type=float, default=None, metavar="DECAY",
-                   help="decay per step of an exponential moving average of the weights, which becomes the "
-                        "trained network (0: none; default: the preset's)")
+    _add_head_and_ema(p)
 
     p = leaf("evaluate", "simulate the capture, train, and score against held-out ground truth", cmd_evaluate,
              "Render (or load cached) exemplars and a video in the simulated stage, fit the dual gamma, train the "
@@ -105,15 +100,20 @@ def register(sub, groups: dict) -> None:
     p.add_argument("--output-stride", type=int, choices=[1, 2, 4], default=None,
                    help="override the output stride: the quotient maps at 1/N of the frame's resolution "
                         "(default 2; --fast and seed: 1)")
+    _add_head_and_ema(p)
+    p.add_argument("--out", default="relight-eval", help="folder of results.json")
+    p.add_argument("--json", default=None, help="also write all results to this JSON file")
+
+
+
+def _add_head_and_ema(p) -> None:
+    """The --head and --ema flags, the same for 'train' and 'evaluate'."""
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
     p.add_argument("--ema", type=float, default=None, metavar="DECAY",
                    help="decay per step of an exponential moving average of the weights, which becomes the "
                         "trained network (0: none; default: the preset's)")
-    p.add_argument("--out", default="relight-eval", help="folder of results.json")
-    p.add_argument("--json", default=None, help="also write all results to this JSON file")
-
 
 
 def cmd_relight_olat(args) -> int:
