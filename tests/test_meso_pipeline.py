@@ -275,19 +275,22 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
 def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     """``vhr meso evaluate``: the key line is the last line on stdout and stderr together
     (a subprocess, INFO logging on), and the results section is named for the configuration
-    (here --epochs and another dataset)."""
+    (here --fast, --epochs, another dataset and --seeds; one seed and the --fast networks keep it
+    short: the seed loop and the default settings are tested in test_meso_seeds and
+    test_evaluate_default_configuration)."""
     import subprocess
     import sys
 
     monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
     work = tmp_path / "ev"
-    r = subprocess.run([sys.executable, "-m", "vhr.cli", "meso", "evaluate", "--data", str(data_dir), "--epochs", "1",
-                        "--work", str(work)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    r = subprocess.run([sys.executable, "-m", "vhr.cli", "meso", "evaluate", "--fast", "--data", str(data_dir), "--epochs", "1",
+                        "--seeds", "1", "--work", str(work)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                        env=dict(os.environ, VHR_NO_PROGRESS="1"), timeout=900)
     assert r.returncode == 0, r.stdout[-3000:]
     lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
     rec = json.loads((work / "results.json").read_text())
-    assert rec["name"] == "meso-epochs1-data" and rec["command"].startswith("vhr meso evaluate --epochs 1 --data")
+    assert rec["name"] == "meso-fast-epochs1-data-seeds1", rec["name"]
+    assert rec["command"].startswith("vhr meso evaluate --fast --epochs 1 --data"), rec["command"]
     assert lines[-1] == rec["key_line"], lines[-5:]
     assert rec["key_line"] == mev.final_line(rec["methods"], rec["info"]["best_baseline"])
     assert [r["method"] for r in rec["table"]][:2] == ["full", "no_sr"]
