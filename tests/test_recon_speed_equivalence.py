@@ -348,3 +348,42 @@ def test_field_window(head):
     assert np.array_equal(got.matching[inner], whole_match[inner])
     with pytest.raises(InputError, match="window"):
         correspondence_field(ik, il, c, v, window=(y0 + 5, y1, x0, x1))
+
+
+def test_head_rotation_matrix_is_the_pairwise_procrustes(head):
+    """One world-frame fit composed with the cameras' rotations gives every pair's angle of the
+    per-pair fit in camera coordinates (stereo: one mesh; reference: two meshes)."""
+    from vhr.recon.confidence import relative_head_rotation_deg
+    from vhr.recon.update import head_rotation_matrix
+
+    tpl, Y, X, cams = head
+    ids = np.arange(0, len(Y), 3)
+    for A, B in ((X, X), (Y, X)):
+        got = head_rotation_matrix(cams, A, cams, B, ids)
+        ref = np.array([[relative_head_rotation_deg(ca.world_to_camera(A[ids]), cb.world_to_camera(B[ids]))
+                         for cb in cams] for ca in cams])
+        assert got.shape == (len(cams), len(cams))
+        assert np.allclose(got, ref, rtol=0, atol=1e-6), np.abs(got - ref).max()
+        assert ref.max() > 20
+
+
+def test_stereo_pairs_do_not_depend_on_rounding():
+    """mvs-12's symmetric layout gives equal head rotations (view 6 is as far from view 0 as
+    from view 1): the pairs are the same whichever way rounding orders them, a tie goes to a
+    pair already kept (no extra field), and the 20 degree bound holds at exactly 20."""
+    from vhr.recon.update import head_rotation_matrix, select_stereo_pairs
+    from vhr.stage.presets import load_rig
+    from vhr.subject.template import load_template
+
+    tpl = load_template()
+    cams = list(load_rig("mvs-12", width=64))
+    ang = head_rotation_matrix(cams, tpl.vertices, cams, tpl.vertices, np.arange(len(tpl.vertices)))
+    base = select_stereo_pairs(ang, 20.0, 2)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        noise = rng.normal(0, 1e-11, ang.shape)
+        assert select_stereo_pairs(ang + (noise + noise.T), 20.0, 2) == base
+    kept = {(a, b) for a, b in base if a < b}
+    assert (0, 6) in kept and (1, 6) not in kept and (5, 11) in kept and (4, 11) not in kept
+    assert {(7, 8), (8, 9), (9, 10)} <= kept
+    assert select_stereo_pairs(np.array([[0.0, 20.0, 50.0], [20.0, 0.0, 30.0], [50.0, 30.0, 0.0]]), 20.0, 0) == [(0, 1), (1, 0)]

@@ -124,3 +124,37 @@ def test_biharmonic_fill_reproduces_affine_up_to_the_border():
     near = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 3) <= 5
     assert np.abs(banded - f)[near].max() < 0.02
     assert np.isfinite(banded).all()
+
+
+def test_spd_solve_banded_and_sparse_lu_agree():
+    """The fill's SPD solve: the banded Cholesky (reverse Cuthill-McKee order) and SuperLU
+    (taken when the band would cost more than ``max_band_work``) give the same solution of a
+    thin-plate system on a ring of unknowns, as the warp fields' border bands are."""
+    import scipy.sparse as sp
+
+    from vhr.recon.warp import _spd_solve
+
+    rng = np.random.default_rng(3)
+    H = W = 40
+    yy, xx = np.mgrid[0:H, 0:W]
+    r = np.hypot(yy - 20, xx - 20)
+    ring = np.flatnonzero(((r > 10) & (r < 14)).ravel())
+    n = len(ring)
+    idx = -np.ones(H * W, int)
+    idx[ring] = np.arange(n)
+    rows = []
+    for d in (1, W):        # second differences along x and y, wherever all three pixels are unknown
+        a, b, c = ring - d, ring, ring + d
+        ok = (a >= 0) & (c < H * W) & (idx[np.clip(a, 0, H * W - 1)] >= 0) & (idx[np.clip(c, 0, H * W - 1)] >= 0)
+        for p, q, s in zip(a[ok], b[ok], c[ok]):
+            rows.append([idx[p], idx[q], idx[s]])
+    A = sp.lil_matrix((len(rows), n))
+    for i, (p, q, s) in enumerate(rows):
+        A[i, p], A[i, q], A[i, s] = 1.0, -2.0, 1.0
+    A = A.tocsr()
+    M = (A.T @ A + 1e-3 * sp.identity(n)).tocsr()
+    rhs = rng.normal(size=(n, 2))
+    banded = _spd_solve(M, rhs)
+    lu = _spd_solve(M, rhs, max_band_work=0)
+    assert np.allclose(M @ banded, rhs, atol=1e-9) and np.allclose(M @ lu, rhs, atol=1e-9)
+    assert np.allclose(banded, lu, rtol=1e-9, atol=1e-9)

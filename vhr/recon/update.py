@@ -27,6 +27,10 @@ development frames (seeds 8 and 9, not evaluated) both settings kept or lowered 
 and correspondence errors. ``flow_window_px=None, dis_refine_iterations=None`` restores the
 whole-image fields of the MEDIUM preset. ``flow_threads`` computes the fields of one call
 in parallel (the same fields), which helps a lone frame, not frames already run in parallel.
+The head rotations between views come from one rigid fit per mesh pair composed with the
+cameras' rotations (:func:`head_rotation_matrix`), and the stereo pairs are chosen from them
+at 1e-6 degrees, so that a symmetric rig's equal angles pick the same pairs on every machine
+(:func:`select_stereo_pairs`).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from typing import Sequence
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vhr.errors import check
 from vhr.mesh import face_normals, vertex_normals
@@ -47,7 +52,6 @@ from vhr.recon.confidence import (
     epipolar_confidence,
     epipolar_distance,
     facing_factor,
-    relative_head_rotation_deg,
     round_trip_confidence,
     sample_field,
     visibility_from_depth,
@@ -61,6 +65,7 @@ from vhr.recon.correspond import (
     rasterize,
     surface_points,
 )
+from vhr.recon.pca import procrustes
 from vhr.recon.triangulation import CuePair, triangulate_cues
 from vhr.stage.camera import Camera
 
@@ -147,28 +152,41 @@ def view_states(cameras: Sequence[Camera], vertices: np.ndarray, faces: np.ndarr
 
 def head_rotation_matrix(cams_a: Sequence[Camera], X_a: np.ndarray, cams_b: Sequence[Camera],
                          X_b: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """(A, B) relative head rotation (degrees) between mesh X_a in each camera of a and X_b in each of b."""
-    A = np.zeros((len(cams_a), len(cams_b)))
-    pb = [cb.world_to_camera(X_b[ids]) for cb in cams_b]
-    for i, ca in enumerate(cams_a):
-        pa = ca.world_to_camera(X_a[ids])
-        for j in range(len(cams_b)):
-            A[i, j] = relative_head_rotation_deg(pa, pb[j])
-    return A
+    """(A, B) relative head rotation (degrees) between mesh X_a in each camera of a and X_b in each of b.
+
+    The angle of :func:`vhr.recon.confidence.relative_head_rotation_deg` of
+    ``cam_a.world_to_camera(X_a[ids])`` and ``cam_b.world_to_camera(X_b[ids])``. The closest
+    rigid transform commutes with rigid motions of its two point sets, so it is fitted once in
+    world coordinates (rotation P) and is ``R_b P R_a^T`` between the two cameras' frames: one
+    fit instead of A x B (the same angles to rounding)."""
+    P = procrustes(np.asarray(X_a, np.float64)[ids], np.asarray(X_b, np.float64)[ids]).R
+    Ra = np.stack([np.asarray(c.R, np.float64) for c in cams_a])
+    Rb = np.stack([np.asarray(c.R, np.float64) for c in cams_b])
+    M = np.einsum("bij,jk,alk->abil", Rb, P, Ra)                  # (A, B, 3, 3): R_b P R_a^T
+    return np.degrees(Rotation.from_matrix(M.reshape(-1, 3, 3)).magnitude()).reshape(len(cams_a), len(cams_b))
 
 
 def select_stereo_pairs(angles: np.ndarray, max_deg: float, min_partners: int) -> list[tuple[int, int]]:
-    """Ordered pairs (k, l), both directions, from a symmetric (C, C) rotation matrix (degrees)."""
-    C = len(angles)
+    """Ordered pairs (k, l), both directions, from a symmetric (C, C) rotation matrix (degrees).
+
+    Each view k keeps every view within ``max_deg`` and its ``min_partners`` nearest. The
+    angles are compared at 1e-6 degrees: a symmetric rig gives equal angles that rounding
+    alone would otherwise order (mvs-12's view 6 is 33.464 degrees from views 0 and 1, and
+    views 7-10 are exactly 20 degrees apart), so that the pairs, and so the meshes, would
+    depend on the machine's floating-point rounding. Among equal angles a view prefers a
+    pair already kept (a tie adds no field), then the lower view index."""
+    a = np.round(np.asarray(angles, np.float64), 6)
+    C = len(a)
     keep = set()
     for k in range(C):
-        order = [int(x) for x in np.argsort(angles[k]) if int(x) != k]
+        order = sorted((int(x) for x in range(C) if x != k),
+                       key=lambda x: (a[k, x], (min(k, x), max(k, x)) not in keep, x))
         for rank, l in enumerate(order):  # noqa: E741
-            if angles[k, l] <= max_deg or rank < min_partners:
+            if a[k, l] <= max_deg or rank < min_partners:
                 keep.add((min(k, l), max(k, l)))
     pairs = []
-    for a, b in sorted(keep):
-        pairs += [(a, b), (b, a)]
+    for a_, b in sorted(keep):
+        pairs += [(a_, b), (b, a_)]
     return pairs
 
 
