@@ -115,6 +115,14 @@ def test_argparse_errors_exit_2(capsys):
     assert "--out" in capsys.readouterr().err
 
 
+def test_long_options_are_not_abbreviated(capsys):
+    """``--work`` is an unknown flag, not ``--workers`` (which would read a folder as a count)."""
+    with pytest.raises(SystemExit) as e:
+        main(["recon", "evaluate-sequence", "--fast", "--work", "somewhere"])
+    assert e.value.code == 2
+    assert "unrecognized arguments: --work somewhere" in capsys.readouterr().err
+
+
 def test_pattern_nan_and_range():
     from vhr.errors import InputError
     from vhr.stage.patterns import Pattern

@@ -21,7 +21,13 @@ log = logging.getLogger("vhr")
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit code 2) naming the command."""
+    """argparse with one-line errors (exit code 2) naming the command, and no abbreviated
+    long options: ``--work`` is not taken for ``--workers``, and a script's flags keep their
+    meaning when a command gains a flag with the same prefix."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # noqa: D401
         self.exit(2, f"{self.prog}: error: {message}\n")
