@@ -13,6 +13,7 @@ from vhr.recon.sequence_metrics import (
     SequenceScore,
     correspondence_errors_mm,
     drift_per_100,
+    drift_stderr_per_100,
     fixed_transform,
     format_line,
     jitter_mm,
@@ -96,6 +97,25 @@ def test_linear_drift_gives_its_slope():
     assert abs(drift_per_100(np.full(n, 1.3))) < 1e-12
     with pytest.raises(InputError, match=r"drift_per_100\(\): 'series' must be at least 2 frames, got 1"):
         drift_per_100([1.0])
+
+
+def test_drift_standard_error_matches_scipy_and_covers_the_true_slope():
+    """The slope's standard error is scipy.stats.linregress's (times 100), zero on a line, NaN
+    for two frames; over noisy series with a known slope, about 95 % of the 2-sigma intervals
+    hold the truth."""
+    from scipy import stats
+
+    rng = np.random.default_rng(8)
+    x = np.arange(0, 40, 4.0) + 2
+    y = 3.0 + 0.01 * x + rng.normal(0, 0.2, len(x))
+    assert abs(drift_stderr_per_100(y, frames=x) - 100 * stats.linregress(x, y).stderr) < 1e-10
+    assert drift_stderr_per_100(1.0 + 0.2 * x, frames=x) < 1e-9
+    assert np.isnan(drift_stderr_per_100([1.0, 2.0]))
+    hits = 0
+    for _ in range(400):
+        y = 3.0 + 0.01 * x + rng.normal(0, 0.2, len(x))
+        hits += abs(drift_per_100(y, frames=x) - 1.0) <= 2 * drift_stderr_per_100(y, frames=x)
+    assert 0.88 < hits / 400 < 0.99
 
 
 def test_format_line_is_exact():

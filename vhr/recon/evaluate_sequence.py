@@ -316,7 +316,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     table.append({"method": "procrustes (phase-2 meshes)", "rot err (deg)": poses["procrustes"]["rot_err_deg"],
                   "trans err (mm)": poses["procrustes"]["trans_err_mm"], "surface (mm)": "", "corr (mm)": "",
                   "jitter (mm)": "", "corr drift (mm/100 f)": ""})
-    extra_rows = [{"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
+    extra_rows = [{"quantity": "corr drift, phase 5: standard error of the slope (mm/100 f)",
+                   "value": sm.drift_stderr_per_100(rows["phase5"]["series_corr"][sf], frames=sf)},
+                  {"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
                   {"quantity": "eye-pivot drift, phase 2 (mm)", "value": piv_drift2},
                   {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
                   {"quantity": "true gaze angle from the head's forward axis, scored frames (deg; the error of "

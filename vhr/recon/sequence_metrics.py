@@ -14,7 +14,8 @@ All inputs are plain arrays in metres (poses ``world = R_t head + T_t``, as in
 - :func:`jitter_mm`: added temporal "sizzling" (seed 3.3.5): the mean over interior frames
   and vertices of ``|dd(X_est - X_gt)|``, the second difference in time of the error.
 - :func:`correspondence_errors_mm` (per-frame median vertex-to-true-vertex distance) and
-  :func:`drift_per_100` (least-squares slope of such a series, mm per 100 frames).
+  :func:`drift_per_100` (least-squares slope of such a series, mm per 100 frames) and
+  :func:`drift_stderr_per_100` (that slope's standard error).
 - :class:`SequenceScore` and :func:`format_line`: the evaluation's last line.
 """
 
@@ -220,6 +221,21 @@ def drift_per_100(series, frames=None) -> float:
     return float(100.0 * (xc @ (y - y.mean())) / den)
 
 
+def drift_stderr_per_100(series, frames=None) -> float:
+    """Standard error of :func:`drift_per_100`'s slope (ordinary least squares, the residuals'
+    variance over N - 2 degrees of freedom), in the series' units per 100 frames: how finely
+    the frames resolve a drift (a per-frame error that varies with the expression gives a
+    slope of this order without any drift). NaN for fewer than 3 frames."""
+    y = np.asarray(series, dtype=np.float64).reshape(-1)
+    x = np.arange(len(y), dtype=np.float64) if frames is None else np.asarray(frames, dtype=np.float64).reshape(-1)
+    b = drift_per_100(y, x) / 100.0
+    if len(y) < 3:
+        return float("nan")
+    xc = x - x.mean()
+    r = (y - y.mean()) - b * xc
+    return float(100.0 * np.sqrt((r @ r) / (len(y) - 2) / float(xc @ xc)))
+
+
 # --------------------------------------------------------------------------- summary
 
 LINE_KEYS = ("rot_err_deg", "rot_err_procrustes_deg", "trans_err_mm", "jitter_mm", "jitter_phase2_mm",
@@ -265,5 +281,5 @@ def format_line(score: SequenceScore) -> str:
     return " ".join(f"{k}={float(getattr(score, k)):.4g}" for k in LINE_KEYS)
 
 
-__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "correspondence_errors_mm", "drift_per_100", "fixed_transform",
-           "format_line", "jitter_mm", "pivot_drift_mm", "pivot_errors_mm", "pose_errors", "second_difference_mm"]
+__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "correspondence_errors_mm", "drift_per_100",
+           "drift_stderr_per_100", "fixed_transform", "format_line", "jitter_mm", "pivot_drift_mm", "pivot_errors_mm", "pose_errors", "second_difference_mm"]
