@@ -172,7 +172,8 @@ def triangulate_dlt(cameras: Sequence[Camera], pixels: np.ndarray, mask: np.ndar
     A = np.transpose(A, (1, 0, 2))                                     # (N, 2V, 4)
     _, _, Vt = np.linalg.svd(A)
     Xh = Vt[:, -1]
-    out = Xh[:, :3] / Xh[:, 3:4]
+    with np.errstate(divide="ignore", invalid="ignore"):    # w = 0 (a point at infinity): NaN below
+        out = Xh[:, :3] / Xh[:, 3:4]
     out[(m.sum(0) < 2) | (np.abs(Xh[:, 3]) < 1e-14)] = np.nan
     return out
 
