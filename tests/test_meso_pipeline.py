@@ -284,7 +284,7 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("VHR_RESULTS_MD", str(tmp_path / "results.md"))
     work = tmp_path / "ev"
     r = subprocess.run([sys.executable, "-m", "vhr.cli", "meso", "evaluate", "--fast", "--data", str(data_dir), "--epochs", "1",
-                        "--seeds", "1", "--work", str(work)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                        "--seeds", "1", "--out", str(work)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                        env=dict(os.environ, VHR_NO_PROGRESS="1"), timeout=900)
     assert r.returncode == 0, r.stdout[-3000:]
     lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
@@ -294,6 +294,15 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     assert lines[-1] == rec["key_line"], lines[-5:]
     assert rec["key_line"] == mev.final_line(rec["methods"], rec["info"]["best_baseline"])
     assert [r["method"] for r in rec["table"]][:2] == ["full", "no_sr"]
+
+
+def test_evaluate_work_folder_flag():
+    """``vhr meso evaluate`` names its work folder ``--out`` like the other evaluate commands;
+    ``--work`` is the same flag."""
+    from vhr.cli import build_parser
+
+    for flag in ("--out", "--work"):
+        assert build_parser().parse_args(["meso", "evaluate", flag, "w"]).work == "w"
 
 
 def test_evaluate_default_configuration():

@@ -171,8 +171,9 @@ def register(subparsers, groups) -> None:
                    help="training seeds 0..N-1 (default 3): the networks are trained once per seed (network init "
                         "and data order) on the same data and split, and scored as mean and sample std over seeds; "
                         "the baselines do not depend on the seed")
-    e.add_argument("--work", default=None, help="folder for the dataset, models (seed<s>/, resumable) and report "
-                                                "(default meso-eval or meso-eval-fast)")
+    e.add_argument("--out", "--work", dest="work", default=None,
+                   help="work folder for the dataset, models (seed<s>/, resumable) and report (default meso-eval "
+                        "or meso-eval-fast; --work is the same flag, as the other evaluate commands call it --out)")
     add_common(e)
     e.set_defaults(func=cmd_evaluate)
 
