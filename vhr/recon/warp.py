@@ -104,9 +104,10 @@ def _spd_solve(M: sp.csr_matrix, rhs: np.ndarray, max_band_work: float = 4e8) ->
 
     The fill's unknowns are a band a few pixels wide along the valid region's border, and a
     reverse Cuthill-McKee ordering (scipy.sparse.csgraph) turns such a ring into a matrix of
-    small bandwidth b (about 50-80 at 512 px), where LAPACK's banded Cholesky (O(n b^2)) is
-    about twice as fast as SuperLU's general sparse LU; scipy has no sparse Cholesky, hence
-    this. Larger bandwidths (whole-image holes) go to SuperLU in its symmetric mode."""
+    small bandwidth b, where LAPACK's banded Cholesky (O(n b^2)) is cheaper than SuperLU's
+    general sparse LU (docs/sequence.md, cost per frame); scipy has no sparse Cholesky, hence
+    this. Wider bands (``n (b + 1)^2 > max_band_work``, e.g. whole-image holes) go to SuperLU
+    in its symmetric mode."""
     import scipy.linalg as sla
     from scipy.sparse.csgraph import reverse_cuthill_mckee
 
