@@ -3,6 +3,9 @@
 #   make test   installs what is missing, then runs the default (fast) test suite
 VENV ?= .venv
 export VHR_VENV := $(VENV)
+# pytest-xdist processes for `make test` (test files, not tests, are shared out, so a
+# module's fixtures are built once); TEST_WORKERS=0 runs the suite in this process.
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test test-slow bench lint
 setup:
@@ -12,7 +15,7 @@ demo: setup
 	$(VENV)/bin/vhr demo --out vhr-demo
 
 test: setup
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: setup
 	$(VENV)/bin/python -m pytest -q -m slow

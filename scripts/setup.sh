@@ -34,7 +34,7 @@ STAMP="$VENV/.vhr-installed"
 HASH=$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -c1-16)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ] && "$VENV/bin/python" -c "
 import importlib.util as u, sys
-sys.exit(any(u.find_spec(m) is None for m in ('vhr', 'mitsuba', 'torch', 'anny', 'face_recognition_models', 'selenium', 'ray')))
+sys.exit(any(u.find_spec(m) is None for m in ('vhr', 'mitsuba', 'torch', 'anny', 'face_recognition_models', 'selenium', 'ray', 'xdist')))
 " 2>/dev/null; then
   exit 0
 fi
