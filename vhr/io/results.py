@@ -22,11 +22,14 @@ import os
 import platform
 import re
 import subprocess
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 from vhr.io.atomic import atomic_path
+
+if TYPE_CHECKING:
+    from vhr.io.run_clock import RunClock
 
 log = logging.getLogger("vhr.results")
 
@@ -139,7 +142,13 @@ def section_markdown(name: str, record: Mapping[str, Any]) -> str:
              f"- split: {record['split']}"]
     if cfg:
         parts.append(f"- configuration: {cfg}")
-    if record.get("seconds") is not None:
+    runs = record.get("invocations") or []
+    if record.get("seconds") is not None and len(runs) > 1:
+        commits = sorted({r["commit"] for r in runs}, key=[r["commit"] for r in runs].index)
+        parts.append(f"- took {record['seconds']:.0f} s in {len(runs)} invocations (it resumes from its work "
+                     f"folder; the last {runs[-1]['seconds']:.0f} s; "
+                     f"{'commit' if len(commits) == 1 else 'commits'} {', '.join(commits)})")
+    elif record.get("seconds") is not None:
         parts.append(f"- took {record['seconds']:.0f} s")
     parts += ["", markdown_table(record["table"]), "", f"`{record['key_line']}`"]
     if record.get("notes"):
@@ -166,20 +175,26 @@ def update_results_md(path: Path, name: str, section: str) -> Path:
 def write_results(name: str, out_dir: str | os.PathLike, *, command: str, split: str,
                   table: Sequence[Mapping[str, Any]], summary: Mapping[str, Any],
                   config: Mapping[str, Any] | None = None, seconds: float | None = None,
-                  notes: str = "", extra: Mapping[str, Any] | None = None) -> dict:
+                  notes: str = "", extra: Mapping[str, Any] | None = None, clock: RunClock | None = None) -> dict:
     """Write ``out_dir/results.json`` and the section ``name`` of ``docs/results.md``.
 
     ``name``: the section key, e.g. ``relight-fast`` (letters, digits, ``-``, ``_``, ``.``);
     ``command``: the command line that reproduces it; ``split``: which data trained, chose
     the settings and was scored; ``table``: rows (dicts) of the printed table; ``summary``:
-    the key line's values; ``extra``: anything more for the JSON only. Returns the record.
+    the key line's values; ``extra``: anything more for the JSON only; ``clock``: the
+    :class:`~vhr.io.run_clock.RunClock` of an evaluation that resumes, whose total over its
+    invocations becomes ``seconds`` (and each invocation a row of ``invocations``). Returns
+    the record.
     """
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
         raise ValueError(f"write_results(): 'name' must be letters, digits, '-', '_' or '.', got {name!r}")
     prov = provenance()
+    runs = [] if clock is None else [asdict(e) for e in clock.invocations]
+    if runs and seconds is None:
+        seconds = sum(r["seconds"] for r in runs)
     record = {"name": name, "command": command, "commit": prov.commit, "date": prov.date,
               "machine": prov.machine, "split": split, "config": dict(config or {}),
-              "seconds": None if seconds is None else float(seconds),
+              "seconds": None if seconds is None else float(seconds), **({"invocations": runs} if runs else {}),
               "table": [dict(r) for r in table], "summary": dict(summary),
               "key_line": key_line(summary), "notes": notes, **dict(extra or {})}
     out = Path(out_dir)

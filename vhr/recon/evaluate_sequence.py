@@ -144,6 +144,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     "dark_is_deep", "zero"} (:func:`vhr.meso.sequence_detail.detail_sequence`); None skips it.
     """
     from vhr.io.results import write_results
+    from vhr.io.run_clock import RunClock
     from vhr.recon import sequence_metrics as sm
     from vhr.recon import sequence_pose as sp
     from vhr.recon.evaluate import regions
@@ -161,7 +162,6 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     )
     from vhr.subject.template import PARTS, load_template
 
-    t_run = time.perf_counter()
     base = dict(FAST if fast else FULL)
     changed = {}
     for k, v in (("seed", seed), ("sequence", sequence), ("frames", frames), ("width", width), ("views", views),
@@ -175,209 +175,210 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tag = f"seed{base['seed']}-{base['sequence']}-{base['frames']}f-{base['width']}"
-    perf_dir = out / f"perf-{tag}"
-    par = dict(cluster=cluster, workers=workers, retries=retries, show_progress=show_progress)
-    printer(f"# performance {perf_dir}: {base['frames']} frames, {base['width']} px, "
-            f"{'all 12' if base['views'] is None else len(base['views'])} views")
-    t = time.perf_counter()
-    write_performance(perf_dir, int(base["seed"]), base["sequence"], int(base["frames"]), width=int(base["width"]),
-                      views=base["views"], spp=int(base["spp"]), texture_res=int(base["texture_res"]), **par)
-    t_capture = time.perf_counter() - t
-    perf = read_performance(perf_dir)
-    T = perf.n_frames
-    choose, score_f = split(T)
-    rec = out / f"recon-{tag}"
-    cfg = SequenceConfig()
-    res = run_sequence(perf_dir, rec, cfg, **par)
-
-    tpl = load_template()
-    skin = tpl.vertex_part == PARTS.index("skin")
-    gt = perf.ground_truth_vertices()
-    face_ids = [regions(gt[i], perf.cameras)[0] for i in range(T)]
-
-    # the gaze filter's sigma, chosen on the choosing frames
-    X4, P4 = res.stages[PHASE4], res.stage_pivots[PHASE4]
-    choice_rows = []
-    fin = {}
-
-    # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
-    views4 = views_in_every_frame(X4, perf.cameras)
-    wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in POSE_MIN_VIEWS}
-
-    gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
-
-    def attempt(k, cut, sigma, source=PHASE4):
-        if (k, cut, sigma, source) not in fin:
-            Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(
-                gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=k, gaze_source=source), weights=wts4[k],
-                gaze=gaze_in[source])
-            wd = eye_directions(Xs, p5.world_pivots if p5.world_pivots is not None else P4)
-            pe = sm.pose_errors(p5.rotations, p5.translations, perf.rotations, perf.translations)
-            fin[(k, cut, sigma, source)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
-        return fin[(k, cut, sigma, source)]
-
-    ch = list(choose)
-    pose_choice = {}
-    for k in POSE_MIN_VIEWS:        # phase 5's pose weights and rigid cut by the rotation error on the choosing frames
-        for cut in RIGID_CUTS:
-            e = float(attempt(k, cut, 1.0)[3][ch].mean())
-            pose_choice[(k, cut)] = e
-            choice_rows.append({"setting": "pose_min_views, rigid_cut_m", "value": f"{k}, {cut}", "choose_error": e,
-                                "unit": "deg"})
-    min_views, cut = min(pose_choice, key=pose_choice.get)
-    gaze_choice = {}
-    for src in (PHASE4, PHASE2):    # then the gaze's source and filter by the gaze error
-        for s in GAZE_SIGMAS:
-            e = float(attempt(min_views, cut, s, src)[2][ch].mean())
-            gaze_choice[(src, s)] = e
-            choice_rows.append({"setting": "gaze_source, gaze_sigma_frames", "value": f"{src}, {s}",
-                                "choose_error": e, "unit": "deg"})
-    source, sigma = min(gaze_choice, key=gaze_choice.get)
-    Xf, p5, gaze_err, _ = attempt(min_views, cut, sigma, source)
-    gaze_rows = choice_rows
-    printer(f"# phase 5: pose weights on skin seen by >= {min_views} cameras, rigid_cut {cut} m, gaze from {source}, "
-            f"sigma {sigma} frames (chosen on frames {ch})")
-
-    # baselines
-    X2 = res.stages[PHASE2]
-    w = skin.astype(np.float64)
-    Yt = np.asarray(perf.template().vertices, np.float64)
-    pro, pro_views, pro_cut, best_e = None, None, None, np.inf
-    views2 = views_in_every_frame(X2, perf.cameras)
-    for k in POSE_MIN_VIEWS:        # the baseline gets the same options, chosen the same way
-        wk = pose_weights(X2, perf.cameras, k, views=views2)
-        for c in RIGID_CUTS:
-            p = robust_procrustes(X2, Yt, wk, c)
-            e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations,
-                                     perf.translations).rotation_deg[ch].mean())
-            choice_rows.append({"setting": "procrustes pose_min_views, rigid_cut_m", "value": f"{k}, {c}",
-                                "choose_error": e, "unit": "deg"})
-            if e < best_e:
-                pro, pro_views, pro_cut, best_e = p, k, c, e
-    # the alignments on the exact meshes: what the method reaches without reconstruction error
-    exact = {}
-    for c in (None, 0.003):
-        ra = sp.phase3(gt, tpl.faces, Yt, weights=w, rigid_cut=c)
-        pe = robust_procrustes(gt, Yt, w, c)
-        exact[c] = (float(sm.pose_errors(ra.rotations, ra.translations, perf.rotations,
-                                         perf.translations).rotation_deg[list(score_f)].mean()),
-                    float(sm.pose_errors(pe.rotations, pe.translations, perf.rotations,
-                                         perf.translations).rotation_deg[list(score_f)].mean()))
-    tracked = None
-    t_track = float("nan")
-    if tracking:
+    with RunClock(out / f"clock-{tag}.json") as clock:  # the time of every invocation, resumed ones too
+        perf_dir = out / f"perf-{tag}"
+        par = dict(cluster=cluster, workers=workers, retries=retries, show_progress=show_progress)
+        printer(f"# performance {perf_dir}: {base['frames']} frames, {base['width']} px, "
+                f"{'all 12' if base['views'] is None else len(base['views'])} views")
         t = time.perf_counter()
-        tracked = track_sequence(perf_dir, rec / "tracking", cfg.frame, first=rec / PHASE2 / perf.keys[0],
-                                 show_progress=show_progress)
-        t_track = time.perf_counter() - t
+        write_performance(perf_dir, int(base["seed"]), base["sequence"], int(base["frames"]), width=int(base["width"]),
+                          views=base["views"], spp=int(base["spp"]), texture_res=int(base["texture_res"]), **par)
+        t_capture = time.perf_counter() - t
+        perf = read_performance(perf_dir)
+        T = perf.n_frames
+        choose, score_f = split(T)
+        rec = out / f"recon-{tag}"
+        cfg = SequenceConfig()
+        res = run_sequence(perf_dir, rec, cfg, **par)
 
-    sf = list(score_f)
+        tpl = load_template()
+        skin = tpl.vertex_part == PARTS.index("skin")
+        gt = perf.ground_truth_vertices()
+        face_ids = [regions(gt[i], perf.cameras)[0] for i in range(T)]
 
-    def pose_row(R, Tt):
-        pe = sm.pose_errors(R, Tt, perf.rotations, perf.translations)
-        return {"rot_err_deg": float(pe.rotation_deg[sf].mean()), "trans_err_mm": float(pe.translation_mm[sf].mean()),
-                "series_rot": pe.rotation_deg}
+        # the gaze filter's sigma, chosen on the choosing frames
+        X4, P4 = res.stages[PHASE4], res.stage_pivots[PHASE4]
+        choice_rows = []
+        fin = {}
 
-    p3R, p3T = res.stage_poses["phase3"]
-    poses = {"procrustes": pose_row(pro.rotations, pro.translations),
-             "phase3": pose_row(p3R, p3T), "phase5": pose_row(p5.rotations, p5.translations)}
-    meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
-    if tracked is not None:
-        meshes["tracking"] = tracked
-    rows = {k: score_meshes(v, gt, face_ids, sf) for k, v in meshes.items()}
-    pivots = p5.world_pivots if p5.world_pivots is not None else P4
-    piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
-    piv_drift2 = sm.pivot_drift_mm(res.stage_pivots[PHASE2], perf.rotations, perf.translations)
+        # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
+        views4 = views_in_every_frame(X4, perf.cameras)
+        wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in POSE_MIN_VIEWS}
 
-    # phase 6
-    detail_row = None
-    if detail is not None:
-        detail_row = _phase6(perf, perf_dir, rec, Xf, pivots, res.template_index, choose, score_f, detail, par)
+        gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
 
-    sec2, sec4 = res.frame_seconds[PHASE2], res.frame_seconds[PHASE4]
-    # one worker's compute per frame, from the seconds each frame's marker keeps (a resumed
-    # run keeps its frames' own times; its wall time would count only what was left)
-    seconds_per_frame = float(sec2.mean() + sec4.sum() / max(T - 1, 1)
-                              + (res.timings["phase3"] + res.timings["phase5"]) / T)
-    wall = sum(res.timings.values()) / T
-    summary = sm.SequenceScore(
-        rot_err_deg=poses["phase5"]["rot_err_deg"], rot_err_procrustes_deg=poses["procrustes"]["rot_err_deg"],
-        trans_err_mm=poses["phase5"]["trans_err_mm"], jitter_mm=rows["phase5"]["jitter_mm"],
-        jitter_phase2_mm=rows["phase2"]["jitter_mm"], corr_err_mm=rows["phase5"]["corr_mm"],
-        drift_mm_per_100=rows["phase5"]["drift_mm_per_100"],
-        drift_tracking_mm_per_100=rows["tracking"]["drift_mm_per_100"] if tracked is not None else float("nan"),
-        seconds_per_frame=seconds_per_frame, pivot_drift_mm=piv_drift)
-    table = []
-    for k, r in rows.items():
-        p = poses.get(k, {})
-        table.append({"method": k, "rot err (deg)": p.get("rot_err_deg", ""), "trans err (mm)": p.get("trans_err_mm", ""),
-                      "surface (mm)": r["surface_mm"], "corr (mm)": r["corr_mm"], "jitter (mm)": r["jitter_mm"],
-                      "corr drift (mm/100 f)": r["drift_mm_per_100"]})
-    table.append({"method": "procrustes (phase-2 meshes)", "rot err (deg)": poses["procrustes"]["rot_err_deg"],
-                  "trans err (mm)": poses["procrustes"]["trans_err_mm"], "surface (mm)": "", "corr (mm)": "",
-                  "jitter (mm)": "", "corr drift (mm/100 f)": ""})
-    extra_rows = [{"quantity": "corr drift, phase 5: standard error of the slope (mm/100 f)",
-                   "value": sm.drift_stderr_per_100(rows["phase5"]["series_corr"][sf], frames=sf)},
-                  {"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
-                  {"quantity": "eye-pivot drift, phase 2 (mm)", "value": piv_drift2},
-                  {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
-                  {"quantity": "true gaze angle from the head's forward axis, scored frames (deg; the error of "
-                               "'looking straight ahead')", "value": float(straight_gaze_deg(perf)[sf].mean())},
-                  {"quantity": "gaze sigma chosen (frames)", "value": sigma},
-                  {"quantity": "gaze source chosen", "value": source},
-                  {"quantity": "gaze error, phase 2 eyes unsmoothed, scored frames (deg)",
-                   "value": float(gaze_errors_deg(gaze_in[PHASE2], perf)[sf].mean())},
-                  {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
-                  {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
-                   "value": min_views},
-                  {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
-                  {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
-                  {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",
-                   "value": exact[None][0]},
-                  {"quantity": "rotation error on the exact meshes, Procrustes, no cut (deg)", "value": exact[None][1]},
-                  {"quantity": "rotation error on the exact meshes, rotation alignment, 3 mm cut (deg)",
-                   "value": exact[0.003][0]},
-                  {"quantity": "rotation error on the exact meshes, Procrustes, 3 mm cut (deg)",
-                   "value": exact[0.003][1]},
-                  {"quantity": "personalized template frame", "value": int(res.template_index)},
-                  {"quantity": "phase 2 seconds per frame (one worker, mean)", "value": float(sec2.mean())},
-                  {"quantity": "phase 4 seconds per frame (one worker, mean)",
-                   "value": float(sec4.sum() / max(T - 1, 1))},
-                  {"quantity": "phases 2-5 seconds per frame (one worker)", "value": seconds_per_frame},
-                  {"quantity": "phases 2-5 wall seconds per frame, this run's workers (resumed: only the rest)",
-                   "value": wall},
-                  {"quantity": "tracking baseline wall seconds", "value": t_track},
-                  {"quantity": "capture seconds (this run; 0 when resumed)", "value": t_capture}]
-    if detail_row is not None:
-        extra_rows += [{"quantity": f"phase 6 L1 {k}, scored frames (mm)", "value": v}
-                       for k, v in detail_row["l1"].items()]
-    for r in table:
-        printer("  ".join(f"{k}={_f(v)}" for k, v in r.items()))
-    for r in extra_rows:
-        printer(f"  {r['quantity']}: {_f(r['value'])}")
-    name = "recon-sequence" + ("-fast" if fast else "") + "".join(f"-{k}" for k in sorted(changed))
-    cmd = "vhr recon evaluate-sequence" + (" --fast" if fast else "") + "".join(
-        f" --{k} {','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in sorted(changed.items()))
-    split_txt = (f"subject seed {base['seed']}, sequence {base['sequence']!r}, {T} frames at {base['width']} px, "
-                 f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes pose weights and rigid cuts, "
-                 f"gaze source and sigma, phase-6 scales and the dark-is-deep baseline's) chosen on frames "
-                 f"{list(choose)}, scored on the other {len(sf)} frames; landmarks: dlib, else the ground-truth "
-                 "landmarks with 1 px noise (landmarks.json)")
-    results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,
-               "choose": list(choose), "score": sf}
-    notes = ("Rotation and translation: mean over the scored frames after the fixed head-frame transform is "
-             "removed; surface and correspondence: medians over the scored frames on the visible face; jitter: the "
-             "second difference in time of the error at the scored frames. More: "
-             + "; ".join(f"{r['quantity']} {_f(r['value'])}" for r in extra_rows) + ". Per-frame plots and a "
-             "looping side-by-side: report.html in the work folder.")
-    write_results(name, out, command=cmd, split=split_txt, table=table, summary=summary.to_dict(),
-                  config={**base, "cluster": cluster, "workers": workers, "tracking": tracking},
-                  seconds=time.perf_counter() - t_run, notes=notes,
-                  extra={"more": extra_rows, "choices": gaze_rows,
-                         "detail_params": None if detail_row is None else detail_row["params"]})
-    _report(out, perf, rows, poses, Xf, p5, gt, table, extra_rows, choose)
-    printer(summary.line())
-    return results
+        def attempt(k, cut, sigma, source=PHASE4):
+            if (k, cut, sigma, source) not in fin:
+                Xs, p5, _ = finish(X4, P4, res.personalized_head, SequenceConfig(
+                    gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=k, gaze_source=source), weights=wts4[k],
+                    gaze=gaze_in[source])
+                wd = eye_directions(Xs, p5.world_pivots if p5.world_pivots is not None else P4)
+                pe = sm.pose_errors(p5.rotations, p5.translations, perf.rotations, perf.translations)
+                fin[(k, cut, sigma, source)] = (Xs, p5, gaze_errors_deg(wd, perf), pe.rotation_deg)
+            return fin[(k, cut, sigma, source)]
+
+        ch = list(choose)
+        pose_choice = {}
+        for k in POSE_MIN_VIEWS:        # phase 5's pose weights and rigid cut by the rotation error on the choosing frames
+            for cut in RIGID_CUTS:
+                e = float(attempt(k, cut, 1.0)[3][ch].mean())
+                pose_choice[(k, cut)] = e
+                choice_rows.append({"setting": "pose_min_views, rigid_cut_m", "value": f"{k}, {cut}", "choose_error": e,
+                                    "unit": "deg"})
+        min_views, cut = min(pose_choice, key=pose_choice.get)
+        gaze_choice = {}
+        for src in (PHASE4, PHASE2):    # then the gaze's source and filter by the gaze error
+            for s in GAZE_SIGMAS:
+                e = float(attempt(min_views, cut, s, src)[2][ch].mean())
+                gaze_choice[(src, s)] = e
+                choice_rows.append({"setting": "gaze_source, gaze_sigma_frames", "value": f"{src}, {s}",
+                                    "choose_error": e, "unit": "deg"})
+        source, sigma = min(gaze_choice, key=gaze_choice.get)
+        Xf, p5, gaze_err, _ = attempt(min_views, cut, sigma, source)
+        gaze_rows = choice_rows
+        printer(f"# phase 5: pose weights on skin seen by >= {min_views} cameras, rigid_cut {cut} m, gaze from {source}, "
+                f"sigma {sigma} frames (chosen on frames {ch})")
+
+        # baselines
+        X2 = res.stages[PHASE2]
+        w = skin.astype(np.float64)
+        Yt = np.asarray(perf.template().vertices, np.float64)
+        pro, pro_views, pro_cut, best_e = None, None, None, np.inf
+        views2 = views_in_every_frame(X2, perf.cameras)
+        for k in POSE_MIN_VIEWS:        # the baseline gets the same options, chosen the same way
+            wk = pose_weights(X2, perf.cameras, k, views=views2)
+            for c in RIGID_CUTS:
+                p = robust_procrustes(X2, Yt, wk, c)
+                e = float(sm.pose_errors(p.rotations, p.translations, perf.rotations,
+                                         perf.translations).rotation_deg[ch].mean())
+                choice_rows.append({"setting": "procrustes pose_min_views, rigid_cut_m", "value": f"{k}, {c}",
+                                    "choose_error": e, "unit": "deg"})
+                if e < best_e:
+                    pro, pro_views, pro_cut, best_e = p, k, c, e
+        # the alignments on the exact meshes: what the method reaches without reconstruction error
+        exact = {}
+        for c in (None, 0.003):
+            ra = sp.phase3(gt, tpl.faces, Yt, weights=w, rigid_cut=c)
+            pe = robust_procrustes(gt, Yt, w, c)
+            exact[c] = (float(sm.pose_errors(ra.rotations, ra.translations, perf.rotations,
+                                             perf.translations).rotation_deg[list(score_f)].mean()),
+                        float(sm.pose_errors(pe.rotations, pe.translations, perf.rotations,
+                                             perf.translations).rotation_deg[list(score_f)].mean()))
+        tracked = None
+        t_track = float("nan")
+        if tracking:
+            t = time.perf_counter()
+            tracked = track_sequence(perf_dir, rec / "tracking", cfg.frame, first=rec / PHASE2 / perf.keys[0],
+                                     show_progress=show_progress)
+            t_track = time.perf_counter() - t
+
+        sf = list(score_f)
+
+        def pose_row(R, Tt):
+            pe = sm.pose_errors(R, Tt, perf.rotations, perf.translations)
+            return {"rot_err_deg": float(pe.rotation_deg[sf].mean()), "trans_err_mm": float(pe.translation_mm[sf].mean()),
+                    "series_rot": pe.rotation_deg}
+
+        p3R, p3T = res.stage_poses["phase3"]
+        poses = {"procrustes": pose_row(pro.rotations, pro.translations),
+                 "phase3": pose_row(p3R, p3T), "phase5": pose_row(p5.rotations, p5.translations)}
+        meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
+        if tracked is not None:
+            meshes["tracking"] = tracked
+        rows = {k: score_meshes(v, gt, face_ids, sf) for k, v in meshes.items()}
+        pivots = p5.world_pivots if p5.world_pivots is not None else P4
+        piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
+        piv_drift2 = sm.pivot_drift_mm(res.stage_pivots[PHASE2], perf.rotations, perf.translations)
+
+        # phase 6
+        detail_row = None
+        if detail is not None:
+            detail_row = _phase6(perf, perf_dir, rec, Xf, pivots, res.template_index, choose, score_f, detail, par)
+
+        sec2, sec4 = res.frame_seconds[PHASE2], res.frame_seconds[PHASE4]
+        # one worker's compute per frame, from the seconds each frame's marker keeps (a resumed
+        # run keeps its frames' own times; its wall time would count only what was left)
+        seconds_per_frame = float(sec2.mean() + sec4.sum() / max(T - 1, 1)
+                                  + (res.timings["phase3"] + res.timings["phase5"]) / T)
+        wall = sum(res.timings.values()) / T
+        summary = sm.SequenceScore(
+            rot_err_deg=poses["phase5"]["rot_err_deg"], rot_err_procrustes_deg=poses["procrustes"]["rot_err_deg"],
+            trans_err_mm=poses["phase5"]["trans_err_mm"], jitter_mm=rows["phase5"]["jitter_mm"],
+            jitter_phase2_mm=rows["phase2"]["jitter_mm"], corr_err_mm=rows["phase5"]["corr_mm"],
+            drift_mm_per_100=rows["phase5"]["drift_mm_per_100"],
+            drift_tracking_mm_per_100=rows["tracking"]["drift_mm_per_100"] if tracked is not None else float("nan"),
+            seconds_per_frame=seconds_per_frame, pivot_drift_mm=piv_drift)
+        table = []
+        for k, r in rows.items():
+            p = poses.get(k, {})
+            table.append({"method": k, "rot err (deg)": p.get("rot_err_deg", ""), "trans err (mm)": p.get("trans_err_mm", ""),
+                          "surface (mm)": r["surface_mm"], "corr (mm)": r["corr_mm"], "jitter (mm)": r["jitter_mm"],
+                          "corr drift (mm/100 f)": r["drift_mm_per_100"]})
+        table.append({"method": "procrustes (phase-2 meshes)", "rot err (deg)": poses["procrustes"]["rot_err_deg"],
+                      "trans err (mm)": poses["procrustes"]["trans_err_mm"], "surface (mm)": "", "corr (mm)": "",
+                      "jitter (mm)": "", "corr drift (mm/100 f)": ""})
+        extra_rows = [{"quantity": "corr drift, phase 5: standard error of the slope (mm/100 f)",
+                       "value": sm.drift_stderr_per_100(rows["phase5"]["series_corr"][sf], frames=sf)},
+                      {"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
+                      {"quantity": "eye-pivot drift, phase 2 (mm)", "value": piv_drift2},
+                      {"quantity": "gaze error, phase 5, scored frames (deg)", "value": float(gaze_err[sf].mean())},
+                      {"quantity": "true gaze angle from the head's forward axis, scored frames (deg; the error of "
+                                   "'looking straight ahead')", "value": float(straight_gaze_deg(perf)[sf].mean())},
+                      {"quantity": "gaze sigma chosen (frames)", "value": sigma},
+                      {"quantity": "gaze source chosen", "value": source},
+                      {"quantity": "gaze error, phase 2 eyes unsmoothed, scored frames (deg)",
+                       "value": float(gaze_errors_deg(gaze_in[PHASE2], perf)[sf].mean())},
+                      {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
+                      {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
+                       "value": min_views},
+                      {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
+                      {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
+                      {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",
+                       "value": exact[None][0]},
+                      {"quantity": "rotation error on the exact meshes, Procrustes, no cut (deg)", "value": exact[None][1]},
+                      {"quantity": "rotation error on the exact meshes, rotation alignment, 3 mm cut (deg)",
+                       "value": exact[0.003][0]},
+                      {"quantity": "rotation error on the exact meshes, Procrustes, 3 mm cut (deg)",
+                       "value": exact[0.003][1]},
+                      {"quantity": "personalized template frame", "value": int(res.template_index)},
+                      {"quantity": "phase 2 seconds per frame (one worker, mean)", "value": float(sec2.mean())},
+                      {"quantity": "phase 4 seconds per frame (one worker, mean)",
+                       "value": float(sec4.sum() / max(T - 1, 1))},
+                      {"quantity": "phases 2-5 seconds per frame (one worker)", "value": seconds_per_frame},
+                      {"quantity": "phases 2-5 wall seconds per frame, this run's workers (resumed: only the rest)",
+                       "value": wall},
+                      {"quantity": "tracking baseline wall seconds", "value": t_track},
+                      {"quantity": "capture seconds (this run; 0 when resumed)", "value": t_capture}]
+        if detail_row is not None:
+            extra_rows += [{"quantity": f"phase 6 L1 {k}, scored frames (mm)", "value": v}
+                           for k, v in detail_row["l1"].items()]
+        for r in table:
+            printer("  ".join(f"{k}={_f(v)}" for k, v in r.items()))
+        for r in extra_rows:
+            printer(f"  {r['quantity']}: {_f(r['value'])}")
+        name = "recon-sequence" + ("-fast" if fast else "") + "".join(f"-{k}" for k in sorted(changed))
+        cmd = "vhr recon evaluate-sequence" + (" --fast" if fast else "") + "".join(
+            f" --{k} {','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in sorted(changed.items()))
+        split_txt = (f"subject seed {base['seed']}, sequence {base['sequence']!r}, {T} frames at {base['width']} px, "
+                     f"{len(perf.cameras)} views, template seed 0; settings (phase-5 and Procrustes pose weights and rigid cuts, "
+                     f"gaze source and sigma, phase-6 scales and the dark-is-deep baseline's) chosen on frames "
+                     f"{list(choose)}, scored on the other {len(sf)} frames; landmarks: dlib, else the ground-truth "
+                     "landmarks with 1 px noise (landmarks.json)")
+        results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,
+                   "choose": list(choose), "score": sf}
+        notes = ("Rotation and translation: mean over the scored frames after the fixed head-frame transform is "
+                 "removed; surface and correspondence: medians over the scored frames on the visible face; jitter: the "
+                 "second difference in time of the error at the scored frames. More: "
+                 + "; ".join(f"{r['quantity']} {_f(r['value'])}" for r in extra_rows) + ". Per-frame plots and a "
+                 "looping side-by-side: report.html in the work folder.")
+        write_results(name, out, command=cmd, split=split_txt, table=table, summary=summary.to_dict(),
+                      config={**base, "cluster": cluster, "workers": workers, "tracking": tracking},
+                      clock=clock, notes=notes,
+                      extra={"more": extra_rows, "choices": gaze_rows,
+                             "detail_params": None if detail_row is None else detail_row["params"]})
+        _report(out, perf, rows, poses, Xf, p5, gt, table, extra_rows, choose)
+        printer(summary.line())
+        return results
 
 
 def _f(v) -> str:
