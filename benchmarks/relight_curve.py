@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     from vhr.relight.capture import build_dataset
     from vhr.relight.config import cache_root, preset_config, split_frames
     from vhr.relight.dataset import load_dataset, load_heldout
-    from vhr.relight.evaluate import SH_FORMS, baseline_olat_relit
+    from vhr.relight.evaluate import SH_FORMS, all_baselines
     from vhr.relight.infer import predict_olat
     from vhr.relight.metrics import psnr_images
     from vhr.relight.scoring import hdri_weights, relit
@@ -80,10 +80,9 @@ def main(argv=None) -> int:
         return float(np.mean([psnr_images(np.clip(rel[h], 0, 1), gtr[h], alpha).mean() for h in cfg.hdris]))
 
     lin = linearize_frames(ds.video_encoded, cal)
-    sh = {}
-    for form in SH_FORMS:          # the SH baseline in its best form, as vhr.relight.evaluate chooses it
-        base, _ = baseline_olat_relit(ds, cal, lin, ch, ws, sh_form=form)
-        sh[form], p_near = psnr(base["sh-lambert"][1]), psnr(base["nearest+flow"][1])
+    base, _ = all_baselines(ds, cal, lin, ch, ws)   # the SH baseline in its best form, as evaluate chooses it
+    sh = {form: psnr(base["sh-lambert"][form][1]) for form in SH_FORMS}
+    p_near = psnr(base["nearest+flow"][1])
     p_sh = max(sh.values())
     print(f"# choose frames {ch}: nearest+flow {p_near:.2f}, sh-lambert {p_sh:.2f} ("
           + ", ".join(f"{k} {v:.2f}" for k, v in sh.items()) + ")")

@@ -145,7 +145,8 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
     import vhr.relight.evaluate as ev
 
     log = []
-    real_heldout, real_train, real_base = ev.load_heldout, ev.train_variant, ev.baseline_olat_relit
+    real_heldout, real_train, real_base, real_all = ev.load_heldout, ev.train_variant, ev.baseline_olat_relit, \
+        ev.all_baselines
 
     def heldout(path, frames=None):
         log.append(("heldout", list(frames)))
@@ -159,9 +160,14 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
         log.append(("baseline", list(frames), sh_form))
         return real_base(ds, cal, lin, frames, ws, sh_form=sh_form)
 
+    def all_base(ds, cal, lin, frames, ws, sh_forms=ev.SH_FORMS):
+        log.append(("all baselines", list(frames), tuple(sh_forms)))
+        return real_all(ds, cal, lin, frames, ws, sh_forms=sh_forms)
+
     monkeypatch.setattr(ev, "load_heldout", heldout)
     monkeypatch.setattr(ev, "train_variant", train)
     monkeypatch.setattr(ev, "baseline_olat_relit", base)
+    monkeypatch.setattr(ev, "all_baselines", all_base)
     res = ev.evaluate(_tiny_cfg(), root=tiny3.parent, show_progress=False, log_fn=lambda *_: None)
     assert log[0] == ("heldout", [1])                              # the choose frame, before training
     trains = [e for e in log if e[0] == "train"]
@@ -171,8 +177,9 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
     sh = res["sh_form"]                                            # the SH baseline's best form on the choose frame
     assert set(sh["choose_scores"]) == set(ev.SH_FORMS) and sh["form"] == max(sh["choose_scores"],
                                                                              key=sh["choose_scores"].get)
-    assert log[last_train + 1:] == [("baseline", [1], f) for f in ev.SH_FORMS] + [
-        ("heldout", [0, 2]), ("baseline", [0, 2], sh["form"])]     # scored frames: once, after every choice
+    assert log[last_train + 1:] == [("all baselines", [1], ev.SH_FORMS),   # nearest+flow once, SH in each form
+                                    ("heldout", [0, 2]), ("baseline", [0, 2], sh["form"]),  # scored: once, last
+                                    ("all baselines", [0, 2], (sh["form"],))]
     for v, c in res["choice"].items():
         assert f"{c['lr']:g}" == max(c["lr_scores"], key=c["lr_scores"].get)   # the best on the choose frame
         assert [e[3] for e in trains if e[1] == v and e[2] == 1] == [c["lr"]]   # seed 1 uses the chosen lr
@@ -187,3 +194,27 @@ def test_scored_frames_are_read_after_every_choice(tiny3, monkeypatch):
     out = format_report(res).splitlines()
     assert out[-1].startswith("psnr_olat=") and any(ln.startswith("beats (inductive") for ln in out)
     assert out[-1].split()[1] == f"psnr_relit={p['pooled']['relit_psnr']['mean']:.2f}"
+
+
+def test_all_baselines_equal_one_call_per_form(tiny3):
+    """all_baselines (nearest+flow once, the SH baseline in every form) gives what
+    baseline_olat_relit gives form by form, bit for bit; unknown forms are refused."""
+    import vhr.relight.evaluate as ev
+    from vhr.relight.calibration import fit_calibration, linearize_frames
+    from vhr.relight.dataset import load_dataset
+    from vhr.relight.scoring import hdri_weights
+
+    ds = load_dataset(tiny3)
+    cal = fit_calibration(ds, "dual")
+    lin = linearize_frames(ds.video_encoded, cal)
+    ws, _ = hdri_weights(ds, fast_config().hdris)
+    every, picks = ev.all_baselines(ds, cal, lin, [0, 2], ws)
+    assert set(every["sh-lambert"]) == set(ev.SH_FORMS)
+    for form in ev.SH_FORMS:
+        one, picks1 = ev.baseline_olat_relit(ds, cal, lin, [0, 2], ws, sh_form=form)
+        assert picks1 == picks
+        for name, (olat, rel) in (("nearest+flow", every["nearest+flow"]), ("sh-lambert", every["sh-lambert"][form])):
+            assert np.array_equal(one[name][0], olat)
+            assert set(one[name][1]) == set(rel) and all(np.array_equal(one[name][1][h], rel[h]) for h in rel)
+    with pytest.raises(InputError, match="sh_forms"):
+        ev.all_baselines(ds, cal, lin, [0], ws, sh_forms=("projection", "spherical"))

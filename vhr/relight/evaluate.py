@@ -33,6 +33,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -52,7 +53,7 @@ torch = require_torch()
 from vhr.relight.infer import predict_olat  # noqa: E402
 from vhr.relight.variants import VARIANTS, selection_of, train_variant  # noqa: E402
 
-__all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES", "SH_FORMS", "baseline_olat_relit"]
+__all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES", "SH_FORMS", "all_baselines", "baseline_olat_relit"]
 
 METHODS = ("full", "supervised-only", "no-dual-gamma", "nearest+flow", "sh-lambert")
 
@@ -204,9 +205,9 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     times["train"] = time.perf_counter() - t1
     # the SH baseline's form, chosen on the choose frames like the network's settings
     sh_scores, choose_base = {}, {}
-    for form in SH_FORMS if ch else ():
-        b, _ = baseline_olat_relit(ds, cal, lin[id(cal)], ch, ws, sh_form=form)
-        sh_scores[form] = choose_psnr(rel=b["sh-lambert"][1])
+    if ch:                          # nearest+flow once, the SH baseline in every form
+        b, _ = all_baselines(ds, cal, lin[id(cal)], ch, ws)
+        sh_scores = {form: choose_psnr(rel=b["sh-lambert"][form][1]) for form in SH_FORMS}
         choose_base["nearest+flow"] = choose_psnr(rel=b["nearest+flow"][1])
     sh_form = max(sh_scores, key=sh_scores.get) if sh_scores else SH_FORMS[0]
     if sh_scores:
@@ -263,8 +264,19 @@ def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict, 
     41-condition lighting the ground truth uses (in the normalized units), by
     ``sh_form`` (:data:`SH_FORMS`): ``"projection"``, the SH projection of that lighting
     (each condition's LEDs); ``"olat"``, its OLAT set (each condition a point light)
-    relit with the HDRI's weights."""
+    relit with the HDRI's weights. :func:`all_baselines` gives every form at once."""
     check(sh_form in SH_FORMS, "baseline_olat_relit()", "sh_form", f"one of {SH_FORMS}", sh_form)
+    out, picks = all_baselines(ds, cal, lin_video, frames, ws, sh_forms=(sh_form,))
+    return {"nearest+flow": out["nearest+flow"], "sh-lambert": out["sh-lambert"][sh_form]}, picks
+
+
+def all_baselines(ds, cal, lin_video: np.ndarray, frames: list, ws: dict, sh_forms: Sequence[str] = SH_FORMS):
+    """:func:`baseline_olat_relit` with nearest+flow computed once and sh-lambert in each of
+    ``sh_forms``: ``({"nearest+flow": (olat, {hdri: relit}), "sh-lambert": {form: (olat,
+    {hdri: relit})}}, nearest picks)``."""
+    forms = tuple(sh_forms)
+    for f in forms:
+        check(f in SH_FORMS, "all_baselines()", "sh_forms", f"a sequence of {SH_FORMS}", forms)
     x, gc = lin_video[frames], ds.video_grabcut[frames]
     ex_lin = linearize_frames(ds.exemplar_encoded, cal)
     near, picks = [], []
@@ -278,16 +290,18 @@ def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict, 
     nrm = ds.video_normals[frames]
     sh_olat = np.stack([bl.sh_olat(x[t], nrm[t], src, ds.condition_dirs,
                                    ds.condition_power[:, None] * np.ones((1, 3))) for t in range(len(frames))])
-    cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
-    sh_rel = {}
-    for h, w in ws.items():
-        if sh_form == "olat":
-            sh_rel[h] = relit(sh_olat, w)
-            continue
-        dst = bl.sh_project_conditions(cond_sh, w, ds.condition_power)
-        sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(frames))])
+    sh = {}
+    if "olat" in forms:
+        sh["olat"] = (sh_olat, {h: relit(sh_olat, w) for h, w in ws.items()})
+    if "projection" in forms:
+        cond_sh = bl.condition_sh(load_stage(ds.manifest["config"]["stage"]))
+        sh_rel = {}
+        for h, w in ws.items():
+            dst = bl.sh_project_conditions(cond_sh, w, ds.condition_power)
+            sh_rel[h] = np.stack([bl.sh_relight(x[t], nrm[t], src, dst) for t in range(len(frames))])
+        sh["projection"] = (sh_olat, sh_rel)
     return {"nearest+flow": (near, {h: relit(near, w) for h, w in ws.items()}),
-            "sh-lambert": (sh_olat, sh_rel)}, picks
+            "sh-lambert": {f: sh[f] for f in forms}}, picks
 
 
 def _curve(sel: dict) -> dict:
