@@ -11,6 +11,7 @@ from vhr.errors import InputError
 from vhr.recon.sequence_metrics import (
     LINE_KEYS,
     SequenceScore,
+    consistency_errors_mm,
     correspondence_errors_mm,
     drift_per_100,
     drift_stderr_per_100,
@@ -139,3 +140,50 @@ def test_bad_pose_inputs(trajectory):
         pose_errors(R, T, R * 2, T)
     with pytest.raises(InputError, match=r"pivot_drift_mm\(\): 'world_pivots' must be 30 frames"):
         pivot_drift_mm(np.zeros((3, 2, 3)), R, T)
+
+
+def _sheet(n_frames=9, k=21):
+    """A planar grid (k x k, in [0, 1]^2) moved by a different affine map each frame: the
+    true surface of each frame and the map that puts material coordinates on it."""
+    rng = np.random.default_rng(7)
+    u, v = np.meshgrid(np.linspace(0, 1, k), np.linspace(0, 1, k), indexing="ij")
+    uv = np.stack([u.ravel(), v.ravel()], 1)
+    q = np.arange(k * k).reshape(k, k)
+    a, b, c, d = q[:-1, :-1].ravel(), q[1:, :-1].ravel(), q[1:, 1:].ravel(), q[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    maps = []
+    for _ in range(n_frames):
+        R = Rotation.from_rotvec(rng.normal(scale=0.3, size=3)).as_matrix()
+        S = np.diag([0.1, 0.1, 1.0]) @ (np.eye(3) + rng.normal(scale=0.05, size=(3, 3)))
+        maps.append((R @ S, rng.normal(scale=0.02, size=3)))
+
+    def place(t, st):                       # material coordinates (n, 2) -> world at frame t
+        M, c0 = maps[t]
+        return np.c_[st, np.zeros(len(st))] @ M.T + c0
+
+    gt = np.stack([place(t, uv) for t in range(n_frames)])
+    inner = np.flatnonzero((uv > 0.2).all(1) & (uv < 0.8).all(1))
+    return gt, faces, uv, place, inner
+
+
+def test_consistency_ignores_a_fixed_slide_and_measures_a_moving_one():
+    gt, faces, uv, place, inner = _sheet()
+    n = len(gt)
+    fixed = gt.copy()
+    fixed[:, inner] = np.stack([place(t, uv[inner] + [0.05, 0.0]) for t in range(n)])   # slid, the same every frame
+    assert (correspondence_errors_mm(fixed, gt, inner) > 1.0).all()                    # 5 % of a 0.1 m sheet
+    assert np.allclose(consistency_errors_mm(fixed, gt, faces, 3, inner), 0.0, atol=1e-9)
+    moving = gt.copy()
+    moving[:, inner] = np.stack([place(t, uv[inner] + [0.05 + 0.01 * (t - 3), 0.0]) for t in range(n)])
+    expect = np.array([np.linalg.norm(place(t, np.array([[0.01 * (t - 3), 0.0]])) - place(t, np.zeros((1, 2))))
+                       for t in range(n)]) * 1e3
+    assert np.allclose(consistency_errors_mm(moving, gt, faces, 3, inner), expect, atol=1e-9)
+    off = fixed.copy()                      # 1 mm off the surface along its normal in every frame
+    for t in range(n):
+        nrm = np.cross(*(place(t, np.eye(2)) - place(t, np.zeros((1, 2))))[:2])
+        off[t, inner] += 0.001 * nrm / np.linalg.norm(nrm)
+    assert np.allclose(consistency_errors_mm(off, gt, faces, 0, inner), 1.0, atol=1e-9)
+    with pytest.raises(InputError, match="'ref' must be a frame index"):
+        consistency_errors_mm(fixed, gt, faces, n, inner)
+    with pytest.raises(InputError, match="'faces'"):
+        consistency_errors_mm(fixed, gt, faces[:, :2], 0, inner)

@@ -222,7 +222,13 @@ def vertex_normals(v: np.ndarray, f: np.ndarray, default=(0.0, 0.0, 1.0),
 
 def point_triangle_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     """(...,) exact distance from points P (..., 3) to triangles (A, B, C) (..., 3 each;
-    broadcast), by the closest point of Ericson, Real-Time Collision Detection 5.1.5."""
+    broadcast), to :func:`point_triangle_closest`."""
+    return np.linalg.norm(P - point_triangle_closest(P, A, B, C), axis=-1)
+
+
+def point_triangle_closest(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """(..., 3) the closest point to P (..., 3) of each triangle (A, B, C) (..., 3 each;
+    broadcast), by Ericson, Real-Time Collision Detection 5.1.5."""
     ab, ac, ap = B - A, C - A, P - A
     d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
     bp = P - B
@@ -246,7 +252,7 @@ def point_triangle_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.n
     Q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], C, Q)
     Q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], B, Q)
     Q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], A, Q)
-    return np.linalg.norm(P - Q, axis=-1)
+    return Q
 
 
 def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 16) -> np.ndarray:
@@ -262,3 +268,26 @@ def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     _, nn = cKDTree(V[F].mean(1)).query(P, k=k)
     nn = np.asarray(nn).reshape(len(P), k)
     return point_triangle_distance(P[:, None, :], V[F[nn, 0]], V[F[nn, 1]], V[F[nn, 2]]).min(1)
+
+
+def closest_surface_points(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+                           k: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closest points of a triangle surface (vertices, faces) to ``points`` (N, 3), among
+    the ``k`` triangles with the nearest centroids, as in :func:`surface_distance`:
+    ``(closest (N, 3), triangle index (N,), barycentric coordinates (N, 3))``. (trimesh's
+    ``closest_point`` needs rtree, which vhr does not install.)"""
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    k = int(min(k, len(F)))
+    _, nn = cKDTree(V[F].mean(1)).query(P, k=k)
+    nn = np.asarray(nn).reshape(len(P), k)
+    Q = point_triangle_closest(P[:, None, :], V[F[nn, 0]], V[F[nn, 1]], V[F[nn, 2]])      # (N, k, 3)
+    best = np.argmin(np.linalg.norm(P[:, None, :] - Q, axis=-1), axis=1)
+    rows = np.arange(len(P))
+    tri, Qb = nn[rows, best], Q[rows, best]
+    bary = trimesh.triangles.points_to_barycentric(V[F[tri]], Qb)
+    return Qb, tri, bary

@@ -30,10 +30,13 @@ Scores (mm, degrees; :mod:`vhr.recon.sequence_metrics`) over the scored frames: 
 rotation and translation error after the unknown fixed head-frame transform is removed;
 eye-pivot drift; jitter (the second difference in time of the error, on the visible face,
 at the scored frames); visible-face surface and correspondence medians
-(:func:`vhr.recon.evaluate.score`); the correspondence drift (slope over the scored frames,
-mm per 100 frames); seconds per frame: one worker's compute for phases 2-5 per frame (the
-mean phase-2 and phase-4 time of a frame, as each frame's completion marker keeps it, plus
-phases 3 and 5 over the frame count; the wall time with the run's workers is in the table).
+(:func:`vhr.recon.evaluate.score`); the consistency with the personalized template's
+frame (the correspondence error less that frame's own: how far vertices move off the
+material points they sat on there, :func:`vhr.recon.sequence_metrics.consistency_errors_mm`);
+the correspondence drift (slope over the scored frames, mm per 100 frames); seconds per
+frame: one worker's compute for phases 2-5 per frame (the mean phase-2 and phase-4 time of
+a frame, as each frame's completion marker keeps it, plus phases 3 and 5 over the frame
+count; the wall time with the run's workers is in the table).
 
 The last line: ``rot_err_deg= rot_err_procrustes_deg= trans_err_mm= jitter_mm=
 jitter_phase2_mm= corr_err_mm= drift_mm_per_100= drift_tracking_mm_per_100=
@@ -95,20 +98,26 @@ def _jitter_at(est, gt, ids, frames) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def score_meshes(X: np.ndarray, gt: np.ndarray, face_ids: list, score_frames) -> dict:
+def score_meshes(X: np.ndarray, gt: np.ndarray, face_ids: list, score_frames, ref: int) -> dict:
     """One row of the table: visible-face surface / correspondence medians over the scored
-    frames, the per-frame series, jitter and the correspondence drift."""
+    frames, the per-frame series, jitter, the correspondence drift and the consistency with
+    frame ``ref`` (:func:`vhr.recon.sequence_metrics.consistency_errors_mm` on the face seen
+    in every frame, the template's skin as the true surface)."""
     from vhr.recon.evaluate import score
-    from vhr.recon.sequence_metrics import drift_per_100
+    from vhr.recon.sequence_metrics import consistency_errors_mm, drift_per_100
+    from vhr.subject.template import PARTS, load_template
 
     sc = [score(X[t], gt[t], face_ids[t], np.zeros(0, int)) for t in range(len(X))]
     corr = np.array([s.face_corr for s in sc])
     surf = np.array([s.face_median for s in sc])
     ids = functools.reduce(np.intersect1d, face_ids)     # seen in every frame
     sf = list(score_frames)
+    tpl = load_template()
+    cons = consistency_errors_mm(X, gt, tpl.faces[tpl.face_part == PARTS.index("skin")], int(ref), ids)
     return {"surface_mm": float(np.median(surf[sf])), "corr_mm": float(np.median(corr[sf])),
+            "consistency_mm": float(np.median(cons[sf])),
             "jitter_mm": _jitter_at(X, gt, ids, sf), "drift_mm_per_100": drift_per_100(corr[sf], frames=sf),
-            "series_corr": corr, "series_surface": surf}
+            "series_corr": corr, "series_surface": surf, "series_consistency": cons}
 
 
 def robust_procrustes(meshes: np.ndarray, template: np.ndarray, weights: np.ndarray, cut: float | None,
@@ -285,7 +294,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
         if tracked is not None:
             meshes["tracking"] = tracked
-        rows = {k: score_meshes(v, gt, face_ids, sf) for k, v in meshes.items()}
+        rows = {k: score_meshes(v, gt, face_ids, sf, res.template_index) for k, v in meshes.items()}
         pivots = p5.world_pivots if p5.world_pivots is not None else P4
         piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
         piv_drift2 = sm.pivot_drift_mm(res.stage_pivots[PHASE2], perf.rotations, perf.translations)
@@ -312,11 +321,12 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         for k, r in rows.items():
             p = poses.get(k, {})
             table.append({"method": k, "rot err (deg)": p.get("rot_err_deg", ""), "trans err (mm)": p.get("trans_err_mm", ""),
-                          "surface (mm)": r["surface_mm"], "corr (mm)": r["corr_mm"], "jitter (mm)": r["jitter_mm"],
+                          "surface (mm)": r["surface_mm"], "corr (mm)": r["corr_mm"],
+                          "consistency (mm)": r["consistency_mm"], "jitter (mm)": r["jitter_mm"],
                           "corr drift (mm/100 f)": r["drift_mm_per_100"]})
         table.append({"method": "procrustes (phase-2 meshes)", "rot err (deg)": poses["procrustes"]["rot_err_deg"],
                       "trans err (mm)": poses["procrustes"]["trans_err_mm"], "surface (mm)": "", "corr (mm)": "",
-                      "jitter (mm)": "", "corr drift (mm/100 f)": ""})
+                      "consistency (mm)": "", "jitter (mm)": "", "corr drift (mm/100 f)": ""})
         extra_rows = [{"quantity": "corr drift, phase 5: standard error of the slope (mm/100 f)",
                        "value": sm.drift_stderr_per_100(rows["phase5"]["series_corr"][sf], frames=sf)},
                       {"quantity": "eye-pivot drift, phase 5 (mm)", "value": piv_drift},
@@ -367,7 +377,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         results = {"summary": summary.to_dict(), "table": table, "extra": extra_rows, "gaze_sigma": gaze_rows,
                    "choose": list(choose), "score": sf}
         notes = ("Rotation and translation: mean over the scored frames after the fixed head-frame transform is "
-                 "removed; surface and correspondence: medians over the scored frames on the visible face; jitter: the "
+                 "removed; surface and correspondence: medians over the scored frames on the visible face; consistency: the "
+                 "median distance of each vertex from the material point it sat on in the personalized template's "
+                 "frame, followed on the true surface (a fixed sliding every frame inherits does not count); jitter: the "
                  "second difference in time of the error at the scored frames. More: "
                  + "; ".join(f"{r['quantity']} {_f(r['value'])}" for r in extra_rows) + ". Per-frame plots and a "
                  "looping side-by-side: report.html in the work folder.")
@@ -417,6 +429,8 @@ def _report(out: Path, perf, rows, poses, Xf, p5, gt, table, extra_rows, choose)
     marks = np.isin(np.arange(perf.n_frames), choose)
     figs = [series_figure(img / "corr.png", t, {k: r["series_corr"] for k, r in rows.items()},
                           "correspondence error, visible face (median)", "mm", marks),
+            series_figure(img / "consistency.png", t, {k: r["series_consistency"] for k, r in rows.items()},
+                          "consistency with the personalized template's frame (median)", "mm", marks),
             series_figure(img / "surface.png", t, {k: r["series_surface"] for k, r in rows.items()},
                           "surface error, visible face (median)", "mm", marks),
             series_figure(img / "rotation.png", t, {k: p["series_rot"] for k, p in poses.items()},

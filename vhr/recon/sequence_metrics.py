@@ -16,6 +16,9 @@ All inputs are plain arrays in metres (poses ``world = R_t head + T_t``, as in
 - :func:`correspondence_errors_mm` (per-frame median vertex-to-true-vertex distance) and
   :func:`drift_per_100` (least-squares slope of such a series, mm per 100 frames) and
   :func:`drift_stderr_per_100` (that slope's standard error).
+- :func:`consistency_errors_mm`: the correspondence error less the part that one reference
+  frame's own correspondence error explains: how far each vertex moves off the material
+  point it sat on in that frame (the "one consistent topology" of seed 3.3.4-3.3.5).
 - :class:`SequenceScore` and :func:`format_line`: the evaluation's last line.
 """
 
@@ -203,6 +206,39 @@ def correspondence_errors_mm(est, gt, ids=None) -> np.ndarray:
     return np.median(np.linalg.norm(E - G, axis=2), axis=1) * MM
 
 
+def consistency_errors_mm(est, gt, faces, ref: int, ids=None) -> np.ndarray:
+    """(N,) per-frame median distance, mm, between each estimated vertex and the true
+    position of the material point it sat on in frame ``ref``.
+
+    est, gt: (N, V, 3) in the same topology; faces: (F, 3) the true surface's triangles (the
+    template's skin); ref: the reference frame (e.g. the personalized template's); ids:
+    optional vertex ids or (V,) mask. Each estimated vertex of frame ``ref`` is put on the
+    closest point of the true surface of that frame (:func:`vhr.mesh.closest_surface_points`),
+    kept as barycentric coordinates of its triangle, and followed through every frame on
+    the true surface. Where :func:`correspondence_errors_mm` scores vertex i against true
+    vertex i, this scores it against where it was: a fixed sliding of the whole estimate
+    (the reference frame's own correspondence error, which every frame inherits from a
+    personalized template) does not count, motion off that point does; at ``ref`` it is the
+    distance to the true surface.
+    """
+    from vhr.mesh import closest_surface_points
+
+    where = "consistency_errors_mm()"
+    E, G = _sequences(est, gt, where, 1, None)
+    check(isinstance(ref, (int, np.integer)) and 0 <= ref < len(G), where, "ref", f"a frame index in [0, {len(G)})",
+          ref)
+    F = np.asarray(faces, np.int64)
+    check(F.ndim == 2 and F.shape[1] == 3 and len(F) >= 1 and F.min() >= 0 and F.max() < G.shape[1], where, "faces",
+          f"an (F >= 1, 3) array of vertex ids in [0, {G.shape[1]})", F.shape)
+    i = np.arange(G.shape[1]) if ids is None else np.asarray(ids)
+    if i.dtype == bool:
+        i = np.flatnonzero(i)
+    _, Ei = _sequences(E, E, where, 1, i)      # checks the ids
+    _, tri, bary = closest_surface_points(Ei[ref], G[ref], F)
+    P = np.einsum("ntkc,tk->ntc", G[:, F[tri]], bary)               # (N, n, 3) the points, followed
+    return np.median(np.linalg.norm(Ei - P, axis=2), axis=1) * MM
+
+
 def drift_per_100(series, frames=None) -> float:
     """Least-squares slope of a per-frame series, in its units per 100 frames.
 
@@ -281,5 +317,5 @@ def format_line(score: SequenceScore) -> str:
     return " ".join(f"{k}={float(getattr(score, k)):.4g}" for k in LINE_KEYS)
 
 
-__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "correspondence_errors_mm", "drift_per_100",
+__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "consistency_errors_mm", "correspondence_errors_mm", "drift_per_100",
            "drift_stderr_per_100", "fixed_transform", "format_line", "jitter_mm", "pivot_drift_mm", "pivot_errors_mm", "pose_errors", "second_difference_mm"]
