@@ -255,10 +255,9 @@ def point_triangle_closest(P: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.nd
     return Q
 
 
-def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 16) -> np.ndarray:
-    """(N,) distance from points (N, 3) to a triangle surface (vertices, faces): exact
-    against the ``k`` triangles with the nearest centroids (exact on a regular mesh, an
-    upper bound otherwise). scipy's cKDTree finds the candidates."""
+def _candidate_triangles(points, vertices, faces, k: int):
+    """(P (N, 3), V, F, the ``k`` triangles with the nearest centroids to each point (N, k)),
+    found by scipy's cKDTree."""
     from scipy.spatial import cKDTree
 
     V = np.asarray(vertices, np.float64)
@@ -266,7 +265,14 @@ def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray
     P = np.asarray(points, np.float64).reshape(-1, 3)
     k = int(min(k, len(F)))
     _, nn = cKDTree(V[F].mean(1)).query(P, k=k)
-    nn = np.asarray(nn).reshape(len(P), k)
+    return P, V, F, np.asarray(nn).reshape(len(P), k)
+
+
+def surface_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 16) -> np.ndarray:
+    """(N,) distance from points (N, 3) to a triangle surface (vertices, faces): exact
+    against the ``k`` triangles with the nearest centroids (exact on a regular mesh, an
+    upper bound otherwise)."""
+    P, V, F, nn = _candidate_triangles(points, vertices, faces, k)
     return point_triangle_distance(P[:, None, :], V[F[nn, 0]], V[F[nn, 1]], V[F[nn, 2]]).min(1)
 
 
@@ -277,14 +283,8 @@ def closest_surface_points(points: np.ndarray, vertices: np.ndarray, faces: np.n
     ``(closest (N, 3), triangle index (N,), barycentric coordinates (N, 3))``. (trimesh's
     ``closest_point`` needs rtree, which vhr does not install.)"""
     import trimesh
-    from scipy.spatial import cKDTree
 
-    V = np.asarray(vertices, np.float64)
-    F = np.asarray(faces, np.int64)
-    P = np.asarray(points, np.float64).reshape(-1, 3)
-    k = int(min(k, len(F)))
-    _, nn = cKDTree(V[F].mean(1)).query(P, k=k)
-    nn = np.asarray(nn).reshape(len(P), k)
+    P, V, F, nn = _candidate_triangles(points, vertices, faces, k)
     Q = point_triangle_closest(P[:, None, :], V[F[nn, 0]], V[F[nn, 1]], V[F[nn, 2]])      # (N, k, 3)
     best = np.argmin(np.linalg.norm(P[:, None, :] - Q, axis=-1), axis=1)
     rows = np.arange(len(P))
