@@ -198,3 +198,20 @@ def test_straight_gaze_is_the_true_gaze_angle():
 
     perf = SimpleNamespace(n_frames=2, gaze_deg=np.array([[[0.0, 0.0], [0.0, 0.0]], [[10.0, 0.0], [0.0, -7.0]]]))
     assert np.allclose(straight_gaze_deg(perf), [[0.0, 0.0], [10.0, 7.0]], atol=1e-9)
+
+
+def test_pose_view_options_keep_enough_skin():
+    """The pose-weight options a rig reaches: 0 always, k only while >= MIN_POSE_VERTICES
+    skin vertices face k cameras in every frame (non-skin vertices do not count)."""
+    from vhr.recon.evaluate_sequence import MIN_POSE_VERTICES, POSE_MIN_VIEWS, pose_view_options
+    from vhr.subject.template import PARTS, load_template
+
+    tpl = load_template()
+    skin = np.flatnonzero(tpl.vertex_part == PARTS.index("skin"))
+    other = np.flatnonzero(tpl.vertex_part != PARTS.index("skin"))
+    views = np.zeros(len(tpl.vertex_part), int)
+    views[skin[:MIN_POSE_VERTICES]] = 5                 # exactly enough skin at 5 views
+    views[skin[MIN_POSE_VERTICES:2 * MIN_POSE_VERTICES - 1]] = 6   # one short of enough at 6
+    views[other] = 12                                    # the eyes and teeth do not count
+    assert pose_view_options(views) == tuple(k for k in POSE_MIN_VIEWS if k <= 5)
+    assert pose_view_options(np.zeros_like(views)) == (0,)

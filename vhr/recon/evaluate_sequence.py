@@ -6,7 +6,8 @@ with exact poses, eye pivots, gaze and vertices. Split by frame: every fourth fr
 frame 1 (1, 5, 9, ...) *chooses* the settings (the gaze's source and filter sigma; phase 6's
 high-pass width and scales, and the dark-is-deep baseline's); the other frames are only
 *scored*. Phase 5's pose weights (:func:`vhr.recon.sequence.pose_weights`: all skin, the
-seed's method, or the skin that faces at least 2 or 3 cameras in every frame) and its
+seed's method, or the skin that faces at least k cameras in every frame, for each k of
+:data:`POSE_MIN_VIEWS` that keeps :data:`MIN_POSE_VERTICES` skin vertices) and its
 optional rigid cut (:func:`vhr.recon.sequence_pose.phase5`; None, the seed's method, is a
 candidate) are chosen there too, by the rotation error; the Procrustes baseline gets the
 same two options, chosen the same way. The PCA variances (95 % and 99 %) are the seed's and
@@ -59,8 +60,21 @@ FULL = dict(seed=3, sequence="default", frames=40, width=512, views=None, spp=64
 FAST = dict(seed=3, sequence="default", frames=12, width=256, views=(1, 2, 3, 4, 8, 9), spp=64, texture_res=1024)
 GAZE_SIGMAS = (0.0, 0.5, 1.0, 2.0, 3.0)
 RIGID_CUTS = (None, 0.002, 0.003, 0.005)
-POSE_MIN_VIEWS = (0, 2, 3)
+POSE_MIN_VIEWS = (0, 2, 3, 4, 5, 6, 8, 10, 12)   # candidates; a rig keeps those of :func:`pose_view_options`
+MIN_POSE_VERTICES = 200   # a pose-weight option must keep at least this many skin vertices
 TEXTURE_RES = 512
+
+
+def pose_view_options(views: np.ndarray) -> tuple[int, ...]:
+    """The :data:`POSE_MIN_VIEWS` (0: all skin; k: the skin that faces >= k cameras in every
+    frame, :func:`vhr.recon.sequence.pose_weights`) that keep at least
+    :data:`MIN_POSE_VERTICES` skin vertices, given ``views`` (V,), the
+    :func:`vhr.recon.sequence.views_in_every_frame` of the meshes."""
+    from vhr.subject.template import PARTS, load_template
+
+    skin = load_template().vertex_part == PARTS.index("skin")
+    v = np.asarray(views)
+    return tuple(k for k in POSE_MIN_VIEWS if k == 0 or np.count_nonzero(skin & (v >= k)) >= MIN_POSE_VERTICES)
 
 
 def split(n_frames: int) -> tuple[tuple, tuple]:
@@ -212,7 +226,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
 
         # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
         views4 = views_in_every_frame(X4, perf.cameras)
-        wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in POSE_MIN_VIEWS}
+        views2 = views_in_every_frame(res.stages[PHASE2], perf.cameras)
+        # the options both alignments reach (the phase-2 meshes the baseline aligns see no more cameras)
+        k_options = tuple(k for k in pose_view_options(views4) if k in pose_view_options(views2))
+        wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in k_options}
 
         gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
 
@@ -228,7 +245,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
 
         ch = list(choose)
         pose_choice = {}
-        for k in POSE_MIN_VIEWS:        # phase 5's pose weights and rigid cut by the rotation error on the choosing frames
+        for k in k_options:             # phase 5's pose weights and rigid cut by the rotation error on the choosing frames
             for cut in RIGID_CUTS:
                 e = float(attempt(k, cut, 1.0)[3][ch].mean())
                 pose_choice[(k, cut)] = e
@@ -253,8 +270,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         w = skin.astype(np.float64)
         Yt = np.asarray(perf.template().vertices, np.float64)
         pro, pro_views, pro_cut, best_e = None, None, None, np.inf
-        views2 = views_in_every_frame(X2, perf.cameras)
-        for k in POSE_MIN_VIEWS:        # the baseline gets the same options, chosen the same way
+        for k in k_options:             # the baseline gets the same options, chosen the same way
             wk = pose_weights(X2, perf.cameras, k, views=views2)
             for c in RIGID_CUTS:
                 p = robust_procrustes(X2, Yt, wk, c)
@@ -341,6 +357,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                       {"quantity": "phase-5 rigid cut chosen (m)", "value": cut},
                       {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
                        "value": min_views},
+                      {"quantity": "pose-weight options tried (k)", "value": ", ".join(map(str, k_options))},
                       {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
                       {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
                       {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",
