@@ -55,7 +55,7 @@ def test_finish_smooths_the_gaze_and_keeps_the_skin():
     X = set_gaze(X, P, g)
     noisy = g + rng.normal(0, 0.05, g.shape)
     Xn = set_gaze(X, P, noisy / np.linalg.norm(noisy, axis=-1, keepdims=True))
-    from vhr.recon.sequence_pose import phase3
+    from vhr.recon.sequence_pose import phase3, phase5
     from vhr.subject.template import PARTS, load_template
 
     t = load_template()
@@ -74,6 +74,12 @@ def test_finish_smooths_the_gaze_and_keeps_the_skin():
     # another source's gaze (e.g. phase 2's eyes): the final eyes look where it says
     other, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0), gaze=g)
     assert err(other) < 0.5 * err(raw) and err(other) < 0.5, (err(other), err(raw))
+    # pose weights on a patch move the pose only: the PCA still denoises every skin vertex
+    patch = np.zeros_like(w)
+    patch[np.flatnonzero(skin)[::4]] = 1.0
+    _, p5p, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0), weights=patch)
+    ref = phase5(Xn, t.faces, p3.personalized_template, eye_pivots=P, weights=patch, pca_weights=w)
+    assert np.array_equal(p5p.meshes, ref.meshes) and np.array_equal(p5p.rotations, ref.rotations)
     with pytest.raises(InputError, match="gaze"):
         finish(Xn, P, p3.personalized_template, SequenceConfig(), gaze=g[:3])
     with pytest.raises(InputError, match="gaze_source"):

@@ -396,7 +396,8 @@ def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceCo
     registration and PCA (:func:`vhr.recon.sequence_pose.phase5`, ``template``: the
     personalized template's head-frame shape, so phases 3 and 5 share a head frame; pose
     weights :func:`pose_weights` of ``cfg.pose_min_views`` and ``cameras``, or ``weights``
-    (V,) when given, computed once by a caller that tries several settings), then
+    (V,) when given, computed once by a caller that tries several settings; the PCA weights
+    every skin vertex whatever the pose weights are), then
     the eyes: each eyeball of phase 4 moved onto the sequence's consistent pivots and turned
     to its gaze (or to ``gaze`` (T, 2, 3), world directions, e.g. phase 2's), smoothed by a
     Gaussian of ``cfg.gaze_sigma_frames`` in the head frame.
@@ -410,8 +411,9 @@ def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceCo
         check(cfg.pose_min_views == 0 or cameras is not None, "finish()", "cameras",
               "the rig's cameras when SequenceConfig.pose_min_views > 0", None)
         weights = pose_weights(X4, cameras, cfg.pose_min_views)
-    p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=weights, variance=cfg.variance_final,
-                   rigid_cut=cfg.rigid_cut)
+    # the pose weights pick the vertices that carry the skull's pose; the PCA denoises all skin
+    p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=weights, pca_weights=_skin_weights(),
+                   variance=cfg.variance_final, rigid_cut=cfg.rigid_cut)
     R = p5.rotations
     piv = _pivots(p5, P4)
     if gaze is None:
