@@ -143,7 +143,8 @@ def register_sequence_commands(recon_sub) -> None:
     s.add_argument("--pose-min-views", type=int, default=0,
                    help="phase 5: estimate the head pose from the skin that faces at least this many cameras in "
                         "every frame (default 0: all skin, the seed's method; vhr recon evaluate-sequence "
-                        "chooses among 0, 2, 3)")
+                        "chooses among 0, 2, 3, 4, 5, 6, 8, 10, 12 where >= 200 skin vertices are left; the default "
+                        "rig's evaluation chose 8)")
     s.add_argument("--gaze-from", choices=("phase4", "phase2"), default="phase4",
                    help="phase 5 smooths the gaze of these eyes: phase4 (the seed's order, default) or phase2 (each "
                         "frame's own fit; an error in the personalized template's gaze reaches every phase-4 frame)")
