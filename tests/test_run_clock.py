@@ -69,6 +69,7 @@ def test_an_unreadable_ledger_starts_afresh(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="vhr.io"), RunClock(ledger) as clock:
         pass
     assert len(clock.invocations) == 1 and "unreadable" in caplog.text
+    assert (tmp_path / "clock.json.unreadable").read_text() == '{"invocations": [{"started": "x"'   # kept
     assert len(json.loads(ledger.read_text())["invocations"]) == 1
 
 

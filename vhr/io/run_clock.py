@@ -15,12 +15,16 @@ reports only the invocations it saw.
 from __future__ import annotations
 
 import json
+import logging
+import os
 import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from vhr.io.atomic import atomic_path
+
+log = logging.getLogger("vhr.io")
 
 
 @dataclass(frozen=True)
@@ -38,8 +42,9 @@ class RunClock:
 
     Use as a context manager around the work (``with RunClock(folder / "clock.json") as
     clock: ...``); :attr:`total_s` and :attr:`invocations` include this invocation up to
-    now. A ledger that cannot be read (hand-edited, truncated) is started afresh, with a
-    warning in the log, rather than stopping the evaluation.
+    now. A ledger that cannot be read (hand-edited, truncated) is kept beside as
+    ``<name>.unreadable`` and started afresh, with a warning in the log, rather than stopping
+    the evaluation.
     """
 
     def __init__(self, path: str | Path, *, interval_s: float = 10.0) -> None:
@@ -65,9 +70,12 @@ class RunClock:
             return [Invocation(str(e["started"]), str(e["commit"]), float(e["seconds"]))
                     for e in doc["invocations"]]
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            import logging
-
-            logging.getLogger("vhr.io").warning("run clock %s unreadable (%s): started afresh", self.path, exc)
+            kept = self.path.with_name(self.path.name + ".unreadable")
+            try:                                 # nothing lost: the old ledger is kept beside
+                os.replace(self.path, kept)
+            except OSError:
+                kept = self.path
+            log.warning("run clock %s unreadable (%s): kept as %s, started afresh", self.path, exc, kept.name)
             return []
 
     def _write(self) -> None:
