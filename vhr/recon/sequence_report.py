@@ -26,10 +26,26 @@ VMAX_MM = 5.0
 
 
 
+LOG_SPREAD = 10.0   #: series whose medians differ by more than this factor get a log axis
+
+
+def wants_log_axis(series: dict) -> bool:
+    """True when every value of {name: (T,) values} is positive (NaN aside) and the series'
+    medians differ by more than :data:`LOG_SPREAD` times."""
+    vals = [np.asarray(v, np.float64) for v in series.values()]
+    vals = [v[np.isfinite(v)] for v in vals]
+    if not vals or not all(len(v) and (v > 0).all() for v in vals):
+        return False
+    meds = [float(np.median(v)) for v in vals]
+    return max(meds) > LOG_SPREAD * min(meds)
+
+
 def series_figure(path: Path, times: np.ndarray, series: dict, title: str, ylabel: str,
                   marks: np.ndarray | None = None) -> Path:
     """A line plot of {name: (T,) values} over ``times`` (s); ``marks``: (T,) bool frames
-    drawn as dots (e.g. the frames settings were chosen on)."""
+    drawn as dots (e.g. the frames settings were chosen on). Positive series whose medians
+    differ by more than :data:`LOG_SPREAD` times (a drifting baseline beside millimetre
+    errors) are drawn on a log axis, so the small ones stay readable."""
     from vhr.io.atomic import atomic_path
 
     plt = _plt()
@@ -40,6 +56,8 @@ def series_figure(path: Path, times: np.ndarray, series: dict, title: str, ylabe
         if marks is not None:
             m = np.asarray(marks, bool)[:len(v)]
             ax.plot(times[:len(v)][m], v[m], "o", ms=3, color=ax.lines[-1].get_color())
+    if wants_log_axis(series):
+        ax.set_yscale("log")
     ax.set_xlabel("time (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
