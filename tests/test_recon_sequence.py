@@ -221,3 +221,16 @@ def test_pose_view_options_keep_enough_skin():
     views[other] = 12                                    # the eyes and teeth do not count
     assert pose_view_options(views) == tuple(k for k in POSE_MIN_VIEWS if k <= 5)
     assert pose_view_options(np.zeros_like(views)) == (0,)
+
+
+def test_marker_seconds_add_up_the_frames_own_times(tmp_path):
+    """The tracking baseline's cost is read from its frames' markers, so a rescored run keeps it."""
+    import json
+
+    from vhr.recon.evaluate_sequence import _marker_seconds
+
+    for k, sec in (("0001", 12.5), ("0002", 30.0)):
+        (tmp_path / k).mkdir()
+        (tmp_path / k / "report.json").write_text(json.dumps({"seconds": sec, "timings": {}}))
+    (tmp_path / "0003").mkdir()                          # a frame not finished: no marker yet
+    assert _marker_seconds(tmp_path) == 42.5 and _marker_seconds(tmp_path / "none") == 0.0

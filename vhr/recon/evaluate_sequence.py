@@ -105,6 +105,15 @@ def straight_gaze_deg(perf) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(g[..., 2], -1.0, 1.0)))
 
 
+def _marker_seconds(folder: Path) -> float:
+    """The sum of the ``seconds`` that each frame's ``report.json`` under ``folder`` keeps
+    (:func:`vhr.recon.pipeline.write_result`): a resumed run's cached frames included."""
+    from vhr.io.atomic import read_json
+
+    return float(sum(float(read_json(f, "recon evaluate-sequence").get("seconds", 0.0))
+                     for f in sorted(Path(folder).glob("*/report.json"))))
+
+
 def _jitter_at(est, gt, ids, frames) -> float:
     from vhr.recon.sequence_metrics import jitter_mm
 
@@ -290,12 +299,13 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                         float(sm.pose_errors(pe.rotations, pe.translations, perf.rotations,
                                              perf.translations).rotation_deg[list(score_f)].mean()))
         tracked = None
-        t_track = float("nan")
+        t_track, t_track_frames = float("nan"), float("nan")
         if tracking:
             t = time.perf_counter()
             tracked = track_sequence(perf_dir, rec / "tracking", cfg.frame, first=rec / PHASE2 / perf.keys[0],
                                      show_progress=show_progress)
             t_track = time.perf_counter() - t
+            t_track_frames = _marker_seconds(rec / "tracking")
 
         sf = list(score_f)
 
@@ -374,7 +384,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                       {"quantity": "phases 2-5 seconds per frame (one worker)", "value": seconds_per_frame},
                       {"quantity": "phases 2-5 wall seconds per frame, this run's workers (resumed: only the rest)",
                        "value": wall},
-                      {"quantity": "tracking baseline wall seconds", "value": t_track},
+                      {"quantity": "tracking baseline wall seconds (this run)", "value": t_track},
+                      {"quantity": "tracking baseline seconds, its frames' own (from their markers; kept when "
+                                   "resumed)", "value": t_track_frames},
                       {"quantity": "capture seconds (this run; 0 when resumed)", "value": t_capture}]
         if detail_row is not None:
             extra_rows += [{"quantity": f"phase 6 L1 {k}, scored frames (mm)", "value": v}
