@@ -24,6 +24,14 @@ def pytest_configure(config) -> None:
         scratch = tempfile.mkdtemp(prefix="vhr-cache-")
         _SCRATCH.append(scratch)
         os.environ["VHR_CACHE_DIR"] = scratch
+        os.environ["_VHR_TEST_CACHE"] = scratch
+    # pytest-xdist workers inherit the session's scratch cache; each takes a folder of its own
+    # inside it (removed with it), so no test sees another process's cache entries come and go.
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker and os.environ.get("_VHR_TEST_CACHE") == os.environ.get("VHR_CACHE_DIR"):
+        own = Path(os.environ["_VHR_TEST_CACHE"]) / worker
+        own.mkdir(exist_ok=True)
+        os.environ["VHR_CACHE_DIR"] = str(own)
 
 
 def pytest_unconfigure(config) -> None:

@@ -118,9 +118,21 @@ def _write(root: Path, digest: str, key: dict, sk) -> None:
             pickle.dump({"key": key, "spots": sk.spots, "wrinkle_weights": sk.wrinkle_weights, "chart": sk.chart,
                          "pores": sk.pores}, fh)
         final = root / digest
-        if final.exists():
-            shutil.rmtree(final, ignore_errors=True)
-        os.rename(tmp, final)
+        old = None
+        if final.exists():                       # an unreadable entry (or another process's, the same)
+            old = root / f".tmp-old-{digest}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            try:
+                os.rename(final, old)
+            except FileNotFoundError:            # another process moved it first
+                old = None
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if not final.is_dir():
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)   # another process wrote this entry meanwhile: keep it
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     except OSError:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -130,12 +142,15 @@ def _evict(root: Path, keep: str) -> None:
     limit = float(os.environ.get("VHR_CACHE_MAX_GB", "16")) * 1e9
     entries = []
     for d in root.iterdir():
-        if d.name.startswith(".tmp-"):
-            if time.time() - d.stat().st_mtime > 3600:        # left behind by a killed process
-                shutil.rmtree(d, ignore_errors=True)
+        try:                     # another process may rename or remove an entry while this one looks
+            if d.name.startswith(".tmp-"):
+                if time.time() - d.stat().st_mtime > 3600:        # left behind by a killed process
+                    shutil.rmtree(d, ignore_errors=True)
+                continue
+            if d.is_dir():
+                entries.append((d.stat().st_mtime, sum(f.stat().st_size for f in d.iterdir()), d))
+        except FileNotFoundError:
             continue
-        if d.is_dir():
-            entries.append((d.stat().st_mtime, sum(f.stat().st_size for f in d.iterdir()), d))
     total = sum(e[1] for e in entries)
     for _, size, d in sorted(entries, key=lambda e: e[0]):
         if total <= limit:
