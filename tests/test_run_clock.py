@@ -57,8 +57,8 @@ def test_a_killed_run_keeps_its_time(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
-    with RunClock(ledger) as clock:
-        pass
+    clock = RunClock(ledger).start()
+    clock.stop()
     killed = clock.invocations[0].seconds
     assert len(clock.invocations) == 2 and 0.8 <= killed <= 5.0
 
@@ -66,8 +66,9 @@ def test_a_killed_run_keeps_its_time(tmp_path):
 def test_an_unreadable_ledger_starts_afresh(tmp_path, caplog):
     ledger = tmp_path / "clock.json"
     ledger.write_text('{"invocations": [{"started": "x"')
-    with caplog.at_level(logging.WARNING, logger="vhr.io"), RunClock(ledger) as clock:
-        pass
+    with caplog.at_level(logging.WARNING, logger="vhr.io"):
+        clock = RunClock(ledger).start()
+        clock.stop()
     assert len(clock.invocations) == 1 and "unreadable" in caplog.text
     assert (tmp_path / "clock.json.unreadable").read_text() == '{"invocations": [{"started": "x"'   # kept
     assert len(json.loads(ledger.read_text())["invocations"]) == 1

@@ -237,7 +237,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         views4 = views_in_every_frame(X4, perf.cameras)
         views2 = views_in_every_frame(res.stages[PHASE2], perf.cameras)
         # the options both alignments reach (the phase-2 meshes the baseline aligns see no more cameras)
-        k_options = tuple(k for k in pose_view_options(views4) if k in pose_view_options(views2))
+        k_options = tuple(sorted(set(pose_view_options(views4)) & set(pose_view_options(views2))))
         wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in k_options}
 
         gaze_in = {PHASE4: None, PHASE2: eye_directions(res.stages[PHASE2], res.stage_pivots[PHASE2])}
