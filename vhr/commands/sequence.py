@@ -120,7 +120,10 @@ every phase against the baselines (Procrustes poses, sequential tracking, dark i
 
 Frames 1, 5, 9, ... choose the settings (gaze smoothing, phase-6 scales); the other frames
 are only scored. The default is 40 frames at 512 px x 12 views (hours on 2 cores; it
-resumes, so it may run in parts); --fast is 12 frames at 256 px x 6 views. The last line:
+resumes, so it may run in parts); --fast is 12 frames at 256 px x 6 views. An oracle row,
+"phase5, exact template", runs phases 4-5 again from the personalized frame's exact mesh:
+what the method reaches when the template's own correspondence is exact (--no-exact-template
+skips it, about as long as phase 4). The last line:
 rot_err_deg= rot_err_procrustes_deg= trans_err_mm= jitter_mm= jitter_phase2_mm=
 corr_err_mm= drift_mm_per_100= drift_tracking_mm_per_100= seconds_per_frame=
 """
@@ -165,6 +168,8 @@ def register_sequence_commands(recon_sub) -> None:
     e.add_argument("--views", type=int_list("--views"), default=None, help="camera indices of mvs-12")
     e.add_argument("--no-tracking", action="store_true", help="skip the sequential-tracking baseline")
     e.add_argument("--no-detail", action="store_true", help="skip phase 6")
+    e.add_argument("--no-exact-template", action="store_true",
+                   help="skip the oracle row (phases 4-5 from the personalized frame's exact mesh)")
     add_cluster_flags(e)
 
 
@@ -232,6 +237,6 @@ def cmd_evaluate_sequence(args) -> int:
     from vhr.recon.evaluate_sequence import run
 
     run(args.out, fast=args.fast, seed=args.seed, frames=args.frames, width=args.width, views=args.views,
-        tracking=not args.no_tracking, detail=None if args.no_detail else detail_sequence,
+        tracking=not args.no_tracking, exact_template=not args.no_exact_template, detail=None if args.no_detail else detail_sequence,
         show_progress=progress_enabled(args), **cluster_kwargs(args))
     return 0

@@ -13,7 +13,13 @@ candidate) are chosen there too, by the rotation error; the Procrustes baseline 
 same two options, chosen the same way. The PCA variances (95 % and 99 %) are the seed's and
 are not tuned. No ground truth reaches the reconstruction: it is used to choose the
 settings above and to score. Beside the scores, both alignments run on the exact meshes
-show what each reaches without reconstruction error.
+show what each reaches without reconstruction error, and an oracle row (``exact_template``)
+runs phases 4-5 again from the personalized template frame's exact mesh (its eye pivots
+exact too, the same frame, starting estimates and chosen phase-5 settings): what the method
+reaches when the template's own correspondence is exact. The generic template is another
+identity, and nothing in one subject's photographs fixes where its vertices sit on that
+subject's skin where the face has no feature, so the correspondence that every frame
+inherits from the personalized template is set there.
 
 Methods and baselines, on the same performance and the same per-frame reconstructions:
 
@@ -63,6 +69,8 @@ RIGID_CUTS = (None, 0.002, 0.003, 0.005)
 POSE_MIN_VIEWS = (0, 2, 3, 4, 5, 6, 8, 10, 12)   # candidates; a rig keeps those of :func:`pose_view_options`
 MIN_POSE_VERTICES = 200   # a pose-weight option must keep at least this many skin vertices
 TEXTURE_RES = 512
+EXACT = "exact-template"         # the work folder of the exact-template oracle
+EXACT_ROW = "phase5, exact template"
 
 
 def pose_view_options(views: np.ndarray) -> tuple[int, ...]:
@@ -167,13 +175,15 @@ def robust_procrustes(meshes: np.ndarray, template: np.ndarray, weights: np.ndar
 def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, sequence: str | None = None,
         frames: int | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, cluster: str = "local", workers: int | None = None, retries: int = 2,
-        tracking: bool = True,
+        tracking: bool = True, exact_template: bool = True,
         detail: Callable | None = None, show_progress: bool = True, printer=print) -> dict:
     """Simulate, reconstruct and score a performance (module docstring); returns the results.
 
     detail: phase 6, ``detail(textures (T, H, W, 3), template_index, gt_mm (T, H, W), mask
     (T, H, W), choose=, score=)`` returning an object with ``l1`` {"darker_is_deeper",
     "dark_is_deep", "zero"} (:func:`vhr.meso.sequence_detail.detail_sequence`); None skips it.
+    exact_template: the oracle row (module docstring; one more phase-4 pass, kept under
+    ``recon-<tag>/exact-template``).
     """
     from vhr.io.results import write_results
     from vhr.io.run_clock import RunClock
@@ -185,8 +195,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         PHASE2,
         PHASE4,
         SequenceConfig,
+        _save_npz,
         eye_directions,
         finish,
+        from_template,
         pose_weights,
         run_sequence,
         track_sequence,
@@ -298,6 +310,17 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                                              perf.translations).rotation_deg[list(score_f)].mean()),
                         float(sm.pose_errors(pe.rotations, pe.translations, perf.rotations,
                                              perf.translations).rotation_deg[list(score_f)].mean()))
+        # the floor the personalized template sets: phases 4-5 again from frame k's exact mesh
+        exact_tpl = None
+        if exact_template:
+            k = int(res.template_index)
+            em = _save_npz(rec / "exact-template.npz", vertices=gt[k], eye_pivots=perf.eye_pivots[k], frame=k)
+            Xe4, Pe4, sec_e = from_template(perf_dir, rec / EXACT, cfg.frame, k, em, rec / "phase3.npz", T,
+                                            desc="oracle: frames from the exact personalized template", **par)
+            Xe, pe5, _ = finish(Xe4, Pe4, res.personalized_head, SequenceConfig(
+                gaze_sigma_frames=sigma, rigid_cut=cut, pose_min_views=min_views, gaze_source=source),
+                cameras=perf.cameras, gaze=gaze_in[source])
+            exact_tpl = (Xe, pe5, float(sec_e.sum() / max(T - 1, 1)))
         tracked = None
         t_track, t_track_frames = float("nan"), float("nan")
         if tracking:
@@ -320,6 +343,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
         if tracked is not None:
             meshes["tracking"] = tracked
+        if exact_tpl is not None:
+            meshes[EXACT_ROW] = exact_tpl[0]
+            poses[EXACT_ROW] = pose_row(exact_tpl[1].rotations, exact_tpl[1].translations)
         rows = {k: score_meshes(v, gt, face_ids, sf, res.template_index) for k, v in meshes.items()}
         pivots = p5.world_pivots if p5.world_pivots is not None else P4
         piv_drift = sm.pivot_drift_mm(pivots, perf.rotations, perf.translations)
@@ -388,6 +414,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                       {"quantity": "tracking baseline seconds, its frames' own (from their markers; kept when "
                                    "resumed)", "value": t_track_frames},
                       {"quantity": "capture seconds (this run; 0 when resumed)", "value": t_capture}]
+        if exact_tpl is not None:
+            extra_rows.append({"quantity": f"{EXACT_ROW}: phase 4 seconds per frame (one worker, mean)",
+                               "value": exact_tpl[2]})
         if detail_row is not None:
             extra_rows += [{"quantity": f"phase 6 L1 {k}, scored frames (mm)", "value": v}
                            for k, v in detail_row["l1"].items()]
@@ -413,7 +442,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                  + "; ".join(f"{r['quantity']} {_f(r['value'])}" for r in extra_rows) + ". Per-frame plots and a "
                  "looping side-by-side: report.html in the work folder.")
         write_results(name, out, command=cmd, split=split_txt, table=table, summary=summary.to_dict(),
-                      config={**base, "cluster": cluster, "workers": workers, "tracking": tracking},
+                      config={**base, "cluster": cluster, "workers": workers, "tracking": tracking,
+                              "exact_template": exact_template},
                       clock=clock, notes=notes,
                       extra={"more": extra_rows, "choices": gaze_rows,
                              "detail_params": None if detail_row is None else detail_row["params"]})

@@ -361,15 +361,9 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     Xk, Pk = read_frame_result(out / PERSONAL / _key(k))
     tmesh = _save_npz(out / "personal-template.npz", vertices=Xk, eye_pivots=Pk, frame=k)
     # ... then the personalized template onto every other frame
-    others = [i for i in range(T) if i != k]
-    r4 = map_frames(FrameJob(str(perf.path), str(out / PHASE4), cfg.frame, template_frame=k, template_mesh=str(tmesh),
-                             init=str(init)), others, out_dir=out / PHASE4,
-                    desc="phase 4: frames from the personalized template", **par)
+    X4, P4, sec4 = from_template(perf.path, out / PHASE4, cfg.frame, k, tmesh, init, T,
+                                 desc="phase 4: frames from the personalized template", **par)
     timings[PHASE4] = time.perf_counter() - t
-    X4 = np.empty_like(X2)
-    P4 = np.empty_like(P2)
-    for i in range(T):
-        X4[i], P4[i] = (Xk, Pk) if i == k else read_frame_result(out / PHASE4 / keys[i])
 
     t = time.perf_counter()
     Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, cameras=perf.cameras,
@@ -377,13 +371,34 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     timings["phase5"] = time.perf_counter() - t
 
     sec2 = np.array([r["seconds"] for r in r2])
-    sec4 = np.array([0.0 if i == k else r4[others.index(i)]["seconds"] for i in range(T)])
     res = SequenceResult(Xf, p5.rotations, p5.translations, _pivots(p5, P4), gaze,
                          {PHASE2: X2, "phase3": p3.meshes, PHASE4: X4}, k, timings,
                          {PHASE2: sec2, PHASE4: sec4}, {PHASE2: P2, "phase3": P3, PHASE4: P4},
                          {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template)
     write_sequence(out, res, keys)
     return res
+
+
+def from_template(performance, out_dir, frame_config: PipelineConfig, k: int, template_mesh, init, n_frames: int, *,
+                  desc: str, **par) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phase 4's second step (3.3.4): the template of frame ``k`` (``template_mesh``, an npz
+    with ``vertices`` (V, 3) and ``eye_pivots`` (2, 3), world m, and frame ``k``'s
+    photographs) warped onto every other frame from its ``init`` estimate (an npz of (T, V, 3)
+    ``vertices`` and (T, 2, 3) ``eye_pivots``), one job per frame kept under ``out_dir``.
+    ``par``: :func:`vhr.recon.frames_parallel.map_frames`'s cluster, workers, retries,
+    show_progress. Returns the meshes (T, V, 3) with frame ``k`` the template itself, their
+    eye pivots (T, 2, 3) and each frame's seconds (T,), 0 for frame ``k``."""
+    from vhr.recon.frames_parallel import map_frames
+
+    others = [i for i in range(int(n_frames)) if i != int(k)]
+    r = map_frames(FrameJob(str(performance), str(out_dir), frame_config, template_frame=int(k),
+                            template_mesh=str(template_mesh), init=str(init)), others, out_dir=Path(out_dir),
+                   desc=desc, **par)
+    with np.load(template_mesh) as z:
+        Xk, Pk = np.asarray(z["vertices"], np.float64), np.asarray(z["eye_pivots"], np.float64)
+    X, P = zip(*[(Xk, Pk) if i == int(k) else read_frame_result(Path(out_dir) / _key(i)) for i in range(int(n_frames))])
+    sec = np.array([0.0 if i == int(k) else r[others.index(i)]["seconds"] for i in range(int(n_frames))])
+    return np.stack(X), np.stack(P), sec
 
 
 def _pivots(p, fallback: np.ndarray) -> np.ndarray:
