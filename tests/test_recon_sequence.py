@@ -61,8 +61,9 @@ def test_finish_smooths_the_gaze_and_keeps_the_skin():
     t = load_template()
     w = (t.vertex_part == PARTS.index("skin")).astype(float)
     p3 = phase3(Xn, t.faces, t.vertices, eye_pivots=P, weights=w)
-    raw, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0))
-    smooth, p5, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=1.5))
+    seed = dict(pose_min_views=0, rigid_cut=None)        # the seed's phase 5 (no cameras here)
+    raw, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0, **seed))
+    smooth, p5, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=1.5, **seed))
 
     def err(Y):
         piv = p5.world_pivots
@@ -72,16 +73,16 @@ def test_finish_smooths_the_gaze_and_keeps_the_skin():
     skin = t.vertex_part == PARTS.index("skin")
     assert np.median(np.linalg.norm(smooth[:, skin] - X[:, skin], axis=-1)) < 1e-3   # the PCA keeps the face (m)
     # another source's gaze (e.g. phase 2's eyes): the final eyes look where it says
-    other, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0), gaze=g)
+    other, _, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0, **seed), gaze=g)
     assert err(other) < 0.5 * err(raw) and err(other) < 0.5, (err(other), err(raw))
     # pose weights on a patch move the pose only: the PCA still denoises every skin vertex
     patch = np.zeros_like(w)
     patch[np.flatnonzero(skin)[::4]] = 1.0
-    _, p5p, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0), weights=patch)
+    _, p5p, _ = finish(Xn, P, p3.personalized_template, SequenceConfig(gaze_sigma_frames=0.0, **seed), weights=patch)
     ref = phase5(Xn, t.faces, p3.personalized_template, eye_pivots=P, weights=patch, pca_weights=w)
     assert np.array_equal(p5p.meshes, ref.meshes) and np.array_equal(p5p.rotations, ref.rotations)
     with pytest.raises(InputError, match="gaze"):
-        finish(Xn, P, p3.personalized_template, SequenceConfig(), gaze=g[:3])
+        finish(Xn, P, p3.personalized_template, SequenceConfig(**seed), gaze=g[:3])
     with pytest.raises(InputError, match="gaze_source"):
         SequenceConfig(gaze_source="phase3")
 
@@ -96,8 +97,10 @@ def test_bad_config():
         SequenceConfig(gaze_sigma_frames=-1)
     with pytest.raises(InputError, match="variance"):
         SequenceConfig(variance_first=0)
-    with pytest.raises(InputError, match="pose_min_views"):
-        SequenceConfig(pose_min_views=-1)
+    for bad in (-1, "all", 2.0, True):
+        with pytest.raises(InputError, match="pose_min_views"):
+            SequenceConfig(pose_min_views=bad)
+    assert SequenceConfig(pose_min_views="auto").pose_min_views == "auto"
 
 
 def test_pose_weights_keep_the_skin_the_cameras_see():
@@ -122,6 +125,8 @@ def test_pose_weights_keep_the_skin_the_cameras_see():
         pose_weights(X, cams, 99)
     with pytest.raises(InputError, match="cameras"):
         finish(X, np.zeros((3, 2, 3)), X[0], SequenceConfig(pose_min_views=2))
+    with pytest.raises(InputError, match="cameras"):
+        finish(X, np.zeros((3, 2, 3)), X[0], SequenceConfig())      # "auto" needs the rig too
 
 
 # ----------------------------------------------------------------------------- phases 2-5 on a tiny performance
@@ -162,6 +167,13 @@ def test_run_sequence_resumes_and_loses_nothing(tiny, tmp_path):
     res = run_sequence(tiny.path, tmp_path / "rec", _cfg(), cluster="none", show_progress=False)
     assert res.vertices.shape == (3, *tiny.ground_truth_vertices(0).shape)
     assert (tmp_path / "rec" / "meshes" / "0002.obj").is_file() and (tmp_path / "rec" / "sequence.npz").is_file()
+    import json
+
+    from vhr.recon.sequence import auto_min_views, views_in_every_frame
+
+    # "auto" pose weights, resolved on the phase-4 meshes and recorded (3 views: at most 2)
+    assert res.pose_min_views == auto_min_views(views_in_every_frame(res.stages["phase4"], tiny.cameras), 3)
+    assert json.loads((tmp_path / "rec" / "poses.json").read_text())["pose_min_views"] == res.pose_min_views
     k = res.template_index
     other = next(i for i in range(3) if i != k)
     keep = next(i for i in range(3) if i not in (k, other))
@@ -190,11 +202,13 @@ def test_sequence_cli_bad_input(tiny, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "performance" in err[0]
     assert not (tmp_path / "o" / "sequence.npz").exists()
-    for flag, value in (("--rigid-cut", "0"), ("--pose-min-views", "-1")):
-        rc = vhr.cli.main(["recon", "sequence", "--performance", str(tiny.path), flag, value,
-                           "--out", str(tmp_path / "o")])
+    for flag, value, valid in (("--rigid-cut", "0", "'none'"), ("--rigid-cut", "off", "'none'"),
+                               ("--pose-min-views", "-1", "'auto'"), ("--pose-min-views", "most", "'auto'")):
+        with pytest.raises(SystemExit) as e:     # argparse's type check
+            vhr.cli.main(["recon", "sequence", "--performance", str(tiny.path), flag, value,
+                          "--out", str(tmp_path / "o")])
         err = capsys.readouterr().err.strip().splitlines()
-        assert rc == 2 and len(err) == 1 and flag in err[0]
+        assert e.value.code == 2 and len(err) == 1 and flag in err[0] and valid in err[0], err
 
 
 def test_straight_gaze_is_the_true_gaze_angle():
@@ -209,7 +223,12 @@ def test_straight_gaze_is_the_true_gaze_angle():
 def test_pose_view_options_keep_enough_skin():
     """The pose-weight options a rig reaches: 0 always, k only while >= MIN_POSE_VERTICES
     skin vertices face k cameras in every frame (non-skin vertices do not count)."""
-    from vhr.recon.evaluate_sequence import MIN_POSE_VERTICES, POSE_MIN_VIEWS, pose_view_options
+    from vhr.recon.sequence import (
+        MIN_POSE_VERTICES,
+        POSE_MIN_VIEWS,
+        auto_min_views,
+        pose_view_options,
+    )
     from vhr.subject.template import PARTS, load_template
 
     tpl = load_template()
@@ -221,6 +240,11 @@ def test_pose_view_options_keep_enough_skin():
     views[other] = 12                                    # the eyes and teeth do not count
     assert pose_view_options(views) == tuple(k for k in POSE_MIN_VIEWS if k <= 5)
     assert pose_view_options(np.zeros_like(views)) == (0,)
+    # "auto": the largest option within two thirds of the rig, rounded up
+    assert auto_min_views(views, 12) == 5 and auto_min_views(views, 6) == 4 and auto_min_views(views, 7) == 5
+    assert auto_min_views(views, 3) == 2 and auto_min_views(np.zeros_like(views), 12) == 0
+    views[skin] = 12
+    assert auto_min_views(views, 12) == 8 and auto_min_views(views, 6) == 4 and auto_min_views(views, 1) == 0
 
 
 def test_marker_seconds_add_up_the_frames_own_times(tmp_path):

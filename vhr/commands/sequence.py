@@ -140,14 +140,15 @@ def register_sequence_commands(recon_sub) -> None:
                    help="template folder (captures + template.npz; default: the performance's template/)")
     s.add_argument("--out", required=True, help="output folder (rerun to resume)")
     s.add_argument("--gaze-sigma", type=float, default=1.0, help="Gaussian smoothing of the gaze, frames (default 1)")
-    s.add_argument("--rigid-cut", type=float, default=None,
-                   help="phase 5: Tukey cut (m, e.g. 0.003) on vertices that move far from the mean shape, so the "
-                        "jaw and lips stop steering the head's rotation (default: off, the seed's method)")
-    s.add_argument("--pose-min-views", type=int, default=0,
+    s.add_argument("--rigid-cut", type=_rigid_cut, default=None,
+                   help="phase 5: Tukey cut (m) on vertices that move far from the mean shape, so the jaw and lips "
+                        "stop steering the head's rotation (default 0.002, which vhr recon evaluate-sequence "
+                        "chose on both its configurations; 'none': off, the seed's method)")
+    s.add_argument("--pose-min-views", type=_min_views, default=None,
                    help="phase 5: estimate the head pose from the skin that faces at least this many cameras in "
-                        "every frame (default 0: all skin, the seed's method; vhr recon evaluate-sequence "
-                        "chooses among 0, 2, 3, 4, 5, 6, 8, 10, 12 where >= 200 skin vertices are left; the default "
-                        "rig's evaluation chose 8)")
+                        "every frame (0: all skin, the seed's method; default 'auto': the largest of 2, 3, 4, 5, 6, "
+                        "8, 10, 12 that is at most two thirds of the rig's cameras and leaves >= 200 skin vertices, "
+                        "8 on the 12-view rig, which vhr recon evaluate-sequence chose there)")
     s.add_argument("--gaze-from", choices=("phase4", "phase2"), default="phase4",
                    help="phase 5 smooths the gaze of these eyes: phase4 (the seed's order, default) or phase2 (each "
                         "frame's own fit; an error in the personalized template's gaze reaches every phase-4 frame)")
@@ -171,6 +172,31 @@ def register_sequence_commands(recon_sub) -> None:
     e.add_argument("--no-exact-template", action="store_true",
                    help="skip the oracle row (phases 4-5 from the personalized frame's exact mesh)")
     add_cluster_flags(e)
+
+
+# the two parse to SequenceConfig's values; left out (None), SequenceConfig's defaults apply
+def _rigid_cut(text: str) -> float | str:
+    if text.strip().lower() == "none":
+        return "none"
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 metres or 'none', got {text!r}")
+    return v
+
+
+def _min_views(text: str) -> int | str:
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a count of cameras >= 0 or 'auto', got {text!r}")
+    return v
 
 
 def _detail_params(path):
@@ -201,18 +227,16 @@ def cmd_sequence(args) -> int:
 
     if args.gaze_sigma < 0:
         raise InputError(f"vhr recon sequence: '--gaze-sigma' must be >= 0 frames, got {args.gaze_sigma}")
-    if args.rigid_cut is not None and not args.rigid_cut > 0:
-        raise InputError(f"vhr recon sequence: '--rigid-cut' must be > 0 metres, got {args.rigid_cut}")
-    if args.pose_min_views < 0:
-        raise InputError(f"vhr recon sequence: '--pose-min-views' must be >= 0 cameras, got {args.pose_min_views}")
     if args.template is not None and not (Path(args.template) / "template.npz").is_file():
         raise InputError(f"vhr recon sequence: '--template' must be a template folder with template.npz, "
                          f"got {args.template!r}")
     params = None if args.no_detail else _detail_params(args.detail_params)
     try:
-        res = run_sequence(args.performance, args.out, SequenceConfig(gaze_sigma_frames=args.gaze_sigma, rigid_cut=args.rigid_cut,
-                                                                 pose_min_views=args.pose_min_views,
-                                                                 gaze_source=args.gaze_from),
+        pose = {} if args.pose_min_views is None else {"pose_min_views": args.pose_min_views}
+        if args.rigid_cut is not None:
+            pose["rigid_cut"] = None if args.rigid_cut == "none" else args.rigid_cut
+        res = run_sequence(args.performance, args.out, SequenceConfig(gaze_sigma_frames=args.gaze_sigma,
+                                                                 gaze_source=args.gaze_from, **pose),
                            template=args.template, show_progress=progress_enabled(args), **cluster_kwargs(args))
         if params is not None:
             from vhr.meso.darkdeep import darker_is_deeper

@@ -24,7 +24,9 @@ inherits from the personalized template is set there.
 Methods and baselines, on the same performance and the same per-frame reconstructions:
 
 * phase 2 (per frame from the shared template), phase 3 (PCA at 95 %), phase 4 (from the
-  personalized template), phase 5 (final: registration, PCA at 99 %, smoothed gaze);
+  personalized template), phase 5 (final: registration, PCA at 99 %, smoothed gaze), with its
+  settings chosen here, and "phase5, defaults", phase 5 with ``SequenceConfig()``'s settings
+  (what ``vhr recon sequence`` gives without options; its gaze settings are not chosen);
 * **Procrustes**: the rigid pose of each phase-2 mesh by Procrustes to the template (the
   seed's fig. 3.9 comparison for the pose), with phase 5's pose weights and robust
   re-weighting as options chosen on the same frames (:func:`robust_procrustes`);
@@ -61,28 +63,16 @@ from typing import Callable, Sequence
 import numpy as np
 
 from vhr.errors import check
+from vhr.recon.sequence import MIN_POSE_VERTICES, POSE_MIN_VIEWS, pose_view_options  # noqa: F401 (re-exported)
 
 FULL = dict(seed=3, sequence="default", frames=40, width=512, views=None, spp=64, texture_res=1024)
 FAST = dict(seed=3, sequence="default", frames=12, width=256, views=(1, 2, 3, 4, 8, 9), spp=64, texture_res=1024)
 GAZE_SIGMAS = (0.0, 0.5, 1.0, 2.0, 3.0)
 RIGID_CUTS = (None, 0.002, 0.003, 0.005)
-POSE_MIN_VIEWS = (0, 2, 3, 4, 5, 6, 8, 10, 12)   # candidates; a rig keeps those of :func:`pose_view_options`
-MIN_POSE_VERTICES = 200   # a pose-weight option must keep at least this many skin vertices
 TEXTURE_RES = 512
 EXACT = "exact-template"         # the work folder of the exact-template oracle
 EXACT_ROW = "phase5, exact template"
-
-
-def pose_view_options(views: np.ndarray) -> tuple[int, ...]:
-    """The :data:`POSE_MIN_VIEWS` (0: all skin; k: the skin that faces >= k cameras in every
-    frame, :func:`vhr.recon.sequence.pose_weights`) that keep at least
-    :data:`MIN_POSE_VERTICES` skin vertices, given ``views`` (V,), the
-    :func:`vhr.recon.sequence.views_in_every_frame` of the meshes."""
-    from vhr.subject.template import PARTS, load_template
-
-    skin = load_template().vertex_part == PARTS.index("skin")
-    v = np.asarray(views)
-    return tuple(k for k in POSE_MIN_VIEWS if k == 0 or np.count_nonzero(skin & (v >= k)) >= MIN_POSE_VERTICES)
+DEFAULTS_ROW = "phase5, defaults"     # SequenceConfig()'s phase 5, the settings not chosen here
 
 
 def split(n_frames: int) -> tuple[tuple, tuple]:
@@ -343,6 +333,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         meshes = {"phase2": X2, "phase3": res.stages["phase3"], "phase4": X4, "phase5": Xf}
         if tracked is not None:
             meshes["tracking"] = tracked
+        meshes[DEFAULTS_ROW] = res.vertices      # what vhr recon sequence gives without options
+        poses[DEFAULTS_ROW] = pose_row(res.rotations, res.translations)
         if exact_tpl is not None:
             meshes[EXACT_ROW] = exact_tpl[0]
             poses[EXACT_ROW] = pose_row(exact_tpl[1].rotations, exact_tpl[1].translations)
@@ -394,6 +386,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                       {"quantity": "phase-5 pose weights chosen (skin seen by >= k cameras; 0: all skin)",
                        "value": min_views},
                       {"quantity": "pose-weight options tried (k)", "value": ", ".join(map(str, k_options))},
+                      {"quantity": f"{DEFAULTS_ROW}: pose weights (k, 'auto') and rigid cut (m) of SequenceConfig()",
+                       "value": f"{res.pose_min_views}, {cfg.rigid_cut}"},
                       {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
                       {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
                       {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",

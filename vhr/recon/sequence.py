@@ -52,6 +52,10 @@ log = logging.getLogger(__name__)
 PHASE2, PHASE4, TRACKING = "phase2", "phase4", "tracking"
 PERSONAL = "personal-template"
 GAZE_SOURCES = (PHASE4, PHASE2)
+POSE_MIN_VIEWS = (0, 2, 3, 4, 5, 6, 8, 10, 12)   # pose-weight options; a rig keeps those of pose_view_options
+MIN_POSE_VERTICES = 200   # a pose-weight option must keep at least this many skin vertices
+AUTO = "auto"
+RIGID_CUT_M = 0.002       # phase 5's default Tukey cut (m): both evaluate-sequence configurations chose it
 
 
 @dataclass(frozen=True)
@@ -61,11 +65,13 @@ class SequenceConfig:
     frame: the per-frame warping of phases 2 and 4 (and of the tracking baseline);
     variance_first / variance_final: the PCA variance kept in phases 3 (0.95) and 5 (0.99);
     gaze_sigma_frames: the Gaussian's sigma (frames) smoothing the gaze in phase 5;
-    rigid_cut: phase 5's optional Tukey cut (m) down-weighting the vertices that move far from
-    the mean shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; None:
-    off, the seed's method);
+    rigid_cut: phase 5's Tukey cut (m) down-weighting the vertices that move far from the mean
+    shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; default
+    :data:`RIGID_CUT_M`; None: off, the seed's method);
     pose_min_views: phase 5's pose weights (:func:`pose_weights`): 0 weights all skin (the
     seed's method); k > 0 only the skin that faces at least k cameras in every frame;
+    "auto" (default): :func:`auto_min_views` of the phase-4 meshes and the rig. The seed's
+    method is ``rigid_cut=None, pose_min_views=0``;
     gaze_source: the eyes whose gaze phase 5 smooths: "phase4" (the seed's order) or
     "phase2" (each frame's own fit from the shared template: phase 4 warps every frame's
     eyes from the personalized template's, so an error in that one frame's gaze reaches
@@ -76,8 +82,8 @@ class SequenceConfig:
     variance_first: float = 0.95
     variance_final: float = 0.99
     gaze_sigma_frames: float = 1.0
-    rigid_cut: float | None = None
-    pose_min_views: int = 0
+    rigid_cut: float | None = RIGID_CUT_M
+    pose_min_views: int | str = AUTO
     gaze_source: str = "phase4"
 
     def __post_init__(self) -> None:
@@ -86,8 +92,9 @@ class SequenceConfig:
               "shares in (0, 1]", (self.variance_first, self.variance_final))
         check(self.gaze_sigma_frames >= 0, w, "gaze_sigma_frames", ">= 0", self.gaze_sigma_frames)
         check(self.rigid_cut is None or self.rigid_cut > 0, w, "rigid_cut", "None or > 0 (metres)", self.rigid_cut)
-        check(isinstance(self.pose_min_views, (int, np.integer)) and self.pose_min_views >= 0, w, "pose_min_views",
-              "an int >= 0 (0: all skin)", self.pose_min_views)
+        check(self.pose_min_views == AUTO or (isinstance(self.pose_min_views, (int, np.integer))
+                                              and not isinstance(self.pose_min_views, bool) and self.pose_min_views >= 0),
+              w, "pose_min_views", f"an int >= 0 (0: all skin) or {AUTO!r}", self.pose_min_views)
         check(self.gaze_source in GAZE_SOURCES, w, "gaze_source", f"one of {GAZE_SOURCES}", self.gaze_source)
 
 
@@ -253,7 +260,8 @@ class SequenceResult:
     {phase: seconds}; frame_seconds: {"phase2", "phase4": (T,) seconds per frame};
     stage_pivots: {"phase2", "phase3", "phase4": (T, 2, 3)} eye pivots; stage_poses:
     {"phase3": (rotations (T, 3, 3), translations (T, 3))}; personalized_head: (V, 3) the
-    personalized template's denoised shape in phase 3's head frame.
+    personalized template's denoised shape in phase 3's head frame; pose_min_views: phase 5's
+    pose weights as used (``SequenceConfig.pose_min_views``, "auto" resolved).
     """
 
     vertices: np.ndarray
@@ -268,6 +276,7 @@ class SequenceResult:
     stage_pivots: dict = field(default_factory=dict)
     stage_poses: dict = field(default_factory=dict)
     personalized_head: np.ndarray | None = None
+    pose_min_views: int | None = None
 
 
 def _skin_weights() -> np.ndarray:
@@ -287,6 +296,25 @@ def views_in_every_frame(meshes: np.ndarray, cameras) -> np.ndarray:
     shell = tpl.faces[tpl.face_part <= PARTS.index("mouth")]
     return np.min([np.sum([s.facing > 0 for s in view_states(cameras, x, tpl.faces, shell)], axis=0)
                    for x in np.asarray(meshes, np.float64)], axis=0)
+
+
+def pose_view_options(views: np.ndarray) -> tuple[int, ...]:
+    """The :data:`POSE_MIN_VIEWS` (0: all skin; k: the skin that faces >= k cameras in every
+    frame, :func:`pose_weights`) that keep at least :data:`MIN_POSE_VERTICES` skin vertices,
+    given ``views`` (V,), the :func:`views_in_every_frame` of the meshes."""
+    skin = _skin_weights() > 0
+    v = np.asarray(views)
+    return tuple(k for k in POSE_MIN_VIEWS if k == 0 or np.count_nonzero(skin & (v >= k)) >= MIN_POSE_VERTICES)
+
+
+def auto_min_views(views: np.ndarray, n_cameras: int) -> int:
+    """``pose_min_views="auto"``: the largest of :func:`pose_view_options` (``views`` (V,),
+    :func:`views_in_every_frame`) that is at most two thirds of the rig's ``n_cameras``,
+    rounded up. A vhr rule, not the seed's: it gives the option that the default evaluation
+    (12 views) chose on its choosing frames (8); with 6 views it gives 4."""
+    check(int(n_cameras) >= 1, "auto_min_views()", "n_cameras", ">= 1", n_cameras)
+    cap = -(-2 * int(n_cameras) // 3)
+    return max(k for k in pose_view_options(views) if k <= cap)
 
 
 def pose_weights(meshes: np.ndarray, cameras, min_views: int, *, views: np.ndarray | None = None) -> np.ndarray:
@@ -366,7 +394,8 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     timings[PHASE4] = time.perf_counter() - t
 
     t = time.perf_counter()
-    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, cameras=perf.cameras,
+    min_views = resolve_min_views(cfg, X4, perf.cameras)
+    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, weights=pose_weights(X4, perf.cameras, min_views),
                           gaze=eye_directions(X2, P2) if cfg.gaze_source == PHASE2 else None)
     timings["phase5"] = time.perf_counter() - t
 
@@ -374,7 +403,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     res = SequenceResult(Xf, p5.rotations, p5.translations, _pivots(p5, P4), gaze,
                          {PHASE2: X2, "phase3": p3.meshes, PHASE4: X4}, k, timings,
                          {PHASE2: sec2, PHASE4: sec4}, {PHASE2: P2, "phase3": P3, PHASE4: P4},
-                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template)
+                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template, min_views)
     write_sequence(out, res, keys)
     return res
 
@@ -405,6 +434,14 @@ def _pivots(p, fallback: np.ndarray) -> np.ndarray:
     return fallback if p.world_pivots is None else p.world_pivots
 
 
+def resolve_min_views(cfg: SequenceConfig, meshes: np.ndarray, cameras) -> int:
+    """``cfg.pose_min_views`` as a count: "auto" is :func:`auto_min_views` of the meshes
+    (T, V, 3) seen by ``cameras``."""
+    if cfg.pose_min_views != AUTO:
+        return int(cfg.pose_min_views)
+    return auto_min_views(views_in_every_frame(meshes, cameras), len(cameras))
+
+
 def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig, *, cameras=None,
            weights: np.ndarray | None = None, gaze: np.ndarray | None = None):
     """Phase 5 (3.3.5) on the phase-4 meshes (T, V, 3) and eye pivots (T, 2, 3): the final
@@ -424,8 +461,8 @@ def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceCo
     tpl = load_template()
     if weights is None:
         check(cfg.pose_min_views == 0 or cameras is not None, "finish()", "cameras",
-              "the rig's cameras when SequenceConfig.pose_min_views > 0", None)
-        weights = pose_weights(X4, cameras, cfg.pose_min_views)
+              "the rig's cameras when SequenceConfig.pose_min_views is not 0", None)
+        weights = pose_weights(X4, cameras, resolve_min_views(cfg, X4, cameras))
     # the pose weights pick the vertices that carry the skull's pose; the PCA denoises all skin
     p5 = sp.phase5(X4, tpl.faces, template, eye_pivots=P4, weights=weights, pca_weights=_skin_weights(),
                    variance=cfg.variance_final, rigid_cut=cfg.rigid_cut)
@@ -463,7 +500,8 @@ def write_sequence(out: Path, res: SequenceResult, keys) -> None:
               "gaze_head": g.tolist()} for k, R, t, p, g in zip(keys, res.rotations, res.translations,
                                                                res.eye_pivots, res.gaze)]
     with atomic_path(out / "poses.json") as tmp:
-        tmp.write_text(json.dumps({"template_index": res.template_index, "frames": poses}, indent=1))
+        tmp.write_text(json.dumps({"template_index": res.template_index, "pose_min_views": res.pose_min_views,
+                                   "frames": poses}, indent=1))
     with atomic_path(out / "timings.json") as tmp:
         tmp.write_text(json.dumps({"phases_s": res.timings,
                                    "frame_seconds": {k: v.tolist() for k, v in res.frame_seconds.items()}},
