@@ -218,3 +218,36 @@ def test_all_baselines_equal_one_call_per_form(tiny3):
             assert set(one[name][1]) == set(rel) and all(np.array_equal(one[name][1][h], rel[h]) for h in rel)
     with pytest.raises(InputError, match="sh_forms"):
         ev.all_baselines(ds, cal, lin, [0], ws, sh_forms=("projection", "spherical"))
+
+
+def test_reused_work_counts_only_what_earlier_invocations_did(tmp_path, monkeypatch):
+    """vhr relight evaluate's cost: the cached data set and the runs' ledger entries from before
+    this invocation; a run trained now, or before runs kept a ledger, is not reused time."""
+    import time
+
+    from vhr.relight.evaluate import reused_work
+    from vhr.relight.variants import CLOCK
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "manifest.json").write_text(json.dumps({"seconds": 73.0}))
+    runs = [tmp_path / n for n in ("old", "mixed", "now", "untimed")]
+    for d in runs:
+        d.mkdir()
+    entry = lambda started, s: {"started": started, "commit": "abc", "seconds": s}  # noqa: E731
+    start = "2026-12-17T12:00:00+00:00"
+    (runs[0] / CLOCK).write_text(json.dumps({"invocations": [entry("2026-12-16T10:00:00+00:00", 300.0)]}))
+    (runs[1] / CLOCK).write_text(json.dumps({"invocations": [entry("2026-12-17T11:00:00+00:00", 100.0),
+                                                              entry("2026-12-17T12:00:05+00:00", 50.0)]}))
+    (runs[2] / CLOCK).write_text(json.dumps({"invocations": [entry("2026-12-17T12:00:10+00:00", 280.0)]}))
+    out = reused_work(data, [*runs, runs[0], None], start, time.time())   # a run listed twice counts once
+    assert out == {"data set": 73.0, "training, 2 runs": 400.0, "untimed runs": 1}
+    assert reused_work(data, [runs[2]], start, 0.0) == {}        # the data set was written by this invocation
+    from vhr.io import results as R
+
+    page = tmp_path / "results.md"
+    monkeypatch.setenv("VHR_RESULTS_MD", str(page))
+    R.write_results("x", tmp_path / "o", command="c", split="s", table=[], summary={"k": 1}, seconds=12.0,
+                    reused={"data set": 73.0, "training, 2 runs": 400.0})
+    assert "- took 12 s\n- reused cached work that took 473 s when it was done (data set 73 s, training, 2 runs " \
+           "400 s)" in page.read_text()

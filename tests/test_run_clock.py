@@ -83,3 +83,17 @@ def test_bad_interval_and_double_start(tmp_path):
             clock.start()
     finally:
         clock.stop()
+
+
+def test_read_ledger_leaves_a_bad_one_alone(tmp_path):
+    from vhr.io.run_clock import read_ledger
+
+    assert read_ledger(tmp_path / "none.json") == []
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    assert read_ledger(bad) == [] and bad.read_text() == "{"
+    with RunClock(tmp_path / "c.json"):
+        pass
+    (e,) = read_ledger(tmp_path / "c.json")
+    assert e.seconds >= 0 and e.started
+

@@ -37,6 +37,17 @@ class Invocation:
     seconds: float
 
 
+def read_ledger(path: str | Path) -> list[Invocation]:
+    """The invocations of the ledger ``path`` without starting a clock: [] when there is
+    none or it cannot be read (left where it is)."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+        return [Invocation(str(e["started"]), str(e["commit"]), float(e["seconds"])) for e in doc["invocations"]]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+
+
 class RunClock:
     """Wall time across resumed invocations, kept in the JSON ledger ``path``.
 

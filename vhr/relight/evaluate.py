@@ -30,6 +30,7 @@ the exemplars' 99.5th foreground percentile is 0.7; relit images are clipped to 
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -38,6 +39,7 @@ from typing import Sequence
 import numpy as np
 
 from vhr.errors import check
+from vhr.io.results import provenance
 from vhr.relight import baselines as bl
 from vhr.relight import require_torch
 from vhr.relight.calibration import fit_calibration, linearize_frames
@@ -51,7 +53,7 @@ from vhr.stage.presets import load_stage
 torch = require_torch()
 
 from vhr.relight.infer import predict_olat  # noqa: E402
-from vhr.relight.variants import VARIANTS, selection_of, train_variant  # noqa: E402
+from vhr.relight.variants import CLOCK, VARIANTS, selection_of, train_variant  # noqa: E402
 
 __all__ = ["evaluate", "beats", "METHODS", "SCORED", "BASELINES", "SH_FORMS", "all_baselines", "baseline_olat_relit"]
 
@@ -117,6 +119,8 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
     (F, H, W, 3) encoded, "images": {name: (F, H, W, 3) linear}}``. ``choice[variant]["curves"]``:
     every seed's checkpoint evaluations on the choose frames."""
     t0 = time.perf_counter()
+    wall0 = time.time()
+    started = provenance().date       # runs' ledger entries from before this are reused work
     times = {}
     root = Path(root) if root is not None else cache_root()
     path = build_dataset(cfg.data, root, show_progress=show_progress)
@@ -168,7 +172,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
         return lambda model: choose_psnr(predict_olat(model, x, m))
 
     seeds = [cfg.seed + k for k in range(cfg.seeds)]
-    models, choice = {}, {}
+    models, choice, run_dirs = {}, {}, []
     t1 = time.perf_counter()
     for variant in VARIANTS:
         c = cal_of[variant]
@@ -177,6 +181,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             t2 = time.perf_counter()
             m, ck = train_variant(ds, c, cfg, variant, show_progress=show_progress, lr=lr, seed=seeds[0],
                                   video_frames=tr, selector=selector(c), select_key=key)
+            run_dirs.append(ck)
             sel = selection_of(ck) if ch else None
             tried[lr] = (m, sel)
             log_fn(f"trained {variant} lr {lr:g} seed {seeds[0]} in {time.perf_counter() - t2:.1f} s"
@@ -193,6 +198,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             t2 = time.perf_counter()
             m, ck = train_variant(ds, c, cfg, variant, show_progress=show_progress, lr=lr_best, seed=s,
                                   video_frames=tr, selector=selector(c), select_key=key)
+            run_dirs.append(ck)
             models[(variant, s)] = m
             sel = selection_of(ck) if ch else None
             if sel:
@@ -203,6 +209,7 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
         log_fn(f"{variant}: lr {lr_best:g} chosen on the choose frames (" + ", ".join(
             f"{k}: {v:.2f}" for k, v in choice[variant]["lr_scores"].items() if v is not None) + ")")
     times["train"] = time.perf_counter() - t1
+    reused = reused_work(path, run_dirs, started, wall0)
     # the SH baseline's form, chosen on the choose frames like the network's settings
     sh_scores, choose_base = {}, {}
     if ch:                          # nearest+flow once, the SH baseline in every form
@@ -252,7 +259,35 @@ def evaluate(cfg: EvalConfig, root=None, show_progress: bool = True, log_fn=prin
             "nearest_picks": {str(f): k for f, k in zip(sc, picks)}, "times": times, "dataset": str(path),
             "config": asdict(cfg), "torch_threads": torch.get_num_threads(),
             "feature_layers": list(EVAL_FEATURE_LAYERS), "choose_baselines": choose_base, "examples": examples,
-            "sh_form": {"form": sh_form, "choose_scores": sh_scores}}
+            "sh_form": {"form": sh_form, "choose_scores": sh_scores}, "reused": reused}
+
+
+def reused_work(dataset, run_dirs, started: str, wall0: float) -> dict:
+    """The cached work an evaluation that started at ``started`` (UTC ISO 8601, as
+    :func:`vhr.io.results.provenance` dates it; ``wall0``: the same instant as ``time.time()``)
+    stands on, as each part timed itself when it was done: ``{"data set": seconds}`` when
+    ``dataset``'s manifest was written before, ``{"training, N runs": seconds}`` from the
+    runs' ledgers (:data:`vhr.relight.variants.CLOCK`; the entries before ``started``), and
+    ``{"untimed runs": n}``, the count of cached runs trained before runs kept a ledger
+    (seconds unknown; :func:`vhr.relight.report.write_record` says so)."""
+    from vhr.io.run_clock import read_ledger
+
+    out: dict = {}
+    man = Path(dataset) / "manifest.json"
+    if man.is_file() and man.stat().st_mtime < wall0:
+        out["data set"] = float(json.loads(man.read_text()).get("seconds", 0.0))
+    secs, n, untimed = 0.0, 0, 0
+    for d in dict.fromkeys(Path(r) for r in run_dirs if r is not None):
+        before = [e.seconds for e in read_ledger(d / CLOCK) if e.started < started]
+        if before:
+            secs, n = secs + sum(before), n + 1
+        elif not (d / CLOCK).is_file():
+            untimed += 1
+    if n:
+        out[f"training, {n} runs"] = secs
+    if untimed:
+        out["untimed runs"] = untimed
+    return out
 
 
 def baseline_olat_relit(ds, cal, lin_video: np.ndarray, frames: list, ws: dict, sh_form: str = "projection"):

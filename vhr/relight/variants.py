@@ -13,6 +13,7 @@ settings, so a rerun with the same settings is free.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import json
@@ -23,6 +24,7 @@ import numpy as np
 
 from vhr.errors import check
 from vhr.io.atomic import write_text
+from vhr.io.run_clock import RunClock
 from vhr.relight import require_torch
 from vhr.relight.calibration import Calibration, linearize_frames
 from vhr.relight.config import EvalConfig
@@ -38,6 +40,7 @@ from vhr.relight.unet import UNet, UNetConfig, load_unet, save_unet  # noqa: E40
 __all__ = ["VARIANTS", "to_train_data", "exemplar_ratios", "init_head_bias", "train_variant", "selection_of"]
 
 VARIANTS = ("full", "supervised-only", "no-dual-gamma")
+CLOCK = "clock.json"    # a run's training-time ledger (vhr.io.run_clock), in its checkpoint folder
 # UNetConfig fields added after runs were cached, with the value that reproduces the old
 # network: at that value a field stays out of the run's cache key, so older runs keep theirs
 KEY_LATER_FIELDS = {"output_stride": 1}
@@ -177,9 +180,11 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
         if ckdir is not None:
             write_text(sel_path, json.dumps(sel, indent=1))
 
-    run_training(model, data, calib.weights, tcfg, checkpoint_dir=ckdir, resume=ckdir is not None, loss=loss,
-                 show_progress=show_progress, on_epoch_end=on_epoch_end if selector is not None else None,
-                 averaged=net if net is not model else None)
+    # the run's own training time over every invocation that trained it (read back by evaluate)
+    with RunClock(ckdir / CLOCK) if ckdir is not None else contextlib.nullcontext():
+        run_training(model, data, calib.weights, tcfg, checkpoint_dir=ckdir, resume=ckdir is not None, loss=loss,
+                     show_progress=show_progress, on_epoch_end=on_epoch_end if selector is not None else None,
+                     averaged=net if net is not model else None)
     model = net
     if ckdir is not None:
         write_text(ckdir / "calibration.json", json.dumps(
