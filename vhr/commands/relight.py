@@ -83,8 +83,8 @@ def register(sub, groups: dict) -> None:
              "U-Net and two ablations, and score predicted OLATs and HDRI relighting of the video frames "
              "against ground truth, with two baselines. Writes results.json (--out) and its section of "
              "docs/results.md; the last line is machine-readable.")
-    p.add_argument("--fast", action="store_true", help="64x64, 6 exemplars, 16 frames, depth 4 at "
-                   "output stride 2, 216 epochs, 3 seeds (under 10 minutes on 2 idle cores, cold)")
+    p.add_argument("--fast", action="store_true", help="96x96, 6 exemplars, 16 frames, depth 5 at "
+                   "output stride 2, 144 epochs, 3 seeds (about 10 minutes on 2 idle cores, cold)")
     p.add_argument("--preset", choices=["default", "seed"], default=None,
                    help="'default': sized for 2 CPU cores (3 h, 12 GB); 'seed': the seed's 512x512, depth 10, "
                         "1040 epochs (a GPU run: the backend picks CUDA when it works)")

@@ -127,22 +127,25 @@ def split_frames(cfg: EvalConfig) -> dict[str, list[int]]:
 
 def fast_config() -> EvalConfig:
     """``--fast`` (sized for the issue's 10 minutes on 2 CPU cores, 3 seeds; what it takes is
-    in docs/relight.md): 64 x 64 crops, 6
+    in docs/relight.md): 96 x 96 crops, 6
     exemplars (16 spp), 16 video frames (4 spp) at 6 frames/s (every 4th frame of the 24
     frames/s performance, so the 16 frames span 2.5 s of motion) split 6 / 4 / 6
-    (transductive / choose / inductive); a depth-4 U-Net (widths 8 .. 64, 1 x 1 head) with
-    the ratio head at output stride 2; 216 epochs (36 cycles of 5 + 1) at batch 1, L1
-    losses; Adam at the seed's lr 1e-3 (not chosen: a grid does not fit the budget); a
+    (transductive / choose / inductive); the default's depth-5 U-Net (widths 16 .. 128, 1 x 1
+    head) with the ratio head at output stride 2; 144 epochs (24 cycles of 5 + 1) at batch
+    1, L1 losses; Adam at the seed's lr 1e-3 (not chosen: a grid does not fit the budget); a
     moving average of the weights (decay 0.99), the averaged network's checkpoint chosen
     on the choose frames at the end of every cycle; 3 training seeds.
 
     Sizes chosen for the time budget (measured in docs/relight.md, under 10 minutes cold on
-    an idle 2-core machine), not on scored frames; the stride, the average and the
-    schedule's length from the choose frames' curves (``benchmarks/relight_curve.py fast
-    output_stride=2 epochs=288 ema=0.99``, seed 0, in docs/relight.md)."""
-    return EvalConfig(data=DataConfig(size=64, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
+    an idle 2-core machine), not on scored frames; the size, the network, the stride, the
+    average and the schedule's length from the choose frames' curves
+    (``benchmarks/relight_curve.py fast size=96 depth=5 base_width=16 max_width=128
+    epochs=216``, seed 0, in docs/relight.md): at 64 x 64 with widths 8 .. 64 ``full`` ran
+    level with the SH baseline; a step of these small networks costs mostly its overhead,
+    so the larger crop and network cost little more per epoch."""
+    return EvalConfig(data=DataConfig(size=96, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
                                       probe_res=256, probe_spp=32, fps=6.0),
-                      depth=4, base_width=8, max_width=64, head_kernel=1, output_stride=2, epochs=216,
+                      depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=144,
                       supervised_epochs=5, video_epochs=1, batch_size=1, lr=1e-3, lrs=(), features=False,
                       split=(6, 4, 6), seeds=3, ema=0.99)
 
