@@ -241,7 +241,7 @@ def test_reused_work_counts_only_what_earlier_invocations_did(tmp_path, monkeypa
                                                               entry("2026-12-17T12:00:05+00:00", 50.0)]}))
     (runs[2] / CLOCK).write_text(json.dumps({"invocations": [entry("2026-12-17T12:00:10+00:00", 280.0)]}))
     out = reused_work(data, [*runs, runs[0], None], start, time.time())   # a run listed twice counts once
-    assert out == {"data set": 73.0, "training, 2 runs": 400.0, "untimed runs": 1}
+    assert out == {"data set": 73.0, "training, 2 runs": 400.0, "training, 1 run from before the ledgers": None}
     assert reused_work(data, [runs[2]], start, 0.0) == {}        # the data set was written by this invocation
     from vhr.io import results as R
 
@@ -251,3 +251,8 @@ def test_reused_work_counts_only_what_earlier_invocations_did(tmp_path, monkeypa
                     reused={"data set": 73.0, "training, 2 runs": 400.0})
     assert "- took 12 s\n- reused cached work that took 473 s when it was done (data set 73 s, training, 2 runs " \
            "400 s)" in page.read_text()
+    rec = R.write_results("x", tmp_path / "o", command="c", split="s", table=[], summary={"k": 1}, seconds=12.0,
+                          reused=out)
+    assert rec["reused_s"]["training, 1 run from before the ledgers"] is None
+    assert "reused cached work that took at least 473 s when it was done (data set 73 s, training, 2 runs 400 s, " \
+           "training, 1 run from before the ledgers untimed)" in page.read_text()

@@ -152,8 +152,10 @@ def section_markdown(name: str, record: Mapping[str, Any]) -> str:
         parts.append(f"- took {record['seconds']:.0f} s")
     reused = record.get("reused_s") or {}
     if reused:
-        parts.append(f"- reused cached work that took {sum(reused.values()):.0f} s when it was done ("
-                     + ", ".join(f"{k} {v:.0f} s" for k, v in reused.items()) + ")")
+        known = sum(v for v in reused.values() if v is not None)
+        parts.append(f"- reused cached work that took {'at least ' if None in reused.values() else ''}{known:.0f} s "
+                     "when it was done (" + ", ".join(f"{k} {'untimed' if v is None else f'{v:.0f} s'}"
+                                                      for k, v in reused.items()) + ")")
     parts += ["", markdown_table(record["table"]), "", f"`{record['key_line']}`"]
     if record.get("notes"):
         parts += ["", record["notes"]]
@@ -180,7 +182,7 @@ def write_results(name: str, out_dir: str | os.PathLike, *, command: str, split:
                   table: Sequence[Mapping[str, Any]], summary: Mapping[str, Any],
                   config: Mapping[str, Any] | None = None, seconds: float | None = None,
                   notes: str = "", extra: Mapping[str, Any] | None = None, clock: RunClock | None = None,
-                  reused: Mapping[str, float] | None = None) -> dict:
+                  reused: Mapping[str, float | None] | None = None) -> dict:
     """Write ``out_dir/results.json`` and the section ``name`` of ``docs/results.md``.
 
     ``name``: the section key, e.g. ``relight-fast`` (letters, digits, ``-``, ``_``, ``.``);
@@ -190,8 +192,8 @@ def write_results(name: str, out_dir: str | os.PathLike, *, command: str, split:
     :class:`~vhr.io.run_clock.RunClock` of an evaluation that resumes, whose total over its
     invocations becomes ``seconds`` (and each invocation a row of ``invocations``);
     ``reused``: {what: seconds} of cached work this result was made from, timed when that
-    work was done by earlier invocations (e.g. a data set, trained networks), written beside
-    ``seconds`` (``reused_s`` in the JSON). Returns
+    work was done by earlier invocations (e.g. a data set, trained networks; None: done but
+    not timed), written beside ``seconds`` (``reused_s`` in the JSON). Returns
     the record.
     """
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name):
@@ -203,7 +205,8 @@ def write_results(name: str, out_dir: str | os.PathLike, *, command: str, split:
     record = {"name": name, "command": command, "commit": prov.commit, "date": prov.date,
               "machine": prov.machine, "split": split, "config": dict(config or {}),
               "seconds": None if seconds is None else float(seconds), **({"invocations": runs} if runs else {}),
-              **({"reused_s": {str(k): float(v) for k, v in reused.items()}} if reused else {}),
+              **({"reused_s": {str(k): None if v is None else float(v) for k, v in reused.items()}}
+                 if reused else {}),
               "table": [dict(r) for r in table], "summary": dict(summary),
               "key_line": key_line(summary), "notes": notes, **dict(extra or {})}
     out = Path(out_dir)

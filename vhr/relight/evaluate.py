@@ -268,8 +268,8 @@ def reused_work(dataset, run_dirs, started: str, wall0: float) -> dict:
     stands on, as each part timed itself when it was done: ``{"data set": seconds}`` when
     ``dataset``'s manifest was written before, ``{"training, N runs": seconds}`` from the
     runs' ledgers (:data:`vhr.relight.variants.CLOCK`; the entries before ``started``), and
-    ``{"untimed runs": n}``, the count of cached runs trained before runs kept a ledger
-    (seconds unknown; :func:`vhr.relight.report.write_record` says so)."""
+    ``{"training, n runs from before the ledgers": None}`` for cached runs trained before runs
+    kept a ledger (seconds unknown)."""
     from vhr.io.run_clock import read_ledger
 
     out: dict = {}
@@ -284,9 +284,9 @@ def reused_work(dataset, run_dirs, started: str, wall0: float) -> dict:
         elif not (d / CLOCK).is_file():
             untimed += 1
     if n:
-        out[f"training, {n} runs"] = secs
+        out[f"training, {n} run{'s' if n != 1 else ''}"] = secs
     if untimed:
-        out["untimed runs"] = untimed
+        out[f"training, {untimed} run{'s' if untimed != 1 else ''} from before the ledgers"] = None
     return out
 
 

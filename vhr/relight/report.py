@@ -126,13 +126,9 @@ def write_record(res: dict, out_dir, name: str, command: str, seconds: float | N
     """Write ``out_dir/results.json`` and the section ``name`` of ``docs/results.md`` (with the
     "beats" lines in its notes); return the record."""
     reused = dict(res.get("reused") or {})
-    untimed = int(reused.pop("untimed runs", 0))
     cache = ("The data set and the trained networks are cached by configuration under $VHR_CACHE_DIR/relight (a "
              "rerun with the same settings only scores); 'took' is this invocation's time, 'reused' the cached "
              "work's, as each part timed itself when it was done.")
-    if untimed:
-        cache += (f" {untimed} cached {'run was' if untimed == 1 else 'runs were'} trained before runs kept a "
-                  "ledger of their time: not counted.")
     return write_results(name, Path(out_dir), command=command, split=split_text(res), table=table_rows(res),
                          summary=key_summary(res), config=_flat_config(res["config"]), seconds=seconds,
                          notes="\n".join([f"- {ln}" for ln in beats_lines(res)]
