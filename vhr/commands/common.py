@@ -27,6 +27,22 @@ def int_at_least(name: str, low: int):
     return conv
 
 
+def number_or_word(word: str, convert, ok, valid: str):
+    """An argparse ``type=`` for a number (``convert``, accepted when ``ok(value)``) or the
+    word ``word`` (any case; returned as ``word``); ``valid`` says what numbers are valid."""
+    def conv(s):
+        if s.strip().lower() == word:
+            return word
+        try:
+            v = convert(s)
+        except ValueError:
+            v = None
+        if v is None or not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {valid} or {word!r}, got {s!r}")
+        return v
+    return conv
+
+
 def positive_int(name: str):
     """An argparse ``type=`` for integers >= 1; errors name the flag ``name``."""
     return int_at_least(name, 1)

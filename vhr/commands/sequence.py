@@ -22,6 +22,7 @@ from vhr.commands.common import (
     add_leaf,
     cluster_kwargs,
     int_list,
+    number_or_word,
     positive_int,
     progress_enabled,
 )
@@ -174,29 +175,9 @@ def register_sequence_commands(recon_sub) -> None:
     add_cluster_flags(e)
 
 
-# the two parse to SequenceConfig's values; left out (None), SequenceConfig's defaults apply
-def _rigid_cut(text: str) -> float | str:
-    if text.strip().lower() == "none":
-        return "none"
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 metres or 'none', got {text!r}")
-    return v
-
-
-def _min_views(text: str) -> int | str:
-    if text.strip().lower() == "auto":
-        return "auto"
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be a count of cameras >= 0 or 'auto', got {text!r}")
-    return v
+# these parse to SequenceConfig's values; left out (None), SequenceConfig's defaults apply
+_rigid_cut = number_or_word("none", float, lambda v: v > 0, "> 0 metres")
+_min_views = number_or_word("auto", int, lambda v: v >= 0, "a count of cameras >= 0")
 
 
 def _detail_params(path):
