@@ -258,3 +258,15 @@ def test_marker_seconds_add_up_the_frames_own_times(tmp_path):
         (tmp_path / k / "report.json").write_text(json.dumps({"seconds": sec, "timings": {}}))
     (tmp_path / "0003").mkdir()                          # a frame not finished: no marker yet
     assert _marker_seconds(tmp_path) == 42.5 and _marker_seconds(tmp_path / "none") == 0.0
+
+
+def test_sequence_cli_help_states_the_config_defaults(capsys):
+    """`vhr recon sequence` leaves the phase-5 defaults to SequenceConfig; its help must say them."""
+    import vhr.cli
+    from vhr.recon.sequence import AUTO, RIGID_CUT_M
+
+    assert SequenceConfig().rigid_cut == RIGID_CUT_M and SequenceConfig().pose_min_views == AUTO
+    with pytest.raises(SystemExit):
+        vhr.cli.main(["recon", "sequence", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"default {RIGID_CUT_M}" in text and f"default '{AUTO}'" in text
