@@ -92,8 +92,8 @@ def test_read_ledger_leaves_a_bad_one_alone(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{")
     assert read_ledger(bad) == [] and bad.read_text() == "{"
-    with RunClock(tmp_path / "c.json"):
-        pass
+    clock = RunClock(tmp_path / "c.json").start()
+    clock.stop()
     (e,) = read_ledger(tmp_path / "c.json")
     assert e.seconds >= 0 and e.started
 

@@ -37,14 +37,21 @@ class Invocation:
     seconds: float
 
 
+_UNREADABLE = (OSError, ValueError, KeyError, TypeError)
+
+
+def _parse(path: Path) -> list[Invocation]:
+    """The ledger's invocations; raises one of :data:`_UNREADABLE` when it cannot be read."""
+    doc = json.loads(path.read_text())
+    return [Invocation(str(e["started"]), str(e["commit"]), float(e["seconds"])) for e in doc["invocations"]]
+
+
 def read_ledger(path: str | Path) -> list[Invocation]:
     """The invocations of the ledger ``path`` without starting a clock: [] when there is
     none or it cannot be read (left where it is)."""
-    p = Path(path)
     try:
-        doc = json.loads(p.read_text())
-        return [Invocation(str(e["started"]), str(e["commit"]), float(e["seconds"])) for e in doc["invocations"]]
-    except (OSError, ValueError, KeyError, TypeError):
+        return _parse(Path(path))
+    except _UNREADABLE:
         return []
 
 
@@ -77,10 +84,8 @@ class RunClock:
         if not self.path.is_file():
             return []
         try:
-            doc = json.loads(self.path.read_text())
-            return [Invocation(str(e["started"]), str(e["commit"]), float(e["seconds"]))
-                    for e in doc["invocations"]]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            return _parse(self.path)
+        except _UNREADABLE as exc:
             kept = self.path.with_name(self.path.name + ".unreadable")
             try:                                 # nothing lost: the old ledger is kept beside
                 os.replace(self.path, kept)

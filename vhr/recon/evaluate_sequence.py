@@ -236,7 +236,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         fin = {}
 
         # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
-        views4 = views_in_every_frame(X4, perf.cameras)
+        views4 = res.phase4_views if res.phase4_views is not None else views_in_every_frame(X4, perf.cameras)
         views2 = views_in_every_frame(res.stages[PHASE2], perf.cameras)
         # the options both alignments reach (the phase-2 meshes the baseline aligns see no more cameras)
         k_options = tuple(sorted(set(pose_view_options(views4)) & set(pose_view_options(views2))))
@@ -304,7 +304,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         exact_tpl = None
         if exact_template:
             k = int(res.template_index)
-            em = _save_npz(rec / "exact-template.npz", vertices=gt[k], eye_pivots=perf.eye_pivots[k], frame=k)
+            em = _save_npz(rec / f"{EXACT}.npz", vertices=gt[k], eye_pivots=perf.eye_pivots[k], frame=k)
             Xe4, Pe4, sec_e = from_template(perf_dir, rec / EXACT, cfg.frame, k, em, rec / "phase3.npz", T,
                                             desc="oracle: frames from the exact personalized template", **par)
             Xe, pe5, _ = finish(Xe4, Pe4, res.personalized_head, SequenceConfig(

@@ -261,7 +261,9 @@ class SequenceResult:
     stage_pivots: {"phase2", "phase3", "phase4": (T, 2, 3)} eye pivots; stage_poses:
     {"phase3": (rotations (T, 3, 3), translations (T, 3))}; personalized_head: (V, 3) the
     personalized template's denoised shape in phase 3's head frame; pose_min_views: phase 5's
-    pose weights as used (``SequenceConfig.pose_min_views``, "auto" resolved).
+    pose weights as used (``SequenceConfig.pose_min_views``, "auto" resolved); phase4_views:
+    (V,) :func:`views_in_every_frame` of the phase-4 meshes (None when pose_min_views is 0,
+    which needs none).
     """
 
     vertices: np.ndarray
@@ -277,6 +279,7 @@ class SequenceResult:
     stage_poses: dict = field(default_factory=dict)
     personalized_head: np.ndarray | None = None
     pose_min_views: int | None = None
+    phase4_views: np.ndarray | None = None
 
 
 def _skin_weights() -> np.ndarray:
@@ -394,8 +397,10 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     timings[PHASE4] = time.perf_counter() - t
 
     t = time.perf_counter()
-    min_views = resolve_min_views(cfg, X4, perf.cameras)
-    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg, weights=pose_weights(X4, perf.cameras, min_views),
+    views4 = None if cfg.pose_min_views == 0 else views_in_every_frame(X4, perf.cameras)
+    min_views = resolve_min_views(cfg, X4, perf.cameras, views=views4)
+    Xf, p5, gaze = finish(X4, P4, p3.personalized_template, cfg,
+                          weights=pose_weights(X4, perf.cameras, min_views, views=views4),
                           gaze=eye_directions(X2, P2) if cfg.gaze_source == PHASE2 else None)
     timings["phase5"] = time.perf_counter() - t
 
@@ -403,7 +408,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     res = SequenceResult(Xf, p5.rotations, p5.translations, _pivots(p5, P4), gaze,
                          {PHASE2: X2, "phase3": p3.meshes, PHASE4: X4}, k, timings,
                          {PHASE2: sec2, PHASE4: sec4}, {PHASE2: P2, "phase3": P3, PHASE4: P4},
-                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template, min_views)
+                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template, min_views, views4)
     write_sequence(out, res, keys)
     return res
 
@@ -434,12 +439,13 @@ def _pivots(p, fallback: np.ndarray) -> np.ndarray:
     return fallback if p.world_pivots is None else p.world_pivots
 
 
-def resolve_min_views(cfg: SequenceConfig, meshes: np.ndarray, cameras) -> int:
+def resolve_min_views(cfg: SequenceConfig, meshes: np.ndarray, cameras, *, views: np.ndarray | None = None) -> int:
     """``cfg.pose_min_views`` as a count: "auto" is :func:`auto_min_views` of the meshes
-    (T, V, 3) seen by ``cameras``."""
+    (T, V, 3) seen by ``cameras`` (``views``: their :func:`views_in_every_frame`, when the
+    caller has it)."""
     if cfg.pose_min_views != AUTO:
         return int(cfg.pose_min_views)
-    return auto_min_views(views_in_every_frame(meshes, cameras), len(cameras))
+    return auto_min_views(views_in_every_frame(meshes, cameras) if views is None else views, len(cameras))
 
 
 def finish(X4: np.ndarray, P4: np.ndarray, template: np.ndarray, cfg: SequenceConfig, *, cameras=None,

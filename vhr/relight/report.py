@@ -125,7 +125,6 @@ def _flat_config(cfg: dict) -> dict:
 def write_record(res: dict, out_dir, name: str, command: str, seconds: float | None = None) -> dict:
     """Write ``out_dir/results.json`` and the section ``name`` of ``docs/results.md`` (with the
     "beats" lines in its notes); return the record."""
-    reused = dict(res.get("reused") or {})
     cache = ("The data set and the trained networks are cached by configuration under $VHR_CACHE_DIR/relight (a "
              "rerun with the same settings only scores); 'took' is this invocation's time, 'reused' the cached "
              "work's, as each part timed itself when it was done.")
@@ -134,7 +133,7 @@ def write_record(res: dict, out_dir, name: str, command: str, seconds: float | N
                          notes="\n".join([f"- {ln}" for ln in beats_lines(res)]
                                          + ["", "Table cells: mean ± sample std (ddof 1) over the training seeds. "
                                             + cache]),
-                         extra={"results": res}, reused=reused)
+                         extra={"results": res}, reused=res.get("reused"))
 
 
 def format_report(res: dict) -> str:
