@@ -56,9 +56,10 @@ def small_capture(tmp_path_factory):
 def test_refine_writes_mesh_and_log(small_capture, capsys):
     d = small_capture
     rc = main(["recon", "refine", "--frame", str(d / "frame"), "--gradients", str(d / "pol"), "--out",
-               str(d / "out"), "--budget", "4", "-q"])
+               str(d / "out"), "--method", "render", "--budget", "4", "-q"])
     assert rc == 0, capsys.readouterr().err
     info = json.loads((d / "out" / "refine.json").read_text())
+    assert info["method"] == "render"
     assert info["iterations"] >= 1 and info["stopped"] == "time_budget" and np.isfinite(info["losses"]).all()
     assert (d / "out" / "mesh.obj").is_file()
     with np.load(d / "out" / "result.npz") as r:
@@ -66,10 +67,23 @@ def test_refine_writes_mesh_and_log(small_capture, capsys):
         assert np.abs(r["vertices"] - r["stage_input"]).max() > 0
 
 
+@pytest.mark.slow
+def test_refine_normals_writes_mesh_and_log(small_capture, capsys):
+    d = small_capture
+    rc = main(["recon", "refine", "--frame", str(d / "frame"), "--gradients", str(d / "pol"), "--out",
+               str(d / "out-nf"), "-q"])
+    assert rc == 0, capsys.readouterr().err
+    info = json.loads((d / "out-nf" / "refine.json").read_text())
+    assert info["method"] == "normals" and info["triangles_with_target"] > 0
+    assert len(info["residual_deg"]) == 16 and np.isfinite(info["residual_deg"]).all()
+    with np.load(d / "out-nf" / "result.npz") as r:
+        assert np.abs(r["vertices"] - r["stage_input"]).max() > 0
+
+
 def test_refine_bad_input(fake_capture, tmp_path, capsys):
     d = fake_capture
     base = ["recon", "refine", "--frame", str(d / "frame"), "--out", str(tmp_path / "o"), "-q"]
-    assert main(base + ["--gradients", str(d / "pol"), "--budget", "0"]) == 2
+    assert main(base + ["--gradients", str(d / "pol"), "--method", "render", "--budget", "0"]) == 2
     assert "'--budget' must be > 0" in capsys.readouterr().err
     assert main(base + ["--gradients", str(tmp_path / "none")]) == 2
     assert "'--gradients' must be a capture folder" in capsys.readouterr().err

@@ -99,7 +99,11 @@ def register(subparsers, groups) -> None:
     r.add_argument("--gradients", required=True, help="polarized gradient capture of the same frame "
                    "(vhr recon capture-gradients; its calibration holds the cameras)")
     r.add_argument("--out", required=True, help="output folder (mesh.obj, refine.json)")
-    r.add_argument("--budget", type=float, default=90.0, help="seconds of refinement")
+    r.add_argument("--method", choices=("normals", "render"), default="normals",
+                   help="normals: fit the mesh to the capture's photometric normals (linear least squares, "
+                        "seconds); render: differentiable rendering against the cross-polarized images for "
+                        "--budget seconds")
+    r.add_argument("--budget", type=float, default=90.0, help="seconds of refinement (--method render)")
     r.add_argument("--unmasked", action="store_true",
                    help="every lit pixel counts (default: only the mesh's well-seen face, away from silhouettes)")
 
@@ -135,6 +139,10 @@ def register(subparsers, groups) -> None:
                    help="LED polarizers of the gradient capture: ghosh2011 (multi-view, one lighting state "
                         "per pattern; some specular light stays in the cross images) or ma2007 (exact per "
                         "camera: one capture per camera on a real stage)")
+    e.add_argument("--gradient-refine", choices=("normals", "render"), default="normals",
+                   help="with --capture gradients: fit the mesh to the capture's photometric normals (normals; "
+                        "--refine-budget only switches it on) or refine by differentiable rendering for "
+                        "--refine-budget seconds (render)")
     e.add_argument("--refine-unmasked", action="store_true",
                    help="refinement and baseline score every pixel, silhouettes included (default: only the "
                         "estimate's well-seen face, away from silhouettes)")
@@ -196,14 +204,14 @@ def cmd_refine(args) -> int:
 
     from vhr.io.atomic import atomic_path
     from vhr.recon.captures import DEFAULT_STAGE
-    from vhr.recon.evaluate import GRADIENT_REFINE, face_masks
-    from vhr.recon.inverse import refine_gradients
+    from vhr.recon.evaluate import GRADIENT_REFINE, NORMAL_FIT, face_masks
+    from vhr.recon.inverse import refine_gradients, refine_normals
     from vhr.recon.pipeline import ReconResult, write_result
     from vhr.recon.scan_fusion import read_capture_pairs
     from vhr.stage.presets import load_stage
     from vhr.subject.template import load_template
 
-    if not (args.budget > 0):
+    if args.method == "render" and not (args.budget > 0):
         raise InputError(f"vhr recon refine: '--budget' must be > 0 seconds, got {args.budget}")
     npz = Path(args.frame) / "result.npz"
     if not npz.is_file():
@@ -220,21 +228,31 @@ def cmd_refine(args) -> int:
     pairs, cams, _ = read_capture_pairs(args.gradients, where="vhr recon refine", flag="--gradients")
     still = np.ones(tpl.n_vertices, bool)
     still[np.asarray(tpl.skin_vertices)] = False
-    masks = None if args.unmasked else face_masks(v0, cams)
-    res = refine_gradients(v0, tpl.faces, cams, pairs, load_stage(DEFAULT_STAGE),
-                           replace(GRADIENT_REFINE, time_budget_s=float(args.budget)), fixed=still, masks=masks,
-                           progress=progress_enabled(args))
     out = Path(args.out)
-    write_result(out, ReconResult(vertices=res.vertices, stages={"input": v0, "refined": res.vertices},
+    if args.method == "normals":
+        nf = refine_normals(v0, tpl.faces, cams, pairs, NORMAL_FIT, fixed=still, region=~still,
+                            progress=progress_enabled(args))
+        vertices, seconds = nf.vertices, nf.seconds
+        info = {"method": "normals", "seconds": nf.seconds, "residual_deg": nf.residual_deg.tolist(),
+                "triangles_with_target": int((nf.target_weight > 0).sum()), "config": repr(nf.config)}
+        summary = (f"{len(nf.residual_deg)} iterations in {nf.seconds:.1f} s (median normal residual "
+                   f"{nf.residual_deg[0]:.2f} -> {nf.residual_deg[-1]:.2f} deg)")
+    else:
+        masks = None if args.unmasked else face_masks(v0, cams)
+        res = refine_gradients(v0, tpl.faces, cams, pairs, load_stage(DEFAULT_STAGE),
+                               replace(GRADIENT_REFINE, time_budget_s=float(args.budget)), fixed=still, masks=masks,
+                               progress=progress_enabled(args))
+        vertices, seconds = res.vertices, res.seconds
+        info = {"method": "render", "iterations": res.iterations, "stopped": res.stopped, "seconds": res.seconds,
+                "losses": res.losses.tolist(), "config": repr(res.config)}
+        summary = f"{res.iterations} iterations in {res.seconds:.0f} s (loss {res.losses[0]:.5f} -> {res.losses[-1]:.5f})"
+    write_result(out, ReconResult(vertices=vertices, stages={"input": v0, "refined": vertices},
                                   landmarks3d=lm3, eye_pivots=pivots,
-                                  landmark_source="input", seconds=res.seconds, timings={"refine": res.seconds},
+                                  landmark_source="input", seconds=seconds, timings={"refine": seconds},
                                   cues=[]))
     with atomic_path(out / "refine.json") as tmp:
-        tmp.write_text(json.dumps({"frame": str(args.frame), "gradients": str(args.gradients),
-                                   "iterations": res.iterations, "stopped": res.stopped, "seconds": res.seconds,
-                                   "losses": res.losses.tolist(), "config": repr(res.config)}, indent=1))
-    print(f"wrote {out}/mesh.obj: {res.iterations} iterations in {res.seconds:.0f} s "
-          f"(loss {res.losses[0]:.5f} -> {res.losses[-1]:.5f})")
+        tmp.write_text(json.dumps({"frame": str(args.frame), "gradients": str(args.gradients), **info}, indent=1))
+    print(f"wrote {out}/mesh.obj: {summary}")
     return 0
 
 
@@ -268,7 +286,7 @@ def cmd_evaluate(args) -> int:
         spp=args.spp, refine_budget_s=args.refine_budget, final_stage=args.final, landmarks=args.landmarks,
         iterations=args.iterations, polish=args.polish, dense_grid=args.dense_grid, baseline=not args.no_baseline,
         refine_mask=not args.refine_unmasked, capture=args.capture, polarization=args.polarization,
-        show_progress=progress_enabled(args))
+        gradient_method=args.gradient_refine, show_progress=progress_enabled(args))
     return 0
 
 

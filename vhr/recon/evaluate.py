@@ -12,7 +12,8 @@ noise, see :func:`vhr.recon.captures.render_views`; monochrome). Scores, in mill
   surface (exact point-triangle distance), median and 90th percentile;
 - correspondence error: ``|x_i - x_i^gt|`` for the same vertex i (one topology);
 - a baseline: Mitsuba inverse rendering with LargeSteps alone from the landmark fit for the
-  same wall time (:func:`vhr.recon.inverse.largesteps_baseline`, stage "baseline-ls");
+  same wall time (:func:`vhr.recon.inverse.largesteps_baseline`, stage "baseline-ls"; with the
+  gradient capture's normal fit, the same fit from the landmark fit, stage "baseline-nf");
 - both on the visible face (skin vertices seen by >= 2 cameras in the ground truth and in
   front of the ears, ``z > 0``) and on the back of the head (skin vertices seen by no
   camera).
@@ -20,8 +21,11 @@ noise, see :func:`vhr.recon.captures.render_views`; monochrome). Scores, in mill
 ``capture="gradients"`` (``--capture gradients``, issue 17) also renders each frame's polarized
 spherical-gradient capture (:func:`vhr.render.polarized.write_polarized_captures`, the same
 cameras, cached in ``<frame>/polarized-<arrangement>``) and refines the warped mesh against its
-cross-polarized images (:func:`vhr.recon.inverse.refine_gradients`, :data:`GRADIENT_REFINE`);
-the baseline gets the same capture and the same refinement from the landmark fit. With
+cross-polarized images: by default (``gradient_method="normals"``) by fitting the mesh to the
+capture's photometric normals (:func:`vhr.recon.inverse.refine_normals`, :data:`NORMAL_FIT`),
+or (``"render"``) by differentiable rendering (:func:`vhr.recon.inverse.refine_gradients`,
+:data:`GRADIENT_REFINE`); the baseline gets the same capture and the same refinement from the
+landmark fit. With
 ``final_stage="refined"`` a refinement that fails is an error (no fallback to the warped
 stage) and the last line gains ``warped_median_mm=<x> warped_p90_mm=<y>``.
 
@@ -52,10 +56,12 @@ import numpy as np
 from vhr.errors import check
 from vhr.io.results import write_results
 from vhr.recon.inverse import (
+    NormalFitConfig,
     RefineConfig,
     largesteps_baseline,
     refine,
     refine_gradients,
+    refine_normals,
     region_masks,
 )
 from vhr.recon.metrics import vertex_errors_mm
@@ -150,21 +156,28 @@ def oracle_landmarks(gt: np.ndarray, cameras, rng: np.random.Generator, noise_px
 
 
 DEFAULTS = dict(refine_budget_s=60.0, landmarks="auto", iterations=5, polish=4, dense_grid=0, baseline=True,
-                final_stage="warped", refine_mask=True, capture="flat", polarization="ghosh2011")
+                final_stage="warped", refine_mask=True, capture="flat", polarization="ghosh2011",
+                gradient_method="normals")
 CAPTURES = ("flat", "gradients")
+#: How ``--capture gradients`` refines: "normals" (:func:`vhr.recon.inverse.refine_normals`) or
+#: "render" (:func:`vhr.recon.inverse.refine_gradients`, differentiable rendering).
+GRADIENT_METHODS = ("normals", "render")
 #: LED polarizer arrangements of the gradient capture (of :data:`vhr.render.polarized.ARRANGEMENTS`)
 POLARIZATIONS = ("ghosh2011", "ma2007")
 #: The gradient refinement's settings (``--capture gradients``), chosen on the development frames
 #: (seeds 8 and 9, smile and jaw-open, ``--fast`` rig; docs/recon.md), never on scored frames.
 GRADIENT_REFINE = RefineConfig(iterations=400, lr=1e-4, lambda_=5.0, spp=16, adam_uniform=True, integrator="prb",
                                views_per_iter=None, max_width=128, pyramid=None, gradient_loss="ratio")
+#: The normal fit's settings (``--capture gradients``, the default ``--gradient-refine normals``):
+#: :class:`vhr.recon.inverse.NormalFitConfig`'s defaults, chosen on the same development frames.
+NORMAL_FIT = NormalFitConfig()
 #: Samples per pixel and sampler of the polarized gradient capture (as ``vhr recon scan-evaluate``'s).
 GRADIENT_SPP = 16
 GRADIENT_SAMPLER = "multijitter"
 _FLAGS = dict(seeds="--seeds", expressions="--expressions", width="--width", views="--views", spp="--spp",
               refine_budget_s="--refine-budget", landmarks="--landmarks", iterations="--iterations",
               polish="--polish", dense_grid="--dense-grid", final_stage="--final", capture="--capture",
-              polarization="--polarization")
+              polarization="--polarization", gradient_method="--gradient-refine")
 
 
 def _as_list(v):
@@ -206,12 +219,18 @@ def gradient_capture(folder: Path, subject, cameras, seed: int, arrangement: str
 
 
 def _refine_stage(v0: np.ndarray, budget: float | None, cap, pairs: dict | None, tmpl, dome, still: np.ndarray,
-                  refine_mask: bool, show_progress: bool, unbounded: bool = False):
-    """One refinement of ``v0`` for ``budget`` seconds: against the gradient capture's ``pairs``
-    (:func:`vhr.recon.inverse.refine_gradients`, :data:`GRADIENT_REFINE`; ``unbounded``: as many
-    iterations as the budget allows, the baseline) or, when ``pairs`` is None, against the flat-lit
-    images (:func:`vhr.recon.inverse.refine`)."""
+                  refine_mask: bool, show_progress: bool, unbounded: bool = False, gradient_method: str = "normals"):
+    """One refinement of ``v0``: against the gradient capture's ``pairs``, by the normal fit
+    (``gradient_method="normals"``: :func:`vhr.recon.inverse.refine_normals`, :data:`NORMAL_FIT`,
+    its own iterations, no budget) or for ``budget`` seconds by differentiable rendering
+    (``"render"``: :func:`vhr.recon.inverse.refine_gradients`, :data:`GRADIENT_REFINE`;
+    ``unbounded``: as many iterations as the budget allows, the baseline), or, when ``pairs`` is
+    None, against the flat-lit images (:func:`vhr.recon.inverse.refine`)."""
     from vhr.stage import patterns as P
+
+    if pairs is not None and gradient_method == "normals":
+        return refine_normals(v0, tmpl.faces, cap.cameras, pairs, NORMAL_FIT, fixed=still, region=~still,
+                              progress=show_progress)
 
     m = face_masks(v0, cap.cameras) if refine_mask else None
     if pairs is not None:
@@ -251,8 +270,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
         expressions: Sequence[str] | None = None, width: int | None = None, views: Sequence[int] | None = None,
         spp: int | None = None, refine_budget_s: float | None = 60.0, landmarks: str = "auto",
         iterations: int = 5, polish: int = 4, dense_grid: int = 0, baseline: bool = True, final_stage: str = "warped",
-        refine_mask: bool = True, capture: str = "flat", polarization: str = "ghosh2011", show_progress: bool = True,
-        printer=print) -> dict:
+        refine_mask: bool = True, capture: str = "flat", polarization: str = "ghosh2011",
+        gradient_method: str = "normals", show_progress: bool = True, printer=print) -> dict:
     """Render, reconstruct and score; returns the results dict (``summary``, ``frames``).
 
     Writes ``<out>/results.json`` and the run's section of ``docs/results.md``
@@ -279,6 +298,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     state per pattern; its cross images keep part of the specular reflection away from the
     camera's horizon and vertical plane) or "ma2007" (exact for each camera: each camera's
     pairs under its own polarizer pattern, one capture per camera on a real stage).
+    gradient_method: how ``capture="gradients"`` refines, "normals" (the mesh fitted to the
+    capture's photometric normals, seconds) or "render" (differentiable rendering for
+    ``refine_budget_s``); the baseline uses the same method from the landmark fit.
     """
     import vhr.subject as S
     from vhr.recon.captures import read_captures, read_template, write_captures
@@ -293,6 +315,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
           final_stage)
     check(capture in CAPTURES, "recon evaluate", "capture", f"one of {CAPTURES}", capture)
     check(polarization in POLARIZATIONS, "recon evaluate", "polarization", f"one of {POLARIZATIONS}", polarization)
+    check(gradient_method in GRADIENT_METHODS, "recon evaluate", "gradient_refine", f"one of {GRADIENT_METHODS}",
+          gradient_method)
+    check(gradient_method == "normals" or capture == "gradients", "recon evaluate", "gradient_refine",
+          "'normals' unless --capture gradients (it picks the gradient capture's refinement)", gradient_method)
     check(polarization == "ghosh2011" or capture == "gradients", "recon evaluate", "polarization",
           "'ghosh2011' unless --capture gradients (only the gradient capture is polarized)", polarization)
     check(capture == "flat" or refine_budget_s is None or refine_budget_s > 0, "recon evaluate", "refine_budget",
@@ -308,7 +334,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
             base[k] = v
     settings = dict(refine_budget_s=refine_budget_s, landmarks=landmarks, iterations=iterations, polish=polish,
                     dense_grid=dense_grid, baseline=baseline, final_stage=final_stage, refine_mask=refine_mask,
-                    capture=capture, polarization=polarization)
+                    capture=capture, polarization=polarization, gradient_method=gradient_method)
     changed.update({k: v for k, v in settings.items() if v != DEFAULTS[k]})
     check(landmarks in ("auto", "dlib", "oracle"), "recon evaluate", "landmarks", "'auto', 'dlib' or 'oracle'",
           landmarks)
@@ -362,7 +388,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                 tr = time.perf_counter()
                 try:
                     rr = _refine_stage(res.vertices, refine_budget_s, cap, pairs, tmpl, dome, still, refine_mask,
-                                       show_progress)
+                                       show_progress, gradient_method=gradient_method)
                     stages["refined"] = np.asarray(rr.vertices, np.float64)
                 except Exception as exc:  # noqa: BLE001 - scored as missing, unless it is the final stage
                     if final_stage == "refined":
@@ -375,14 +401,17 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                     try:   # the same refinement alone from the landmark fit, for the pipeline's whole time
                         if pairs is not None:
                             rb = _refine_stage(res.stages["landmarks"], max(secs, 1.0), cap, pairs, tmpl, dome,
-                                               still, refine_mask, show_progress, unbounded=True)
+                                               still, refine_mask, show_progress, unbounded=True,
+                                               gradient_method=gradient_method)
                         else:
                             lm_masks = face_masks(res.stages["landmarks"], cap.cameras) if refine_mask else None
                             rb = largesteps_baseline(res.stages["landmarks"], tmpl.faces, cap.cameras,
                                                      cap.images, dome, P.flat(dome, "blue"), max(secs, 1.0),
                                                      RefineConfig(), fixed=still, progress=show_progress,
                                                      masks=lm_masks)
-                        stages["baseline-ls"] = np.asarray(rb.vertices, np.float64)
+                        # the normal fit alone from the landmarks is no LargeSteps run: its own name
+                        bname = "baseline-nf" if pairs is not None and gradient_method == "normals" else "baseline-ls"
+                        stages[bname] = np.asarray(rb.vertices, np.float64)
                     except Exception as exc:  # noqa: BLE001
                         printer(f"# largesteps baseline failed: {type(exc).__name__}: {exc}")
             gt = cap.ground_truth
@@ -451,7 +480,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
     write_results(name, out, command=command, split=_split(base), table=table,
                   summary=key,
                   config=dict(config, **settings, final_stage_scored=final,
-                              **({"gradient_refine": repr(GRADIENT_REFINE), "gradient_spp": GRADIENT_SPP,
+                              **({("normal_fit" if gradient_method == "normals" else "gradient_refine"):
+                                  repr(NORMAL_FIT if gradient_method == "normals" else GRADIENT_REFINE),
+                                  "gradient_spp": GRADIENT_SPP,
                                   "gradient_sampler": GRADIENT_SAMPLER} if capture == "gradients" else {})), seconds=time.perf_counter() - t_run,
                   notes="Millimetres on the visible face (skin seen by >= 2 cameras, in front of the ears); "
                         "back: skin seen by no camera. Per-vertex error maps: report.html in the work folder.",

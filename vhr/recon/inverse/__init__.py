@@ -21,6 +21,8 @@ One job per module:
 - :mod:`~vhr.recon.inverse.optimize`: the loop, :func:`refine`;
 - :mod:`~vhr.recon.inverse.gradients`: :func:`refine_gradients`, the same against the
   cross-polarized spherical-gradient capture (issue 17: the light stage's shape cue);
+- :mod:`~vhr.recon.inverse.normal_fit`: :func:`refine_normals`, the mesh fitted to the
+  gradient capture's photometric normals by linear least squares (Nehab et al. 2005);
 - :mod:`~vhr.recon.inverse.baseline`: :func:`largesteps_baseline` (equal wall time);
 - :mod:`~vhr.recon.inverse.perturb`: :func:`smooth_offsets` for experiments.
 
@@ -33,6 +35,7 @@ from vhr.recon.inverse.config import RefineConfig, RefineResult
 from vhr.recon.inverse.gradients import refine_gradients
 from vhr.recon.inverse.light import pattern_envmap
 from vhr.recon.inverse.masks import region_masks
+from vhr.recon.inverse.normal_fit import NormalFitConfig, NormalFitResult, refine_normals
 from vhr.recon.inverse.optimize import refine
 from vhr.recon.inverse.parametrization import MeshParametrization
 from vhr.recon.inverse.perturb import smooth_offsets
@@ -40,6 +43,6 @@ from vhr.recon.inverse.scene import build_refine_scene
 from vhr.recon.inverse.subdivision import midpoint_subdivision
 from vhr.recon.metrics import geometry_errors_mm
 
-__all__ = ["MeshParametrization", "RefineConfig", "RefineResult", "build_refine_scene", "estimate_albedo",
-           "geometry_errors_mm", "largesteps_baseline", "midpoint_subdivision", "pattern_envmap", "refine", "refine_gradients",
+__all__ = ["MeshParametrization", "NormalFitConfig", "NormalFitResult", "RefineConfig", "RefineResult", "build_refine_scene", "estimate_albedo",
+           "geometry_errors_mm", "largesteps_baseline", "midpoint_subdivision", "pattern_envmap", "refine", "refine_gradients", "refine_normals",
            "region_masks", "smooth_offsets"]
