@@ -118,12 +118,12 @@ def test_refine_normals_bad_input():
     pairs = _analytic_pairs(v, f, cams)
     cross_only = {k: x for k, x in pairs.items() if k[1] == "cross"}
     inv.refine_normals(v, f, cams, cross_only, inv.NormalFitConfig(iterations=1), progress=False)   # diffuse: enough
-    with pytest.raises(InputError, match="lacks the parallel-polarized x gradient"):
+    with pytest.raises(InputError, match=r"lacks the polarized pair \(x, parallel\)"):
         inv.refine_normals(v, f, cams, cross_only, inv.NormalFitConfig(source="specular"), progress=False)
     small = {k: {c: x[:16, :16] for c, x in d.items()} for k, d in pairs.items()}
-    with pytest.raises(InputError, match=r"a \(32, 32\) image"):
+    with pytest.raises(InputError, match=r"x_cross/c0 is \(16, 16\), its camera \(32, 32\)"):
         inv.refine_normals(v, f, cams, small, progress=False)
-    with pytest.raises(InputError, match="lacks camera 'c0'"):
+    with pytest.raises(InputError, match="camera 'c0' has no x_cross image"):
         inv.refine_normals(v, f, cams, {k: {c: x for c, x in d.items() if c != "c0"} for k, d in pairs.items()},
                            progress=False)
     with pytest.raises(InputError, match="'source'"):

@@ -131,7 +131,8 @@ def register(subparsers, groups) -> None:
     e.add_argument("--final", choices=("warped", "refined"), default="warped",
                    help="the stage the last line reports (the refinement is scored as a row either way)")
     e.add_argument("--refine-budget", type=float, default=60.0,
-                   help="seconds of inverse-rendering refinement per frame (0: none)")
+                   help="seconds of inverse-rendering refinement per frame (0: none; the normal fit of "
+                        "--capture gradients runs its own rounds, any value > 0 switches it on)")
     e.add_argument("--capture", choices=("flat", "gradients"), default="flat",
                    help="what the refinement (and its baseline) fits: the flat-lit images, or a polarized "
                         "spherical-gradient capture rendered per frame (cross-polarized: diffuse only)")

@@ -192,15 +192,17 @@ class Scan:
         return self.seen.shape[0]
 
 
-def _check_pairs(pairs: Mapping, cameras: Sequence[Camera], where: str) -> None:
+def check_pairs(pairs: Mapping, cameras: Sequence[Camera], where: str, pols: Sequence[str] = POLS) -> None:
+    """InputErrors naming ``where`` unless ``pairs`` holds every pattern of x, y, z, full under
+    each analyser of ``pols`` for every camera, each image of its camera's size."""
     for a in AXES:
-        for pol in POLS:
+        for pol in pols:
             if (a, pol) not in pairs:
                 raise InputError(f"{where}: the capture lacks the polarized pair ({a}, {pol}) (need x, y, z, full x "
-                                 "cross, parallel)")
+                                 f"{', '.join(pols)})")
     for cam in cameras:
         for a in AXES:
-            for pol in POLS:
+            for pol in pols:
                 img = pairs[(a, pol)].get(cam.name)
                 if img is None:
                     raise InputError(f"{where}: camera {cam.name!r} has no {a}_{pol} image")
@@ -226,7 +228,7 @@ def fuse_views(pairs: Mapping, cameras: Sequence[Camera], base: BaseGeometry, oc
     cams = list(cameras)
     check(len(cams) >= 1, where, "cameras", "at least one camera", len(cams))
     check(base.res == int(s.res), where, "base", f"a BaseGeometry at res {s.res}", base.res)
-    _check_pairs(pairs, cams, where)
+    check_pairs(pairs, cams, where)
     idx = np.flatnonzero(base.covered.ravel())
     P = base.points.reshape(-1, 3)[idx]
     N = base.normals.reshape(-1, 3)[idx]
@@ -416,5 +418,5 @@ def read_capture_pairs(folder: str | os.PathLike, where: str = "vhr recon scan",
     names = [c.name for c in cams]
     if sorted(names) != sorted(info.get("views", [])):
         raise InputError(f"{where}: the calibration's cameras {names} are not capture.json's views {info.get('views')}")
-    _check_pairs(pairs, cams, where)
+    check_pairs(pairs, cams, where)
     return pairs, cams, info

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from vhr.errors import InputError, check, check_int
+from vhr.errors import check, check_int
 from vhr.mesh import face_normals, vertex_normals
 from vhr.progress import progress as _progress
 from vhr.stage.camera import Camera
@@ -147,23 +147,6 @@ def _view_stacks(pairs: Mapping, cam: Camera, source: str) -> np.ndarray:
         return cross
     par = np.stack([np.asarray(pairs[(a, "parallel")][cam.name], np.float64) for a in AXES])
     return par - cross
-
-
-def _check_pairs(pairs: Mapping, cameras: Sequence[Camera], source: str, where: str) -> None:
-    from vhr.recon.photometric import AXES
-
-    pols = ("cross",) if source == "diffuse" else ("cross", "parallel")
-    for a in AXES:
-        for p in pols:
-            if (a, p) not in pairs:
-                raise InputError(f"{where}: 'pairs' lacks the {p}-polarized {a} gradient images (source={source!r} "
-                                 f"needs patterns {list(AXES)} x {list(pols)}: a polarized gradient capture)")
-            for cam in cameras:
-                im = pairs[(a, p)].get(cam.name)
-                if im is None:
-                    raise InputError(f"{where}: 'pairs' lacks camera {cam.name!r} for pattern {a} ({p})")
-                check(np.shape(im)[:2] == (cam.height, cam.width), where, f"pairs[({a!r}, {p!r})][{cam.name!r}]",
-                      f"a ({cam.height}, {cam.width}) image", np.shape(im))
 
 
 def triangle_samples(level: int) -> np.ndarray:
@@ -313,7 +296,9 @@ def refine_normals(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Ca
           f"[{int(f.min())}, {int(f.max())}]")
     cams = list(cameras)
     check(len(cams) >= 1, where, "cameras", "at least one camera", len(cams))
-    _check_pairs(pairs, cams, config.source, where)
+    from vhr.recon.scan_fusion import check_pairs
+
+    check_pairs(pairs, cams, where, ("cross",) if config.source == "diffuse" else ("cross", "parallel"))
     still = np.zeros(len(V0), bool) if fixed is None else np.asarray(fixed, bool)
     check(still.shape == (len(V0),), where, "fixed", f"a ({len(V0)},) bool mask", still.shape)
     reg_v = np.ones(len(V0), bool) if region is None else np.asarray(region, bool)
