@@ -268,3 +268,16 @@ def test_scan_cli_end_to_end_small(tmp_path, capsys):
     assert np.median(n[:, 2]) > 0.5                    # the face looks towards +Z, the cameras' side
     assert np.median(d["albedo"][seen]) > 0.05
     assert json.loads((tmp_path / "scan" / "scan.json").read_text())["res"] == 64
+
+
+def test_scan_evaluate_bad_polarization(tmp_path, capsys):
+    from vhr.recon.scan_evaluate import run
+
+    with pytest.raises(InputError, match="'--polarization'"):
+        run(str(tmp_path / "o"), fast=True, polarization="circular", printer=lambda *_: None)
+    from vhr.cli import main
+
+    with pytest.raises(SystemExit) as exc:        # argparse's choices
+        main(["recon", "scan-evaluate", "--fast", "--out", str(tmp_path / "o"), "--polarization", "linear"])
+    assert exc.value.code == 2 and "--polarization" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

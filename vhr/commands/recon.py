@@ -315,6 +315,9 @@ def _register_scan(sub) -> None:
     e.add_argument("--spp", type=positive_int("--spp"), default=None,
                    help="samples per pixel (default 16; the multijitter sampler wants a square: 16, 36, 64)")
     e.add_argument("--res", type=positive_int("--res"), default=None, help="face-chart map side (default 1024)")
+    e.add_argument("--polarization", choices=("ghosh2011", "ma2007"), default="ghosh2011",
+                   help="LED polarizers: ghosh2011 (multi-view, one lighting state per pattern) or ma2007 (exact "
+                        "per camera: one capture per camera on a real stage)")
 
 
 def _pow2(flag: str, v: int) -> None:
@@ -347,5 +350,5 @@ def cmd_scan_evaluate(args) -> int:
     if args.res is not None:
         _pow2("--res", args.res)
     run(args.out, fast=args.fast, subject_spec=args.subject, width=args.width, views=args.views, spp=args.spp,
-        res=args.res, show_progress=progress_enabled(args))
+        res=args.res, polarization=args.polarization, show_progress=progress_enabled(args))
     return 0

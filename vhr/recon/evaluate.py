@@ -470,7 +470,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                        refine_seconds=float(np.mean([r["seconds_refine"] for r in rows])))
         printer(f"# refined better than warped in face median and p90 on {better} of {len(rows)} frames; "
                 f"refinement {summary['refine_seconds']:.0f} s per frame"
-                + (f", gradient capture {np.mean(capture_secs):.0f} s per frame" if capture_secs else ""))
+                + (f", gradient capture {np.mean(capture_secs):.0f} s per frame"
+                   + (" (reused from the work folder where 0)" if min(capture_secs) == 0 else "")
+                   if capture_secs else ""))
     if final == "refined":
         wm, wp, _ = pooled("warped")
         line += f" warped_median_mm={wm:.3f} warped_p90_mm={wp:.3f}"

@@ -2,9 +2,10 @@
 
 For every frame the page shows the per-vertex geometric error (distance to the true
 surface) and correspondence error (``|x_i - x_i^gt|``) of each stage (landmarks, warped,
-refined, baseline-ls) as front-view maps of the ground-truth face (Gouraud-shaded,
-0-5 mm), next to the table of the evaluation. The data come from each frame's
-``recon.npz`` (:func:`vhr.recon.evaluate.write_stages`); matplotlib draws them.
+refined, and the baseline: baseline-ls, or baseline-nf for the normal fit) as front-view
+maps of the ground-truth face (Gouraud-shaded, 0-5 mm), next to the table of the
+evaluation. The data come from each frame's ``recon.npz``
+(:func:`vhr.recon.evaluate.write_stages`); matplotlib draws them.
 """
 
 from __future__ import annotations

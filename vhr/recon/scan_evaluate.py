@@ -3,7 +3,7 @@
 1. **Capture** (:func:`render_capture`): the digital human (default: ``default``, seed 0,
    neutral, 1K maps) under the capture sphere's four gradient patterns, cross- and
    parallel-polarized (:func:`vhr.render.polarized.write_polarized_captures`, arrangement
-   ``ghosh2011``), seen by the ``mvs-12`` rig cropped to the face (:func:`vhr.recon.captures.crop_rig`).
+   ``ghosh2011``, or ``ma2007`` with ``--polarization ma2007``), seen by the ``mvs-12`` rig cropped to the face (:func:`vhr.recon.captures.crop_rig`).
    The folder is cached in the work folder and reused when its settings match.
 2. **Scan** (:func:`vhr.recon.scan_fusion.fuse_views`) over the base mesh: the subject's
    mesh without the fine displacement (the stand-in for the stage's multi-view stereo
@@ -154,9 +154,11 @@ def scores(scan: Scan, truth: dict, mask: np.ndarray, disp: np.ndarray) -> dict:
 
 
 def render_capture(folder: Path, subject, spec: str, *, width: int, views: Sequence[int] | None, spp: int,
-                   seed: int = 0, show_progress: bool = True) -> tuple[Path, float, bool]:
+                   seed: int = 0, arrangement: str = "ghosh2011", show_progress: bool = True
+                   ) -> tuple[Path, float, bool]:
     """(folder, seconds, reused): the polarized gradient capture of ``subject`` (module
-    docstring, step 1), reused when ``folder/capture.json`` records the same settings."""
+    docstring, step 1) under the LED polarizer ``arrangement``, reused when
+    ``folder/capture.json`` records the same settings."""
     from vhr.recon.captures import DEFAULT_STAGE, select_cameras
     from vhr.render.crop import crop_rig, face_points
     from vhr.render.polarized import PolarizedSettings, write_polarized_captures
@@ -164,7 +166,7 @@ def render_capture(folder: Path, subject, spec: str, *, width: int, views: Seque
 
     key = {"spec": spec, "width": int(width), "views": None if views is None else [int(v) for v in views],
            "spp": int(spp), "seed": int(seed), "texture_res": int(subject.skin.res), "rig": "mvs-12",
-           "crop": "face", "stage": DEFAULT_STAGE, "arrangement": "ghosh2011", "sampler": SAMPLER}
+           "crop": "face", "stage": DEFAULT_STAGE, "arrangement": arrangement, "sampler": SAMPLER}
     man = folder / "capture.json"
     if man.is_file():
         try:
@@ -176,15 +178,18 @@ def render_capture(folder: Path, subject, spec: str, *, width: int, views: Seque
     cams = select_cameras(load_rig("mvs-12", width=int(width)), views)
     cams = crop_rig(cams, "face", face_points(subject))
     dome = load_stage(DEFAULT_STAGE)
-    write_polarized_captures(folder, subject.render_parts(), dome, cams, PolarizedSettings(spp=int(spp), seed=int(seed), sampler=SAMPLER),
+    write_polarized_captures(folder, subject.render_parts(), dome, cams, PolarizedSettings(spp=int(spp), seed=int(seed), sampler=SAMPLER,
+                                                                                 arrangement=arrangement),
                              subject_info={"spec": spec, "scan_eval_key": key}, show_progress=show_progress)
     return folder, time.perf_counter() - t0, False
 
 
 def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "default", width: int | None = None,
         views: Sequence[int] | None = None, spp: int | None = None, res: int | None = None,
-        show_progress: bool = True, printer=print) -> dict:
-    """Capture, scan and score (module docstring); returns the summary dict."""
+        polarization: str = "ghosh2011", show_progress: bool = True, printer=print) -> dict:
+    """Capture, scan and score (module docstring); returns the summary dict. ``polarization``:
+    the LED polarizer arrangement, "ghosh2011" (multi-view) or "ma2007" (exact per camera,
+    :data:`vhr.render.polarized.ARRANGEMENTS`); the capture is kept per arrangement."""
     from vhr.io.results import markdown_table, write_results
     from vhr.subject import from_spec
 
@@ -194,13 +199,16 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
         if v is not None:
             cfg[k] = tuple(v) if k == "views" else int(v)
     R = int(cfg["res"])
+    check(polarization in ("ghosh2011", "ma2007"), "vhr recon scan-evaluate", "--polarization",
+          "'ghosh2011' or 'ma2007'", polarization)
     check(R >= 16 and (R & (R - 1)) == 0, "vhr recon scan-evaluate", "--res", "a power of two >= 16", R)
     out_p = Path(out)
     out_p.mkdir(parents=True, exist_ok=True)
     subject = from_spec(subject_spec)
     check(subject.skin.res >= R, "vhr recon scan-evaluate", "--res", f"<= the subject's face map {subject.skin.res}", R)
-    cap, t_cap, reused = render_capture(out_p / "captures", subject, subject_spec, width=cfg["width"],
-                                        views=cfg["views"], spp=cfg["spp"], show_progress=show_progress)
+    cap_dir = out_p / ("captures" if polarization == "ghosh2011" else f"captures-{polarization}")
+    cap, t_cap, reused = render_capture(cap_dir, subject, subject_spec, width=cfg["width"], views=cfg["views"],
+                                        spp=cfg["spp"], arrangement=polarization, show_progress=show_progress)
     printer(f"capture: {cap} ({'reused' if reused else f'{t_cap:.0f} s'})")
     t0 = time.perf_counter()
     pairs, cams, info = read_capture_pairs(cap)
@@ -228,7 +236,8 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
     scan = replace(scan, settings=replace(settings, cutoff_mm=best_c, max_dev_deg=best_tau),
                    displacement_mm=disp.astype(np.float32))
     t_scan = time.perf_counter() - t0
-    write_scan(out_p / "scan", scan, {"captures": str(cap), "base_mesh": f"{subject_spec} without the fine displacement"})
+    write_scan(out_p / ("scan" if polarization == "ghosh2011" else f"scan-{polarization}"), scan,
+               {"captures": str(cap), "base_mesh": f"{subject_spec} without the fine displacement"})
     rows = []
     for name in ("test", "test-frontal", "validation", "face"):
         mk = masks[name]
@@ -255,6 +264,9 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
             command += f" --{k} {','.join(map(str, v)) if k == 'views' else v}"
     if subject_spec != "default":
         command += f" --subject {subject_spec}"
+    if polarization != "ghosh2011":
+        name += f"-polarization-{polarization}"
+        command += f" --polarization {polarization}"
     write_results(name, out_p, command=command,
                   split="face-chart texels seen at cos >= 0.5: validation u < 0.5 chose the displacement cut-off "
                         f"({best_c:g} mm of {list(CUTOFFS_MM)}), the outlier threshold ({best_tau:g} deg of "
@@ -263,7 +275,7 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
                   table=rows, summary=summary,
                   config=dict(subject=subject_spec, rig="mvs-12 face crop", width=cfg["width"],
                               views="all" if cfg["views"] is None else list(cfg["views"]), spp=cfg["spp"], res=R,
-                              arrangement="ghosh2011", base_mesh="subject mesh without the fine displacement",
+                              arrangement=polarization, base_mesh="subject mesh without the fine displacement",
                               texel_mm=round(base.texel_mm, 4)),
                   seconds=time.perf_counter() - t_run,
                   notes="Angles in degrees against the exact shading normals (the normal map of the skin's displacement "
