@@ -101,3 +101,5 @@ def test_evaluate_rejects_bad_capture_settings(tmp_path):
         run(tmp_path, fast=True, capture="gradients", gradient_method="lbfgs", printer=lambda *_: None)
     with pytest.raises(InputError, match="gradient_refine"):
         run(tmp_path, fast=True, gradient_method="render", printer=lambda *_: None)
+    with pytest.raises(InputError, match="refine_unmasked"):
+        run(tmp_path, fast=True, capture="gradients", refine_mask=False, printer=lambda *_: None)

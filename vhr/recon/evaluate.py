@@ -319,6 +319,9 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
           gradient_method)
     check(gradient_method == "normals" or capture == "gradients", "recon evaluate", "gradient_refine",
           "'normals' unless --capture gradients (it picks the gradient capture's refinement)", gradient_method)
+    check(refine_mask or capture == "flat" or gradient_method == "render", "recon evaluate", "refine_unmasked",
+          "off with the normal fit (it keeps away from silhouettes by its own z-buffers); use it with "
+          "--gradient-refine render", "on")
     check(polarization == "ghosh2011" or capture == "gradients", "recon evaluate", "polarization",
           "'ghosh2011' unless --capture gradients (only the gradient capture is polarized)", polarization)
     check(capture == "flat" or refine_budget_s is None or refine_budget_s > 0, "recon evaluate", "refine_budget",
