@@ -211,3 +211,28 @@ def test_evaluate_writes_results_and_ends_with_key_line(tmp_path):
     assert {r["stage"] for r in rec["table"]} == {"landmarks", "warped"} and rec["frames"][0]["seed"] == 5
     assert f"vhr-results:{rec['name']} begin" in md.read_text()
     assert (tmp_path / "eval" / "report.html").is_file()
+
+
+def test_evaluate_with_the_normal_fit(tmp_path):
+    """A tiny ``vhr recon evaluate --capture gradients --final refined``: the normal fit is the
+    refined stage, its baseline ``baseline-nf``, and the last line adds the warped stage's."""
+    import json
+    import os
+    import re
+    import subprocess
+    import sys
+
+    env = dict(os.environ, VHR_RESULTS_MD=str(tmp_path / "results.md"), VHR_NO_PROGRESS="1")
+    args = ["recon", "evaluate", "--out", str(tmp_path / "eval"), "--seeds", "5", "--expressions", "smile",
+            "--width", "64", "--views", ",".join(map(str, VIEWS)), "--spp", "4", "--iterations", "1", "--polish", "0",
+            "--landmarks", "oracle", "--capture", "gradients", "--final", "refined"]
+    p = subprocess.run([sys.executable, "-c", "import sys; from vhr.cli import main; sys.exit(main(sys.argv[1:]))",
+                        *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900)
+    assert p.returncode == 0, p.stdout[-2000:]
+    assert re.search(r" warped_median_mm=[\d.]+ warped_p90_mm=[\d.]+$", p.stdout.strip().splitlines()[-1]), p.stdout[-2000:]
+    rec = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert {r["stage"] for r in rec["table"]} == {"landmarks", "warped", "refined", "baseline-nf"}
+    assert rec["config"]["gradient_method"] == "normals"
+    assert "NormalFitConfig(" in rec["config"]["normal_fit"] and rec["refined_better_frames"] in (0, 1)
+    with np.load(tmp_path / "eval" / "seed5-smile-64" / "recon.npz") as z:
+        assert not np.array_equal(z["stage_refined"], z["stage_warped"])
