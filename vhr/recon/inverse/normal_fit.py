@@ -162,9 +162,15 @@ def triangle_samples(level: int) -> np.ndarray:
     return np.column_stack([1.0 - a.sum(1), a[:, 0], a[:, 1]])
 
 
+def source_stacks(pairs: Mapping, cameras: Sequence[Camera], source: str) -> dict[str, np.ndarray]:
+    """{camera name: (H, W, 4) float64 x/y/z/full stack of ``source``} ("diffuse": the cross
+    images; "specular": parallel - cross), for :func:`face_targets`."""
+    return {cam.name: np.ascontiguousarray(np.moveaxis(_view_stacks(pairs, cam, source), 0, -1)) for cam in cameras}
+
+
 def face_targets(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Camera], pairs: Mapping,
-                 config: NormalFitConfig = NormalFitConfig(), region: np.ndarray | None = None  # noqa: B008
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 config: NormalFitConfig = NormalFitConfig(), region: np.ndarray | None = None,  # noqa: B008
+                 stacks: Mapping[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per triangle of the mesh (vertices (V, 3) m, faces (F, 3)): (the summed photometric
     normal (F, 3), its summed weight (F,), the samples that fed it (F,) int) over the views.
 
@@ -173,7 +179,7 @@ def face_targets(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
     the view's z-buffer of the mesh (:func:`vhr.recon.correspond.rasterize`: within
     ``depth_tol_m`` of its nearest pixel's depth, away from the silhouettes), and the
     images there (bilinear) give a normal. ``region``: optional (F,) bool, triangles that
-    may get a target."""
+    may get a target; ``stacks``: :func:`source_stacks` of ``pairs``, if already made."""
     from vhr.io.images import sample_bilinear
     from vhr.recon.correspond import rasterize
     from vhr.recon.photometric import diffuse_normals, specular_normals
@@ -187,6 +193,8 @@ def face_targets(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
     wsum = np.zeros(nF)
     nsm = np.zeros(nF, np.int64)
     cand_f = np.arange(nF) if region is None else np.flatnonzero(region)
+    if stacks is None:
+        stacks = source_stacks(pairs, cameras, config.source)
     for cam in cameras:
         cen = V[f[cand_f]].mean(1)
         to_c = cam.center[None] - cen
@@ -214,7 +222,7 @@ def face_targets(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Came
         to_cam = cam.center[None] - P
         to_cam /= np.maximum(np.linalg.norm(to_cam, axis=1, keepdims=True), 1e-30)
         cos = np.sum(fn[fid] * to_cam, axis=1)
-        st = sample_bilinear(np.moveaxis(_view_stacks(pairs, cam, config.source), 0, -1), px).T    # (4, n)
+        st = sample_bilinear(stacks[cam.name], px).T                         # (4, n)
         good = st[3] > 1e-9
         if config.source == "specular":
             n = specular_normals(st, to_cam)
@@ -307,13 +315,14 @@ def refine_normals(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Ca
     free = ~still
     mu_row = (2.0 * np.pi / float(config.cutoff_mm)) ** 2
     cos_dev = np.cos(np.deg2rad(config.max_dev_deg))
+    stacks = source_stacks(pairs, cams, config.source)      # read once: the images do not change
     V = V0.copy()
     resid = []
     tn = _unit_face_normals(V, f)
     tw = np.zeros(len(f))
     npx = np.zeros(len(f), np.int64)
     for _ in _progress(range(int(config.iterations)), desc="normal fit", disable=not progress):
-        acc, wsum, npx = face_targets(V, f, cams, pairs, config, reg_f)
+        acc, wsum, npx = face_targets(V, f, cams, pairs, config, reg_f, stacks)
         cur = _unit_face_normals(V, f)
         nrm = np.linalg.norm(acc, axis=1)
         tgt = acc / np.maximum(nrm, 1e-30)[:, None]
