@@ -60,8 +60,7 @@ def main() -> None:
     work = Path(args.work)
     make_frames(work)
     tmpl = load_template()
-    still = np.ones(tmpl.n_vertices, bool)
-    still[np.asarray(tmpl.skin_vertices)] = False
+    still = tmpl.non_skin
     frames = []
     for s, e in FRAMES:
         d = work / f"seed{s}-{e}-256"

@@ -227,8 +227,7 @@ def cmd_refine(args) -> int:
         raise InputError(f"vhr recon refine: '--frame' must hold a mesh in the template topology "
                          f"({tpl.n_vertices} vertices), got {v0.shape}")
     pairs, cams, _ = read_capture_pairs(args.gradients, where="vhr recon refine", flag="--gradients")
-    still = np.ones(tpl.n_vertices, bool)
-    still[np.asarray(tpl.skin_vertices)] = False
+    still = tpl.non_skin
     out = Path(args.out)
     if args.method == "normals":
         nf = refine_normals(v0, tpl.faces, cams, pairs, NORMAL_FIT, fixed=still, region=~still,

@@ -380,8 +380,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seeds: Sequence[int] | None 
                 tmpl = load_template()
                 # only the skin moves: eyes, teeth and tongue keep the warped pose (seed 3.4.5
                 # treats the eyes separately; the photometric loss has no hold on the mouth's inside)
-                still = np.ones(tmpl.n_vertices, bool)
-                still[np.asarray(tmpl.skin_vertices)] = False
+                still = tmpl.non_skin
                 pairs = None
                 if capture == "gradients":
                     pairs, secs_cap = gradient_capture(cdir / f"polarized-{polarization}", subj, cap.cameras,

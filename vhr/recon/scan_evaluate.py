@@ -3,7 +3,8 @@
 1. **Capture** (:func:`render_capture`): the digital human (default: ``default``, seed 0,
    neutral, 1K maps) under the capture sphere's four gradient patterns, cross- and
    parallel-polarized (:func:`vhr.render.polarized.write_polarized_captures`, arrangement
-   ``ghosh2011``, or ``ma2007`` with ``--polarization ma2007``), seen by the ``mvs-12`` rig cropped to the face (:func:`vhr.recon.captures.crop_rig`).
+   ``ghosh2011``, or ``ma2007`` with ``--polarization ma2007``), seen by the ``mvs-12`` rig
+   cropped to the face (:func:`vhr.recon.captures.crop_rig`).
    The folder is cached in the work folder and reused when its settings match.
 2. **Scan** (:func:`vhr.recon.scan_fusion.fuse_views`) over the base mesh: the subject's
    mesh without the fine displacement (the stand-in for the stage's multi-view stereo
@@ -178,8 +179,8 @@ def render_capture(folder: Path, subject, spec: str, *, width: int, views: Seque
     cams = select_cameras(load_rig("mvs-12", width=int(width)), views)
     cams = crop_rig(cams, "face", face_points(subject))
     dome = load_stage(DEFAULT_STAGE)
-    write_polarized_captures(folder, subject.render_parts(), dome, cams, PolarizedSettings(spp=int(spp), seed=int(seed), sampler=SAMPLER,
-                                                                                 arrangement=arrangement),
+    settings = PolarizedSettings(spp=int(spp), seed=int(seed), sampler=SAMPLER, arrangement=arrangement)
+    write_polarized_captures(folder, subject.render_parts(), dome, cams, settings,
                              subject_info={"spec": spec, "scan_eval_key": key}, show_progress=show_progress)
     return folder, time.perf_counter() - t0, False
 
@@ -199,15 +200,16 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
         if v is not None:
             cfg[k] = tuple(v) if k == "views" else int(v)
     R = int(cfg["res"])
-    check(polarization in ("ghosh2011", "ma2007"), "vhr recon scan-evaluate", "--polarization",
-          "'ghosh2011' or 'ma2007'", polarization)
+    from vhr.render.polarized import LINEAR
+
+    check(polarization in LINEAR, "vhr recon scan-evaluate", "--polarization", f"one of {LINEAR}", polarization)
+    tag = "" if polarization == "ghosh2011" else f"-{polarization}"     # the default's folders keep their names
     check(R >= 16 and (R & (R - 1)) == 0, "vhr recon scan-evaluate", "--res", "a power of two >= 16", R)
     out_p = Path(out)
     out_p.mkdir(parents=True, exist_ok=True)
     subject = from_spec(subject_spec)
     check(subject.skin.res >= R, "vhr recon scan-evaluate", "--res", f"<= the subject's face map {subject.skin.res}", R)
-    cap_dir = out_p / ("captures" if polarization == "ghosh2011" else f"captures-{polarization}")
-    cap, t_cap, reused = render_capture(cap_dir, subject, subject_spec, width=cfg["width"], views=cfg["views"],
+    cap, t_cap, reused = render_capture(out_p / f"captures{tag}", subject, subject_spec, width=cfg["width"], views=cfg["views"],
                                         spp=cfg["spp"], arrangement=polarization, show_progress=show_progress)
     printer(f"capture: {cap} ({'reused' if reused else f'{t_cap:.0f} s'})")
     t0 = time.perf_counter()
@@ -236,7 +238,7 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
     scan = replace(scan, settings=replace(settings, cutoff_mm=best_c, max_dev_deg=best_tau),
                    displacement_mm=disp.astype(np.float32))
     t_scan = time.perf_counter() - t0
-    write_scan(out_p / ("scan" if polarization == "ghosh2011" else f"scan-{polarization}"), scan,
+    write_scan(out_p / f"scan{tag}", scan,
                {"captures": str(cap), "base_mesh": f"{subject_spec} without the fine displacement"})
     rows = []
     for name in ("test", "test-frontal", "validation", "face"):
@@ -264,8 +266,8 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
             command += f" --{k} {','.join(map(str, v)) if k == 'views' else v}"
     if subject_spec != "default":
         command += f" --subject {subject_spec}"
-    if polarization != "ghosh2011":
-        name += f"-polarization-{polarization}"
+    if tag:
+        name += f"-polarization{tag}"
         command += f" --polarization {polarization}"
     write_results(name, out_p, command=command,
                   split="face-chart texels seen at cos >= 0.5: validation u < 0.5 chose the displacement cut-off "

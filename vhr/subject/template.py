@@ -192,6 +192,12 @@ class Template:
     def skin_vertices(self) -> np.ndarray:
         return np.flatnonzero(self.vertex_part <= PARTS.index("mouth"))
 
+    @property
+    def non_skin(self) -> np.ndarray:
+        """(V,) bool: the vertices that are not skin (teeth, tongue, eyes), which the mesh
+        refinements hold where the warping put them."""
+        return self.vertex_part > PARTS.index("mouth")
+
     def chart_faces(self, chart: str) -> np.ndarray:
         """(F,) bool: the triangles textured by ``chart`` ("face" or "head", :data:`CHARTS`;
         "atlas": every skin triangle in the single head atlas, for the legacy skin)."""

@@ -336,11 +336,10 @@ def refine_normals(vertices: np.ndarray, faces: np.ndarray, cameras: Sequence[Ca
         ref = float(np.median(wsum[has])) if has.any() else 1.0
         conf = np.where(has, np.minimum(wsum / max(ref, 1e-30), 1.0), 0.0)
         tn = np.where(has[:, None], tgt, cur)
-        tw = np.where(has, conf, config.membrane_weight)
         anchor = np.sum((V - V0) * vertex_normals(V, f), axis=1)
-        V = V + _solve(V, f, free, tn, tw, anchor, mu_row)
+        V = V + _solve(V, f, free, tn, np.where(has, conf, config.membrane_weight), anchor, mu_row)
         V[still] = V0[still]
-        tw = np.where(has, conf, 0.0)
+        tw = conf                                           # 0 where a triangle had no target
     off = np.sum((V - V0) * vertex_normals(V0, f), axis=1)
     return NormalFitResult(vertices=V, offsets_m=off, target_normals=tn, target_weight=tw, samples=npx,
                            residual_deg=np.asarray(resid), seconds=time.perf_counter() - t0, config=config)
