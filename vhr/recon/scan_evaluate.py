@@ -25,7 +25,10 @@
    is scored once. Median angular error (degrees) of the specular and diffuse normals and
    of the base mesh's normals alone; the albedo's median relative error; the displacement's
    mean absolute error (mm) beside the zero map's, the constant map's (its constant chosen
-   on the validation half too) and the scan's without the offset.
+   on the validation half too), the scan's without the offset, and the ceiling
+   (``disp_l1_exact_normals_mm``): the exact shading normals through the same integration,
+   weights and masks, their cut-off (:data:`CEILING_CUTOFFS_MM`) and offset chosen on the
+   validation half the same way: what the integration reaches when the normals are exact.
 
 The last line is ``normal_err_deg=<x> albedo_rel_err=<y> disp_l1_mm=<z> disp_l1_zero_mm=<w>``
 (test half; x: the specular normals). The run writes ``results.json`` and its section of
@@ -62,6 +65,9 @@ FULL = dict(width=2048, views=None, spp=16, res=1024)
 FAST = dict(width=512, views=(1, 2, 3, 4, 8, 9), spp=36, res=256)
 CUTOFFS_MM = (0.5, 1.0, 2.0, 4.0)
 MAX_DEV_DEG = (4.0, 8.0, 16.0)
+#: the ceiling's cut-offs (the exact normals through the same integration: no bias to screen
+#: off, so longer wavelengths are offered too) and no outlier threshold
+CEILING_CUTOFFS_MM = CUTOFFS_MM + (16.0, 64.0)
 MIN_SCORE_COS = 0.5
 #: the capture's Mitsuba sampler: stratified samples give the smooth gradient patterns'
 #: ratio images about a third less noise than independent ones at equal spp
@@ -154,6 +160,21 @@ def scores(scan: Scan, truth: dict, mask: np.ndarray, disp: np.ndarray) -> dict:
     }
 
 
+def _choose_displacement(scan: Scan, base, truth: dict, vm: np.ndarray, cutoffs, taus):
+    """The scan's displacement for each cut-off (mm) and outlier threshold (deg), each with
+    its offset (the median residual on the validation mask ``vm``): (every (validation L1,
+    cut-off, threshold, offset), (the best's cut-off, threshold, offset, (R, R) map))."""
+    td = truth["displacement_mm"]
+    val, disps = [], {}
+    for c in cutoffs:
+        for tau in taus:
+            disps[c, tau] = scan_displacement(scan, base, c, tau)
+            off = float(np.median((td - disps[c, tau])[vm])) if vm.any() else 0.0
+            val.append((scores(scan, truth, vm, disps[c, tau] + off)["disp_l1_mm"], c, tau, off))
+    _, c, tau, off = min(val)
+    return val, (c, tau, off, disps[c, tau])
+
+
 def render_capture(folder: Path, subject, spec: str, *, width: int, views: Sequence[int] | None, spp: int,
                    seed: int = 0, arrangement: str = "ghosh2011", show_progress: bool = True
                    ) -> tuple[Path, float, bool]:
@@ -224,17 +245,14 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
     # the choices, on the validation half: the displacement's cut-off wavelength and its
     # offset (normals fix a height field up to a constant; the base mesh, not the normals,
     # says where the skin's mean surface is)
-    val, disps = [], {}
     vm = masks["validation"]
     td = truth["displacement_mm"]
-    for c in CUTOFFS_MM:
-        for tau in MAX_DEV_DEG:
-            disps[c, tau] = scan_displacement(scan, base, c, tau)
-            off = float(np.median((td - disps[c, tau])[vm])) if vm.any() else 0.0
-            val.append((scores(scan, truth, vm, disps[c, tau] + off)["disp_l1_mm"], c, tau, off))
-    _, best_c, best_tau, offset = min(val)
+    val, (best_c, best_tau, offset, d_best) = _choose_displacement(scan, base, truth, vm, CUTOFFS_MM, MAX_DEV_DEG)
     const = float(np.median(td[vm])) if vm.any() else 0.0        # the constant map's baseline, same advantage
-    disp = np.where(scan.seen, disps[best_c, best_tau] + offset, 0.0)
+    disp = np.where(scan.seen, d_best + offset, 0.0)
+    exact = replace(scan, specular_normals=truth["normals"].astype(np.float32))
+    val_x, (ceil_c, _, ceil_off, d_x) = _choose_displacement(exact, base, truth, vm, CEILING_CUTOFFS_MM, (90.0,))
+    disp_x = np.where(scan.seen, d_x + ceil_off, 0.0)
     scan = replace(scan, settings=replace(settings, cutoff_mm=best_c, max_dev_deg=best_tau),
                    displacement_mm=disp.astype(np.float32))
     t_scan = time.perf_counter() - t0
@@ -246,6 +264,7 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
         sc = scores(scan, truth, mk, disp)
         sc["disp_l1_no_offset_mm"] = float(np.mean(np.abs(disp - offset - td)[mk])) if mk.any() else float("nan")
         sc["disp_l1_const_mm"] = float(np.mean(np.abs(const - td)[mk])) if mk.any() else float("nan")
+        sc["disp_l1_exact_normals_mm"] = float(np.mean(np.abs(disp_x - td)[mk])) if mk.any() else float("nan")
         rows.append({"region": name, **{k: (round(v, 5) if isinstance(v, float) else v) for k, v in sc.items()}})
     cut_rows = [{"cutoff_mm": c, "max_dev_deg": tau, "validation_disp_l1_mm": round(v, 5), "offset_mm": round(o, 5)}
                 for v, c, tau, o in sorted(val, key=lambda x: x[1:3])]
@@ -256,7 +275,8 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
     printer(table)
     printer(markdown_table(cut_rows))
     printer(f"chosen cut-off {best_c:g} mm, outlier threshold {best_tau:g} deg, offset {offset:+.4f} mm "
-            f"(constant map {const:+.4f} mm); scan {t_scan:.1f} s, capture {t_cap:.0f} s; texel "
+            f"(constant map {const:+.4f} mm; ceiling: exact normals, cut-off {ceil_c:g} mm of "
+            f"{list(CEILING_CUTOFFS_MM)}, offset {ceil_off:+.4f} mm); scan {t_scan:.1f} s, capture {t_cap:.0f} s; texel "
             f"{base.texel_mm:.3f} mm; views {len(cams)} ({cams[0].width}x{cams[0].height} px)")
     name = "scan-fast" if fast else "scan"
     command = "vhr recon scan-evaluate" + (" --fast" if fast else "")
@@ -273,7 +293,8 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
                   split="face-chart texels seen at cos >= 0.5: validation u < 0.5 chose the displacement cut-off "
                         f"({best_c:g} mm of {list(CUTOFFS_MM)}), the outlier threshold ({best_tau:g} deg of "
                         f"{list(MAX_DEV_DEG)}) and the offset ({offset:+.4f} mm; the constant map's "
-                        f"{const:+.4f} mm), test u >= 0.5 scored",
+                        f"{const:+.4f} mm), and the ceiling's cut-off (exact normals: {ceil_c:g} mm of "
+                        f"{list(CEILING_CUTOFFS_MM)}) and offset; test u >= 0.5 scored",
                   table=rows, summary=summary,
                   config=dict(subject=subject_spec, rig="mvs-12 face crop", width=cfg["width"],
                               views="all" if cfg["views"] is None else list(cfg["views"]), spp=cfg["spp"], res=R,
@@ -285,8 +306,12 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
                         "mesh's normals alone. Albedo: luminance, Fresnel-corrected (eta 1.4); albedo_shaded: against "
                         "the cavity-darkened albedo the render uses. Displacement: mm, mean absolute error with the "
                         "validation's offset (no_offset: without it); zero: the zero map's; const: the constant map "
-                        "with its own validation offset.\n\nValidation sweep of the displacement's settings:\n\n"
+                        "with its own validation offset; exact_normals: the ceiling, the exact shading normals through "
+                        "the same integration (weights, masks), its cut-off and offset chosen on validation."
+                        "\n\nValidation sweep of the displacement's settings:\n\n"
                         + markdown_table(cut_rows),
-                  extra=dict(validation_sweep=cut_rows))
+                  extra=dict(validation_sweep=cut_rows,
+                             ceiling_sweep=[{"cutoff_mm": c, "validation_disp_l1_mm": round(v, 5), "offset_mm": round(o, 5)}
+                                            for v, c, _, o in sorted(val_x, key=lambda x: x[1])]))
     printer(" ".join(f"{k}={v:.4g}" for k, v in summary.items()))
     return summary
