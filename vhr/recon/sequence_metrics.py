@@ -9,6 +9,9 @@ All inputs are plain arrays in metres (poses ``world = R_t head + T_t``, as in
   poses are ``R_est ~ R_gt Q`` and ``T_est ~ R_gt q + T_gt``: Q (the chordal mean of
   ``R_gt^T R_est``) and q (linear least squares) are fitted over the whole sequence,
   then every frame is scored.
+- :func:`mesh_rotation_floor_deg`: the rotation error that the meshes themselves carry (each
+  frame's best rigid fit to the true mesh in the true head frame, its fixed part removed):
+  the floor of any alignment that reads the head's pose from those vertices.
 - :func:`pivot_drift_mm`: how far estimated world eye pivots wander in the true skull frame
   (RMS about their mean); :func:`pivot_errors_mm`: their distance to the true pivots.
 - :func:`jitter_mm`: added temporal "sizzling" (seed 3.3.5): the mean over interior frames
@@ -30,7 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vhr.errors import check
-from vhr.recon.pca import RigidTransform
+from vhr.recon.pca import RigidTransform, procrustes
 
 MM = 1e3
 
@@ -130,6 +133,38 @@ def pose_errors(rotations, translations, true_rotations, true_translations) -> P
     rot = np.degrees(Rotation.from_matrix(D).magnitude())
     res = np.asarray(translations, np.float64) - np.einsum("nij,j->ni", Rg, fx.t) - np.asarray(true_translations)
     return PoseErrors(rot, np.linalg.norm(res, axis=1) * MM, fx)
+
+
+def mesh_rotation_floor_deg(meshes, true_meshes, true_rotations, true_translations, weights) -> np.ndarray:
+    """(N,) degrees: the rotation error the meshes carry themselves, per frame.
+
+    meshes, true_meshes: (N, V, 3) estimated and true vertices (world, same topology);
+    true_rotations, true_translations: (N, 3, 3), (N, 3) the true poses; weights: (V,) >= 0,
+    the vertices that carry the pose (e.g. an alignment's pose weights). Each frame's
+    estimate and truth are taken into the true head frame, ``R_gt^T (X - T_gt)``, and the
+    estimate's best weighted rigid fit to the truth (:func:`vhr.recon.pca.procrustes`) gives
+    a rotation Q_t; the result is :func:`pose_errors` of the poses ``R_gt,t Q_t``, so the
+    fixed part (how the estimate's frame sits on the truth's) is removed as it is for an
+    alignment's poses. Exact meshes score 0; an alignment that reads the pose from these
+    vertices by their correspondence cannot be expected to do better (it is the noise of
+    the vertices' rigid part, expression-correlated or not).
+    """
+    where = "mesh_rotation_floor_deg()"
+    X = np.asarray(meshes, np.float64)
+    G = np.asarray(true_meshes, np.float64)
+    check(X.ndim == 3 and X.shape[2] == 3 and X.shape == G.shape and len(X) >= 1, where, "meshes",
+          f"an (N, V, 3) array like true_meshes {G.shape}", X.shape)
+    Rg = _rotations(true_rotations, where, "true_rotations", len(X))
+    Tg = _vectors(true_translations, len(X), where, "true_translations")
+    w = np.asarray(weights, np.float64).reshape(-1)
+    check(w.shape == (X.shape[1],) and bool((w >= 0).all()) and np.count_nonzero(w) >= 3, where, "weights",
+          f"({X.shape[1]},) non-negative with >= 3 positive", w.shape)
+    H = np.einsum("nji,nvj->nvi", Rg, X - Tg[:, None])
+    Hg = np.einsum("nji,nvj->nvi", Rg, G - Tg[:, None])
+    nz = w > 0
+    Q = np.stack([procrustes(Hg[t, nz], H[t, nz], w[nz]).R for t in range(len(X))])   # H ~ Q Hg
+    Re = np.einsum("nij,njk->nik", Rg, Q)
+    return pose_errors(Re, Tg, Rg, Tg).rotation_deg
 
 
 # --------------------------------------------------------------------------- eyes
@@ -317,5 +352,5 @@ def format_line(score: SequenceScore) -> str:
     return " ".join(f"{k}={float(getattr(score, k)):.4g}" for k in LINE_KEYS)
 
 
-__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "consistency_errors_mm", "correspondence_errors_mm", "drift_per_100",
+__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "consistency_errors_mm", "correspondence_errors_mm", "drift_per_100", "mesh_rotation_floor_deg",
            "drift_stderr_per_100", "fixed_transform", "format_line", "jitter_mm", "pivot_drift_mm", "pivot_errors_mm", "pose_errors", "second_difference_mm"]
