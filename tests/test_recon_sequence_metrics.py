@@ -18,7 +18,7 @@ from vhr.recon.sequence_metrics import (
     fixed_transform,
     format_line,
     jitter_mm,
-    mesh_rotation_floor_deg,
+    mesh_rotation_error_deg,
     pivot_drift_mm,
     pivot_errors_mm,
     pose_errors,
@@ -139,14 +139,14 @@ def test_mesh_rotation_floor_recovers_the_rotations_the_meshes_carry(trajectory)
     head = rng.normal(scale=0.05, size=(120, 3))
     gt = np.einsum("nij,vj->nvi", R, head) + T[:, None]
     w = np.ones(len(head))
-    assert mesh_rotation_floor_deg(gt, gt, R, T, w).max() < 1e-9
+    assert mesh_rotation_error_deg(gt, gt, R, T, w).max() < 1e-9
     # estimates whose head-frame shape is turned by a fixed 2 degrees (removed) and a known
     # per-frame turn (kept), and shifted (a translation does not count)
     fixed = Rotation.from_rotvec([np.radians(2.0), 0.0, 0.0]).as_matrix()
     turn = rng.normal(scale=np.radians(0.4), size=(len(R), 3))
     Q = np.stack([Rotation.from_rotvec(v).as_matrix() @ fixed for v in turn])
     est = np.einsum("nij,njk,vk->nvi", R, Q, head) + T[:, None] + 0.004
-    got = mesh_rotation_floor_deg(est, gt, R, T, w)
+    got = mesh_rotation_error_deg(est, gt, R, T, w)
     want = pose_errors(np.einsum("nij,njk->nik", R, Q), T, R, T).rotation_deg
     np.testing.assert_allclose(got, want, atol=1e-9)
     assert 0.1 < got.mean() < 1.0
@@ -154,9 +154,9 @@ def test_mesh_rotation_floor_recovers_the_rotations_the_meshes_carry(trajectory)
     w[:20] = 0.0
     noisy = est.copy()
     noisy[:, :20] += rng.normal(scale=0.01, size=(len(R), 20, 3))
-    np.testing.assert_allclose(mesh_rotation_floor_deg(noisy, gt, R, T, w), want, atol=1e-9)
-    with pytest.raises(InputError, match=r"mesh_rotation_floor_deg\(\): 'weights'"):
-        mesh_rotation_floor_deg(est, gt, R, T, np.zeros(len(head)))
+    np.testing.assert_allclose(mesh_rotation_error_deg(noisy, gt, R, T, w), want, atol=1e-9)
+    with pytest.raises(InputError, match=r"mesh_rotation_error_deg\(\): 'weights'"):
+        mesh_rotation_error_deg(est, gt, R, T, np.zeros(len(head)))
 
 
 def test_bad_pose_inputs(trajectory):

@@ -13,10 +13,10 @@ candidate) are chosen there too, by the rotation error; the Procrustes baseline 
 same two options, chosen the same way. The PCA variances (95 % and 99 %) are the seed's and
 are not tuned. No ground truth reaches the reconstruction: it is used to choose the
 settings above and to score. Beside the scores, both alignments run on the exact meshes
-show what each reaches without reconstruction error, and the rotation floor of the
-phase-4 and phase-2 meshes (:func:`vhr.recon.sequence_metrics.mesh_rotation_floor_deg`:
-each frame's best rigid fit to its true mesh on the pose vertices) the rotation error that
-those vertices carry themselves, whatever aligns them; an oracle row (``exact_template``)
+show what each reaches without reconstruction error, and the rotation error the phase-4
+and phase-2 meshes carry themselves on the pose vertices
+(:func:`vhr.recon.sequence_metrics.mesh_rotation_error_deg`: each frame's best rigid fit to
+its true mesh) how far their rigid part is turned before any alignment; an oracle row (``exact_template``)
 runs phases 4-5 again from the personalized template frame's exact mesh (its eye pivots
 exact too, the same frame, starting estimates and chosen phase-5 settings): what the method
 reaches when the template's own correspondence is exact. The generic template is another
@@ -295,10 +295,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                 if e < best_e:
                     pro, pro_views, pro_cut, best_e = p, k, c, e
         # the rotation the meshes carry themselves (each frame's best rigid fit to the truth on the
-        # pose vertices): the floor of an alignment that reads the pose from those vertices
-        floor4 = float(sm.mesh_rotation_floor_deg(X4, gt, perf.rotations, perf.translations,
+        # pose vertices): how far their rigid part is turned before any alignment
+        carried4 = float(sm.mesh_rotation_error_deg(X4, gt, perf.rotations, perf.translations,
                                                   wts4[min_views])[list(score_f)].mean())
-        floor2 = float(sm.mesh_rotation_floor_deg(X2, gt, perf.rotations, perf.translations,
+        carried2 = float(sm.mesh_rotation_error_deg(X2, gt, perf.rotations, perf.translations,
                                                   pose_weights(X2, perf.cameras, pro_views, views=views2))
                        [list(score_f)].mean())
         # the alignments on the exact meshes: what the method reaches without reconstruction error
@@ -400,10 +400,10 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                        "value": f"{res.pose_min_views}, {cfg.rigid_cut}"},
                       {"quantity": "Procrustes rigid cut chosen (m)", "value": pro_cut},
                       {"quantity": "Procrustes pose weights chosen (k)", "value": pro_views},
-                      {"quantity": "rotation floor of the phase-4 meshes (their own rigid error against the true "
-                                   "meshes on phase 5's pose vertices, scored frames; deg)", "value": floor4},
-                      {"quantity": "rotation floor of the phase-2 meshes (likewise, on Procrustes' pose vertices; deg)",
-                       "value": floor2},
+                      {"quantity": "rotation error the phase-4 meshes carry (each frame's best rigid fit to its "
+                                   "true mesh on phase 5's pose vertices, scored frames; deg)", "value": carried4},
+                      {"quantity": "rotation error the phase-2 meshes carry (likewise, on Procrustes' pose vertices; "
+                                   "deg)", "value": carried2},
                       {"quantity": "rotation error on the exact meshes, rotation alignment, no cut (deg)",
                        "value": exact[None][0]},
                       {"quantity": "rotation error on the exact meshes, Procrustes, no cut (deg)", "value": exact[None][1]},

@@ -9,9 +9,9 @@ All inputs are plain arrays in metres (poses ``world = R_t head + T_t``, as in
   poses are ``R_est ~ R_gt Q`` and ``T_est ~ R_gt q + T_gt``: Q (the chordal mean of
   ``R_gt^T R_est``) and q (linear least squares) are fitted over the whole sequence,
   then every frame is scored.
-- :func:`mesh_rotation_floor_deg`: the rotation error that the meshes themselves carry (each
-  frame's best rigid fit to the true mesh in the true head frame, its fixed part removed):
-  the floor of any alignment that reads the head's pose from those vertices.
+- :func:`mesh_rotation_error_deg`: the rotation error that the meshes themselves carry (each
+  frame's best rigid fit to the true mesh in the true head frame, its fixed part removed),
+  on given pose vertices: how far those vertices' rigid part is turned from the truth.
 - :func:`pivot_drift_mm`: how far estimated world eye pivots wander in the true skull frame
   (RMS about their mean); :func:`pivot_errors_mm`: their distance to the true pivots.
 - :func:`jitter_mm`: added temporal "sizzling" (seed 3.3.5): the mean over interior frames
@@ -135,7 +135,7 @@ def pose_errors(rotations, translations, true_rotations, true_translations) -> P
     return PoseErrors(rot, np.linalg.norm(res, axis=1) * MM, fx)
 
 
-def mesh_rotation_floor_deg(meshes, true_meshes, true_rotations, true_translations, weights) -> np.ndarray:
+def mesh_rotation_error_deg(meshes, true_meshes, true_rotations, true_translations, weights) -> np.ndarray:
     """(N,) degrees: the rotation error the meshes carry themselves, per frame.
 
     meshes, true_meshes: (N, V, 3) estimated and true vertices (world, same topology);
@@ -145,11 +145,10 @@ def mesh_rotation_floor_deg(meshes, true_meshes, true_rotations, true_translatio
     estimate's best weighted rigid fit to the truth (:func:`vhr.recon.pca.procrustes`) gives
     a rotation Q_t; the result is :func:`pose_errors` of the poses ``R_gt,t Q_t``, so the
     fixed part (how the estimate's frame sits on the truth's) is removed as it is for an
-    alignment's poses. Exact meshes score 0; an alignment that reads the pose from these
-    vertices by their correspondence cannot be expected to do better (it is the noise of
-    the vertices' rigid part, expression-correlated or not).
+    alignment's poses. Exact meshes score 0. It is not a strict bound on an alignment: one
+    that weights the vertices otherwise (a robust cut) reads another rigid part.
     """
-    where = "mesh_rotation_floor_deg()"
+    where = "mesh_rotation_error_deg()"
     X = np.asarray(meshes, np.float64)
     G = np.asarray(true_meshes, np.float64)
     check(X.ndim == 3 and X.shape[2] == 3 and X.shape == G.shape and len(X) >= 1, where, "meshes",
@@ -352,5 +351,5 @@ def format_line(score: SequenceScore) -> str:
     return " ".join(f"{k}={float(getattr(score, k)):.4g}" for k in LINE_KEYS)
 
 
-__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "consistency_errors_mm", "correspondence_errors_mm", "drift_per_100", "mesh_rotation_floor_deg",
+__all__ = ["LINE_KEYS", "PoseErrors", "SequenceScore", "consistency_errors_mm", "correspondence_errors_mm", "drift_per_100", "mesh_rotation_error_deg",
            "drift_stderr_per_100", "fixed_transform", "format_line", "jitter_mm", "pivot_drift_mm", "pivot_errors_mm", "pose_errors", "second_difference_mm"]
