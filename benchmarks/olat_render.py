@@ -350,8 +350,8 @@ def bare_rays(parts, dome, cam, spp, seed):
         r = compact(si.spawn_ray(si.to_world(bs.wo)), ok)
         n_bsdf = dr.width(r)
         t_bsdf = timed(isect_preliminary if getattr(cdf, "disks", False) else isect, r)
-    n_prim = dr.width(ray)
-    return t_primary, t_shadow, t_bsdf, (n_prim, n_shadow, n_bsdf), cpu[0]
+    n_prim, n_hit = dr.width(ray), int(dr.count(active)[0])
+    return t_primary, t_shadow, t_bsdf, (n_prim, n_hit, n_shadow, n_bsdf), cpu[0]
 
 
 def render_only(parts, dome, cam, spp, seed):
@@ -506,11 +506,12 @@ def main(argv=None) -> int:
     else:
         t_eq = times["one-pass"]
 
-    tp, ts, tb, (n_p, n_s, n_b), floor_cpu = bare_rays(parts, dome, cam, spp_eq, 12)
+    tp, ts, tb, (n_p, n_h, n_s, n_b), floor_cpu = bare_rays(parts, dome, cam, spp_eq, 12)
     gc.collect()  # the bare-ray scene's emitters would be traced by later renders
     floor = tp + ts + tb
     print(f"bare rays ({spp_eq} spp): primary ray_intersect {tp:.2f} s ({n_p} rays), shadow ray_test {ts:.2f} s "
-          f"({n_s} rays = {n_s / max(n_p * C, 1):.1%} of samples x conditions), MIS rays {tb:.2f} s "
+          f"({n_s} rays = {n_s / max(n_p * C, 1):.1%} of samples x conditions, {n_s / max(n_h * C, 1):.1%} of those "
+          f"whose camera ray hits the subject, {n_h / max(n_p, 1):.0%} of them), MIS rays {tb:.2f} s "
           f"({n_b} rays); total {floor:.2f} s", flush=True)
     _, t_film = film_only(parts, dome, cam, spp_eq, 12)
     t_build, t_render, c_render, t_read, t_mfilm, diff = render_only(parts, dome, cam, spp_eq, 12)
