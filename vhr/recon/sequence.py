@@ -7,7 +7,11 @@
 * **phase 3** (3.3.3, 3.5.1-3.5.3): rotation alignment, translation alignment with one
   pair of eye pivots for the sequence, weighted PCA keeping 95 % of the variance, and the
   personalized template frame, the frame closest to the PCA mean
-  (:func:`vhr.recon.sequence_pose.phase3`);
+  (:func:`vhr.recon.sequence_pose.phase3`), with phase 5's pose weights and rigid cut
+  (:class:`SequenceConfig`: the seed registers on all skin without a cut in both phases;
+  vhr's defaults do neither in either: the phase-2 meshes' unseen back of the head turned
+  phase 3's rotations by 2.3 deg on the default evaluation, and the personalized template's
+  head frame is phase 5's);
 * **phase 4** (3.3.4): the shared template warped once more onto the personalized
   template frame, starting from that frame's denoised estimate; the result, with that
   frame's photographs, is the personalized template, warped onto every other frame from
@@ -65,13 +69,15 @@ class SequenceConfig:
     frame: the per-frame warping of phases 2 and 4 (and of the tracking baseline);
     variance_first / variance_final: the PCA variance kept in phases 3 (0.95) and 5 (0.99);
     gaze_sigma_frames: the Gaussian's sigma (frames) smoothing the gaze in phase 5;
-    rigid_cut: phase 5's Tukey cut (m) down-weighting the vertices that move far from the mean
-    shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase5`; default
-    :data:`RIGID_CUT_M`; None: off, the seed's method);
-    pose_min_views: phase 5's pose weights (:func:`pose_weights`): 0 weights all skin (the
-    seed's method); k > 0 only the skin that faces at least k cameras in every frame;
-    "auto" (default): :func:`auto_min_views` of the phase-4 meshes and the rig. The seed's
-    method is ``rigid_cut=None, pose_min_views=0``;
+    rigid_cut: the Tukey cut (m) of phases 3 and 5 down-weighting the vertices that move far
+    from the mean shape in the rotation alignment (:func:`vhr.recon.sequence_pose.phase3`,
+    :func:`~vhr.recon.sequence_pose.phase5`; default :data:`RIGID_CUT_M`; None: off, the
+    seed's method);
+    pose_min_views: the pose weights of phases 3 and 5 (:func:`pose_weights`): 0 weights all
+    skin (the seed's method); k > 0 only the skin that faces at least k cameras in every
+    frame; "auto" (default): :func:`auto_min_views` of the phase-2 meshes (phase 3) and of
+    the phase-4 meshes (phase 5) and the rig. The seed's method is ``rigid_cut=None,
+    pose_min_views=0``; the PCAs weight all skin either way;
     gaze_source: the eyes whose gaze phase 5 smooths: "phase4" (the seed's order) or
     "phase2" (each frame's own fit from the shared template: phase 4 warps every frame's
     eyes from the personalized template's, so an error in that one frame's gaze reaches
@@ -377,7 +383,12 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
 
     t = time.perf_counter()
     Y = np.asarray((perf.template() if tdir is None else read_template(tdir)).vertices, np.float64)
-    p3 = sp.phase3(X2, faces, Y, eye_pivots=P2, weights=w, variance=cfg.variance_first)
+    # phase 3 registers as phase 5 does: the pose weights and the rigid cut of cfg (the seed's
+    # registration: pose_min_views=0, rigid_cut=None); its PCA weights every skin vertex
+    views2 = None if cfg.pose_min_views == 0 else views_in_every_frame(X2, perf.cameras)
+    w3 = pose_weights(X2, perf.cameras, resolve_min_views(cfg, X2, perf.cameras, views=views2), views=views2)
+    p3 = sp.phase3(X2, faces, Y, eye_pivots=P2, weights=w3, pca_weights=w, variance=cfg.variance_first,
+                   rigid_cut=cfg.rigid_cut)
     k = int(p3.template_index)
     P3 = P2 if p3.world_pivots is None else p3.world_pivots
     init = _save_npz(out / "phase3.npz", vertices=p3.meshes, eye_pivots=P3, rotations=p3.rotations,
