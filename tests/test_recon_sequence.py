@@ -184,6 +184,16 @@ def test_run_sequence_resumes_and_loses_nothing(tiny, tmp_path):
     assert kept.stat().st_mtime_ns == stamp                                   # a finished frame is not redone
     assert (tmp_path / "rec" / "phase4" / f"{other:04d}" / "result.npz").is_file()
     assert np.allclose(again.vertices, res.vertices)
+    # another phase 3 (the seed's registration) in the same folder: phase 4 is redone from it,
+    # never mixed with frames warped from the first run's estimates
+    from dataclasses import replace
+
+    seed_cfg = replace(_cfg(), rigid_cut=None, pose_min_views=0)
+    redo = run_sequence(tiny.path, tmp_path / "rec", seed_cfg, cluster="none", show_progress=False)
+    fresh = run_sequence(tiny.path, tmp_path / "fresh", seed_cfg, cluster="none", show_progress=False)
+    assert not np.array_equal(fresh.stages["phase3"], res.stages["phase3"])
+    assert np.array_equal(redo.stages["phase4"], fresh.stages["phase4"])
+    assert np.array_equal(redo.vertices, fresh.vertices)
     from vhr.recon.pipeline import PipelineConfig
 
     with pytest.raises(InputError, match="other frame"):      # other settings would mix two runs' frames

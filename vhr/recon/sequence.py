@@ -23,7 +23,10 @@
 Phases 2 and 4 run through :func:`vhr.recon.frames_parallel.map_frames` (``cluster``:
 "none", "local" Ray, or a Ray address); each frame's result is kept on disk under
 ``out/phase2/<key>`` and ``out/phase4/<key>``, so a killed run resumes. Phases 3 and 5 are
-a few seconds for the whole sequence and are recomputed on every run.
+a few seconds for the whole sequence and are recomputed on every run; phase 4's frames
+(and the personalized template) are kept with the digest of the estimates and template
+they were warped from, and redone when phase 3 gives others (another setting, a changed
+phase 2).
 
 The sequential-tracking baseline (:func:`track_sequence`, ``tracking=True``) initializes
 each frame from the previous frame's result and warps it with the flows between the two
@@ -193,7 +196,9 @@ def _digest(path: Path) -> str:
 
 def _fresh(folder: Path, digest: str) -> None:
     """Per-frame results in ``folder`` made from an input whose digest is not ``digest``
-    (other meshes) are stale: the folder is emptied before the frames are redone."""
+    (other meshes) are stale: the folder is emptied before the frames are redone. The
+    digest is kept in ``folder/.input``; a folder without one (made before the digests were
+    kept) is emptied too."""
     import shutil
 
     tag = folder / ".input"
@@ -397,6 +402,7 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
 
     t = time.perf_counter()
     # 3.3.4: the shared template onto the personalized frame, from its denoised estimate ...
+    _fresh(out / PERSONAL, _digest(init))  # results warped from another phase 3 are stale
     map_frames(FrameJob(str(perf.path), str(out / PERSONAL), cfg.frame, init=str(init), template_dir=tdir), [k],
                out_dir=out / PERSONAL, desc="phase 4: personalized template", cluster="none",
                show_progress=show_progress)
@@ -435,6 +441,8 @@ def from_template(performance, out_dir, frame_config: PipelineConfig, k: int, te
     eye pivots (T, 2, 3) and each frame's seconds (T,), 0 for frame ``k``."""
     from vhr.recon.frames_parallel import map_frames
 
+    # frames warped from another template or other estimates are stale: redone
+    _fresh(Path(out_dir), f"{_digest(Path(template_mesh))} {_digest(Path(init))} {int(k)}")
     others = [i for i in range(int(n_frames)) if i != int(k)]
     r = map_frames(FrameJob(str(performance), str(out_dir), frame_config, template_frame=int(k),
                             template_mesh=str(template_mesh), init=str(init)), others, out_dir=Path(out_dir),
