@@ -9,9 +9,9 @@
   personalized template frame, the frame closest to the PCA mean
   (:func:`vhr.recon.sequence_pose.phase3`), with phase 5's pose weights and rigid cut
   (:class:`SequenceConfig`: the seed registers on all skin without a cut in both phases;
-  vhr's defaults do neither in either: the phase-2 meshes' unseen back of the head turned
-  phase 3's rotations by 2.3 deg on the default evaluation, and the personalized template's
-  head frame is phase 5's);
+  vhr's defaults do neither in either: the seed's registration left phase 3's rotations
+  2.3 deg off on the default evaluation, mostly for want of the cut, and the personalized
+  template's head frame is phase 5's);
 * **phase 4** (3.3.4): the shared template warped once more onto the personalized
   template frame, starting from that frame's denoised estimate; the result, with that
   frame's photographs, is the personalized template, warped onto every other frame from
