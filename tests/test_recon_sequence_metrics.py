@@ -133,7 +133,7 @@ def test_format_line_is_exact():
         format_line({"rot_err_deg": 1})
 
 
-def test_mesh_rotation_floor_recovers_the_rotations_the_meshes_carry(trajectory):
+def test_mesh_rotation_error_recovers_the_rotations_the_meshes_carry(trajectory):
     R, T = trajectory
     rng = np.random.default_rng(1)
     head = rng.normal(scale=0.05, size=(120, 3))

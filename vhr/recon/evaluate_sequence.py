@@ -240,7 +240,8 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
 
         # pose weights (skin seen by >= k cameras in every frame, from the estimated meshes)
         views4 = res.phase4_views if res.phase4_views is not None else views_in_every_frame(X4, perf.cameras)
-        views2 = views_in_every_frame(res.stages[PHASE2], perf.cameras)
+        views2 = res.phase2_views if res.phase2_views is not None else views_in_every_frame(res.stages[PHASE2],
+                                                                                            perf.cameras)
         # the options both alignments reach (the phase-2 meshes the baseline aligns see no more cameras)
         k_options = tuple(sorted(set(pose_view_options(views4)) & set(pose_view_options(views2))))
         wts4 = {k: pose_weights(X4, perf.cameras, k, views=views4) for k in k_options}
@@ -283,7 +284,7 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
         X2 = res.stages[PHASE2]
         w = skin.astype(np.float64)
         Yt = np.asarray(perf.template().vertices, np.float64)
-        pro, pro_views, pro_cut, best_e = None, None, None, np.inf
+        pro, pro_views, pro_w, pro_cut, best_e = None, None, None, None, np.inf
         for k in k_options:             # the baseline gets the same options, chosen the same way
             wk = pose_weights(X2, perf.cameras, k, views=views2)
             for c in RIGID_CUTS:
@@ -293,14 +294,13 @@ def run(out_dir: str | Path, *, fast: bool = False, seed: int | None = None, seq
                 choice_rows.append({"setting": "procrustes pose_min_views, rigid_cut_m", "value": f"{k}, {c}",
                                     "choose_error": e, "unit": "deg"})
                 if e < best_e:
-                    pro, pro_views, pro_cut, best_e = p, k, c, e
+                    pro, pro_views, pro_w, pro_cut, best_e = p, k, wk, c, e
         # the rotation the meshes carry themselves (each frame's best rigid fit to the truth on the
         # pose vertices): how far their rigid part is turned before any alignment
         carried4 = float(sm.mesh_rotation_error_deg(X4, gt, perf.rotations, perf.translations,
                                                   wts4[min_views])[list(score_f)].mean())
         carried2 = float(sm.mesh_rotation_error_deg(X2, gt, perf.rotations, perf.translations,
-                                                  pose_weights(X2, perf.cameras, pro_views, views=views2))
-                       [list(score_f)].mean())
+                                                  pro_w)[list(score_f)].mean())
         # the alignments on the exact meshes: what the method reaches without reconstruction error
         exact = {}
         for c in (None, 0.003):

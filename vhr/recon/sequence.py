@@ -272,9 +272,10 @@ class SequenceResult:
     stage_pivots: {"phase2", "phase3", "phase4": (T, 2, 3)} eye pivots; stage_poses:
     {"phase3": (rotations (T, 3, 3), translations (T, 3))}; personalized_head: (V, 3) the
     personalized template's denoised shape in phase 3's head frame; pose_min_views: phase 5's
-    pose weights as used (``SequenceConfig.pose_min_views``, "auto" resolved); phase4_views:
-    (V,) :func:`views_in_every_frame` of the phase-4 meshes (None when pose_min_views is 0,
-    which needs none).
+    pose weights as used (``SequenceConfig.pose_min_views``, "auto" resolved); phase2_views,
+    phase4_views: (V,) :func:`views_in_every_frame` of the phase-2 meshes (phase 3's pose
+    weights) and of the phase-4 meshes (phase 5's); None when pose_min_views is 0, which
+    needs none.
     """
 
     vertices: np.ndarray
@@ -291,6 +292,7 @@ class SequenceResult:
     personalized_head: np.ndarray | None = None
     pose_min_views: int | None = None
     phase4_views: np.ndarray | None = None
+    phase2_views: np.ndarray | None = None
 
 
 def _skin_weights() -> np.ndarray:
@@ -425,7 +427,8 @@ def run_sequence(performance, out_dir, config: SequenceConfig | None = None, *, 
     res = SequenceResult(Xf, p5.rotations, p5.translations, _pivots(p5, P4), gaze,
                          {PHASE2: X2, "phase3": p3.meshes, PHASE4: X4}, k, timings,
                          {PHASE2: sec2, PHASE4: sec4}, {PHASE2: P2, "phase3": P3, PHASE4: P4},
-                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template, min_views, views4)
+                         {"phase3": (p3.rotations, p3.translations)}, p3.personalized_template, min_views, views4,
+                         views2)
     write_sequence(out, res, keys)
     return res
 
