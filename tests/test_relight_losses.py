@@ -112,3 +112,29 @@ def test_vgg16_from_a_weights_file(tmp_path):
         VGG16Features(tmp_path / "vgg.pth", layers=("relu4_3",))
     with pytest.raises(InputError, match="'weights_path'"):
         VGG16Features(tmp_path / "none.pth")
+
+
+def test_relighting_term_is_the_relit_images_l1():
+    """The relighting term (off by default): the masked L1 of pred and gt relit under each
+    training lighting, mean over lightings and batch; zero at the truth; (L, C) weights are
+    grey; refused without lightings."""
+    gt, weights, mask, image, g = _scene()
+    lw = torch.rand(3, gt.shape[1], 3, generator=g)
+    base = RelightLoss(RelightRenderer(weights, backend="torch"), False)
+    loss = RelightLoss(RelightRenderer(weights, backend="torch"), False, lambda_relit=2.0, relit_weights=lw)
+    assert loss(gt, image, mask, gt).total.item() == 0.0
+    pred = gt + 0.05 * torch.rand(gt.shape, generator=g)
+    t, t0 = loss(pred, image, mask, gt), base(pred, image, mask, gt)
+    m = mask[:, None]
+    want = torch.stack([((relight_torch(pred, w) - relight_torch(gt, w)).abs() * m).sum((1, 2, 3))
+                        / (3 * m.sum((1, 2, 3))) for w in lw]).mean()
+    assert t.rec.item() == pytest.approx(t0.rec.item()) and t.render.item() == pytest.approx(t0.render.item())
+    assert t.total.item() == pytest.approx(t0.total.item() + 2.0 * want.item(), rel=1e-5)
+    grey = RelightLoss(RelightRenderer(weights, backend="torch"), False, lambda_relit=1.0,
+                       relit_weights=lw[:, :, 0])
+    assert torch.equal(grey.relit_weights, lw[:, :, :1].expand(-1, -1, 3))
+    with pytest.raises(InputError, match="relit_weights"):
+        RelightLoss(RelightRenderer(weights, backend="torch"), False, lambda_relit=1.0)
+    with pytest.raises(InputError, match="relit_weights"):
+        RelightLoss(RelightRenderer(weights, backend="torch"), False, lambda_relit=1.0,
+                    relit_weights=torch.rand(2, 5, 3))(pred, image, mask, gt)

@@ -256,3 +256,20 @@ def test_reused_work_counts_only_what_earlier_invocations_did(tmp_path, monkeypa
     assert rec["reused_s"]["training, 1 run from before the ledgers"] is None
     assert "reused cached work that took at least 473 s when it was done (data set 73 s, training, 2 runs 400 s, " \
            "training, 1 run from before the ledgers untimed)" in page.read_text()
+
+
+def test_relit_loss_lightings_are_never_the_scored_ones(tiny3):
+    """The relighting term's lightings: each training HDRI at its headings, normalized as the
+    scored ones, none of which may be among them."""
+    from vhr.relight.config import TRAINING_HDRIS
+    from vhr.relight.dataset import load_dataset
+    from vhr.relight.scoring import hdri_weights, training_lightings
+
+    with pytest.raises(InputError, match="relit_hdris"):
+        replace(fast_config(), relit_loss=1.0, relit_hdris=("studio", "forest"))
+    assert not set(TRAINING_HDRIS) & set(fast_config().hdris)
+    ds = load_dataset(tiny3)
+    w = training_lightings(ds, ("studio", "city"), 3)
+    assert w.shape == (6, ds.n_conditions, 3) and np.isfinite(w).all() and (w >= 0).all()
+    assert not np.allclose(w[0], w[1])                       # another heading, other weights
+    assert np.allclose(w[0], hdri_weights(ds, ("studio",))[0]["studio"], rtol=1e-6)

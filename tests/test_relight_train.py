@@ -226,3 +226,44 @@ def test_weight_average_resumes_bit_identical_and_is_the_product(tmp_path):
     _ema_run(tmp_path / "c", ema=0.0, resume=True)     # no InputError: a missing field is its default
     with pytest.raises(InputError, match="'ema'"):
         TrainConfig(ema=1.0)
+
+
+def test_shifted_moves_and_zero_fills():
+    from vhr.relight.train import shifted
+
+    x = torch.arange(1.0, 17.0).reshape(1, 4, 4)
+    assert torch.equal(shifted(x, 0, 0), x)
+    y = shifted(x, 1, -2)
+    assert torch.equal(y[0, 1:, :2], x[0, :3, 2:]) and y[0, 0].abs().sum() == 0 and y[0, :, 2:].abs().sum() == 0
+    assert torch.equal(shifted(shifted(x, -1, 2), 1, -2)[0, 1:, :2], x[0, 1:, :2])
+
+
+def test_shifted_training_resumes_bit_identical_and_differs(tmp_path):
+    """Random shifts (drawn from the checkpointed shuffling generator): a killed run resumes to
+    the same weights; the shifts change the result, so the comparison can fail."""
+    data, weights = _data(c=4, e=2, t=2, h=8, w=8, seed=1)
+    loss = RelightLoss(RelightRenderer(weights, backend="torch"), extractor=False)
+
+    def run(tmp, shift, stop_at=None, resume=False):
+        torch.manual_seed(0)
+        model = UNet(UNetConfig(depth=2, base_width=4, max_width=4, out_conditions=4))
+        cfg = TrainConfig(epochs=6, supervised_epochs=2, video_epochs=1, lr=1e-2, seed=0, checkpoint_every=3,
+                          shift_px=shift)
+
+        def stop(done, record):
+            if done == stop_at:
+                raise KeyboardInterrupt
+
+        run_training(model, data, weights, cfg, checkpoint_dir=tmp, resume=resume, loss=loss,
+                     on_epoch_end=stop, show_progress=False)
+        return model.state_dict()
+
+    ref = run(tmp_path / "a", 2)
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path / "b", 2, stop_at=5)
+    res = run(tmp_path / "b", 2, resume=True)
+    assert all(torch.equal(ref[k], res[k]) for k in ref)
+    plain = run(tmp_path / "c", 0)
+    assert not torch.equal(plain["head.weight"], ref["head.weight"])
+    with pytest.raises(InputError, match="shift_px"):
+        TrainConfig(shift_px=-1)

@@ -24,9 +24,11 @@ from vhr.errors import check
 from vhr.relight.capture import DataConfig
 
 __all__ = ["EvalConfig", "fast_config", "default_config", "seed_config", "preset_config", "split_frames",
-           "PRESETS", "cache_root", "HDRIS", "SPLITS"]
+           "PRESETS", "cache_root", "HDRIS", "TRAINING_HDRIS", "SPLITS"]
 
 HDRIS = ("courtyard", "forest", "sunset")
+# the other built-in HDRIs (vhr.render.envmap.BUILTIN_HDRIS): the relighting term's training lightings
+TRAINING_HDRIS = ("city", "interior", "night", "studio", "sunrise")
 SPLITS = ("transductive", "choose", "inductive")
 PRESETS = ("default", "seed", "fast")
 
@@ -59,6 +61,13 @@ class EvalConfig:
         cycle of ``supervised_epochs + video_epochs``); the best one is the variant's model.
     ema: decay per step of the weight average (:class:`~vhr.relight.train.TrainConfig`; 0:
         none); with it the averaged network is the one evaluated, chosen and scored.
+    shift_px: largest random translation of the training images, in pixels
+        (:class:`~vhr.relight.train.TrainConfig`; 0: none).
+    relit_loss: weight of the losses' relighting term on the exemplars
+        (:class:`~vhr.relight.losses.RelightLoss`; 0: off, the seed's losses).
+    relit_hdris, relit_rotations: its training lightings, each built-in HDRI turned to
+        ``relit_rotations`` headings (:func:`~vhr.relight.scoring.training_lightings`);
+        none of them may be one of ``hdris``, the scored environments.
     """
 
     data: DataConfig = field(default_factory=DataConfig)
@@ -81,6 +90,10 @@ class EvalConfig:
     seeds: int = 1
     select_every: int = 0
     ema: float = 0.0
+    shift_px: int = 0
+    relit_loss: float = 0.0
+    relit_hdris: tuple = TRAINING_HDRIS
+    relit_rotations: int = 4
 
     def __post_init__(self):
         w = "EvalConfig()"
@@ -102,6 +115,14 @@ class EvalConfig:
         check(isinstance(self.select_every, int) and self.select_every >= 0, w, "select_every", "an int >= 0",
               self.select_every)
         check(0.0 <= self.ema < 1.0, w, "ema", "a decay in [0, 1) (0: no weight average)", self.ema)
+        check(isinstance(self.shift_px, int) and self.shift_px >= 0, w, "shift_px", "an int >= 0 (0: no shifts)",
+              self.shift_px)
+        check(self.relit_loss >= 0.0, w, "relit_loss", ">= 0 (0: no relighting term)", self.relit_loss)
+        object.__setattr__(self, "relit_hdris", tuple(str(h) for h in self.relit_hdris))
+        check(self.relit_loss == 0.0 or (len(self.relit_hdris) >= 1 and not set(self.relit_hdris) & set(self.hdris)),
+              w, "relit_hdris", f"at least one HDRI, none of the scored {tuple(self.hdris)}", self.relit_hdris)
+        check(isinstance(self.relit_rotations, int) and self.relit_rotations >= 1, w, "relit_rotations",
+              "an int >= 1", self.relit_rotations)
 
     @property
     def lr_grid(self) -> tuple:
@@ -142,7 +163,9 @@ def fast_config() -> EvalConfig:
     (``benchmarks/relight_curve.py fast size=96 depth=5 base_width=16 max_width=128
     epochs=216``, seed 0, in docs/relight.md): at 64 x 64 with widths 8 .. 64 ``full`` ran
     level with the SH baseline; a step of these small networks costs mostly its overhead,
-    so the larger crop and network cost little more per epoch."""
+    so the larger crop and network cost little more per epoch. No random shifts of the
+    training images (the default's): on the same frames they cost more than they gave
+    within 144 epochs (``... fast shift_px=N``: 27.24 at 0, 26.77 at 6, 26.72 at 12)."""
     return EvalConfig(data=DataConfig(size=96, exemplars=6, frames=16, spp=16, video_spp=4, texture_res=256,
                                       probe_res=256, probe_spp=32, fps=6.0),
                       depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=144,
@@ -171,13 +194,16 @@ def default_config() -> EvalConfig:
     264 (``benchmarks/relight_curve.py default epochs=528``), and 528 epochs keep the whole
     evaluation within 3 hours on a machine twice as loaded as the one that measured it.
     The average was chosen on the same frames (``... default ema=0.99``: the successive
-    checkpoints' 2-4 dB swings become a steady rise)."""
+    checkpoints' 2-4 dB swings become a steady rise), and so were the training images'
+    random shifts of up to 24 px (``... default shift_px=N``, N in 0, 8, 16, 24; the head
+    moves within the fixed crop through the video, and six exemplars show it at six
+    places)."""
     return EvalConfig(data=DataConfig(size=128, exemplars=6, frames=32, spp=16, video_spp=8, texture_res=512,
                                       probe_res=256, probe_spp=32, fps=12.0),
                       depth=5, base_width=16, max_width=128, head_kernel=1, output_stride=2, epochs=528,
                       supervised_epochs=10,
                       video_epochs=1, batch_size=2, lr=1e-3, lrs=(1e-3, 3e-4), features=False,
-                      split=(14, 6, 12), seeds=3, ema=0.99)
+                      split=(14, 6, 12), seeds=3, ema=0.99, shift_px=24)
 
 
 def preset_config(name: str) -> EvalConfig:

@@ -24,6 +24,15 @@ Choices the seed leaves open, made here:
   by ImageNet mean/std normalization.
 - lambda1 = lambda2 = 1 by default (the seed does not give values); L_rec sums over the
   N OLAT images as in eq. 5.2, so it is about N times L_render in size.
+
+An addition the seed does not have (off by default, ``lambda_relit`` = 0): a relighting
+term on the exemplars, the mean over L training lightings w_l (C, 3) of the image term
+between the prediction and the ground truth both relit by eq. 5.3,
+``|| sum_i w_l,i I_pred^i - sum_i w_l,i I_gt^i ||``. Eq. 5.2 weighs each OLAT image's
+error alike; a relit image sums them, so errors shared by many conditions (an albedo or
+shading-normal error) add up there and cancel in none of them. The training lightings
+must not be the environments a result is scored under (:mod:`vhr.relight.config`
+checks that).
 """
 
 from __future__ import annotations
@@ -219,19 +228,33 @@ class RelightLoss(nn.Module):
         ``False`` uses no features (L1 only, for tests).
     lambda_rec, lambda_render: lambda1, lambda2 of eq. 5.5.
     l1: weight of the photometric L1 term inside each image term.
+    lambda_relit: weight of the relighting term (module docstring; 0: off).
+    relit_weights: (L, C, 3) or (L, C) the training lightings of that term.
 
     ``forward(pred (B, C, 3, H, W), image (B, 3, H, W), mask (B, H, W), gt=None)``
     -> :class:`LossTerms`, averaged over the batch.
     """
 
     def __init__(self, renderer, extractor=None, lambda_rec: float = 1.0,
-                 lambda_render: float = 1.0, l1: float = 1.0):
+                 lambda_render: float = 1.0, l1: float = 1.0, lambda_relit: float = 0.0,
+                 relit_weights=None):
         super().__init__()
         self.renderer = renderer
         self.extractor = EfficientNetFeatures() if extractor is None else (extractor or None)
         self.lambda_rec = float(lambda_rec)
         self.lambda_render = float(lambda_render)
         self.l1 = float(l1)
+        self.lambda_relit = float(lambda_relit)
+        check(self.lambda_relit >= 0.0, "RelightLoss()", "lambda_relit", ">= 0", lambda_relit)
+        self.relit_weights = None
+        if self.lambda_relit > 0.0:
+            check(relit_weights is not None, "RelightLoss()", "relit_weights",
+                  "an (L, C, 3) or (L, C) array when lambda_relit > 0", None)
+            w = torch.as_tensor(relit_weights, dtype=torch.float32)
+            w = w[..., None].expand(*w.shape, 3) if w.ndim == 2 else w
+            check(w.ndim == 3 and w.shape[0] >= 1 and w.shape[2] == 3, "RelightLoss()", "relit_weights",
+                  "of shape (L, C, 3) or (L, C)", tuple(w.shape))
+            self.relit_weights = w.contiguous()
 
     def image_term(self, a, b, m):
         """Per item (B,): features of the masked images + l1 * masked L1."""
@@ -265,11 +288,26 @@ class RelightLoss(nn.Module):
               tuple(image.shape))
         return self.image_term(self.renderer(pred), image, m).mean()
 
+    def relighting(self, pred, gt, m):
+        """The relighting term: the image term of pred and gt relit under each of the L
+        training lightings (eq. 5.3), mean over the lightings and the batch."""
+        w = self.relit_weights
+        check(w.shape[1] == pred.shape[1], "RelightLoss()", "relit_weights",
+              f"of {pred.shape[1]} conditions (the prediction's)", tuple(w.shape))
+        b, lw = pred.shape[0], w.shape[0]
+        rp = torch.einsum("lck,bckhw->blkhw", w.to(pred.dtype), pred)
+        with torch.no_grad():
+            rg = torch.einsum("lck,bckhw->blkhw", w.to(gt.dtype), gt)
+        mm = m[:, None].expand(b, lw, *m.shape[1:]).reshape(b * lw, *m.shape[1:])
+        return self.image_term(rp.reshape(b * lw, *rp.shape[2:]), rg.reshape(b * lw, *rg.shape[2:]), mm).mean()
+
     def forward(self, pred, image, mask, gt=None) -> LossTerms:
         m = as_mask(mask, pred, "RelightLoss()")
         render = self.rendering(pred, image, m)
         if gt is None:
             return LossTerms(total=self.lambda_render * render, rec=None, render=render)
         rec = self.reconstruction(pred, gt, m)
-        return LossTerms(total=self.lambda_rec * rec + self.lambda_render * render,
-                         rec=rec, render=render)
+        total = self.lambda_rec * rec + self.lambda_render * render
+        if self.lambda_relit > 0.0:
+            total = total + self.lambda_relit * self.relighting(pred, gt, m)
+        return LossTerms(total=total, rec=rec, render=render)

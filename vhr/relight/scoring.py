@@ -18,7 +18,7 @@ from vhr.relight.metrics import feature_distance, psnr_images, ssim_images
 from vhr.render.envmap import downsample, env_weights
 from vhr.stage.presets import load_stage
 
-__all__ = ["relit", "image_scores", "olat_scores", "hdri_weights", "frame_scores", "eval_extractor",
+__all__ = ["relit", "image_scores", "olat_scores", "hdri_weights", "training_lightings", "frame_scores", "eval_extractor",
            "EVAL_FEATURE_LAYERS", "summarize"]
 
 # EfficientNet-Lite0 blocks of the evaluation's feature distance: the ends of stages 5 and 6
@@ -95,15 +95,35 @@ def olat_scores(pred_t, gt_t, masks):
     return {"psnr": float(np.mean(ps)), "ssim": float(np.mean(ss))}
 
 
+def _normalized(ds: RelightDataset, w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Condition weights (C, 3) scaled so that the exemplars relit with them have their 99.5th
+    foreground percentile at 0.7, and the scale b."""
+    fg = ds.exemplar_alpha > 0.5
+    r = relit(ds.exemplar_olat, w)
+    v = r[np.broadcast_to(fg[..., None], r.shape)]
+    b = 0.7 / max(float(np.percentile(v, 99.5)), 1e-20)
+    return (w * b).astype(np.float32), b
+
+
 def hdri_weights(ds: RelightDataset, names) -> tuple[dict, dict]:
     """Per-HDRI normalized condition weights (C, 3) and their scale factors b_h."""
     dome = load_stage(ds.manifest["config"]["stage"])
-    fg = ds.exemplar_alpha > 0.5
     ws, bs = {}, {}
     for h in names:
-        w = env_weights(dome, downsample(h, 256)) / ds.condition_power[:, None]
-        r = relit(ds.exemplar_olat, w)
-        v = r[np.broadcast_to(fg[..., None], r.shape)]
-        b = 0.7 / max(float(np.percentile(v, 99.5)), 1e-20)
-        ws[h], bs[h] = (w * b).astype(np.float32), b
+        ws[h], bs[h] = _normalized(ds, env_weights(dome, downsample(h, 256)) / ds.condition_power[:, None])
     return ws, bs
+
+
+def training_lightings(ds: RelightDataset, names, rotations: int) -> np.ndarray:
+    """(len(names) * rotations, C, 3) normalized condition weights (as :func:`hdri_weights`) of
+    each HDRI turned about the vertical axis by 360 k / ``rotations`` degrees, k = 0 ..
+    rotations - 1: the lightings of the losses' relighting term
+    (:class:`~vhr.relight.losses.RelightLoss`), never the scored environments."""
+    dome = load_stage(ds.manifest["config"]["stage"])
+    out = []
+    for h in names:
+        img = downsample(h, 256)
+        for k in range(int(rotations)):
+            w = env_weights(dome, img, rotate_deg=360.0 * k / int(rotations)) / ds.condition_power[:, None]
+            out.append(_normalized(ds, w)[0])
+    return np.stack(out)

@@ -72,6 +72,10 @@ class TrainConfig:
     seed: seeds torch, numpy, python and the shuffling generator.
     checkpoint_every: epochs between checkpoints (the last epoch is always saved).
     render_backend: ``"drjit"`` or ``"torch"`` for eq. 5.3.
+    shift_px: largest random translation (pixels, each axis) of a batch's images, masks and
+        OLAT sets together, zero-filled (0: none; drawn from the shuffling generator).
+    lambda_relit: weight of the losses' relighting term on the exemplars (0: off; its
+        lightings are given to the :class:`~vhr.relight.losses.RelightLoss`).
     ema: decay per optimizer step of the weight average (0: none). The decay at step t
         (from 0) is ``min(ema, (1 + t) / (10 + t))``, as TensorFlow's
         ``ExponentialMovingAverage`` with ``num_updates``: early on the average spans about
@@ -91,6 +95,8 @@ class TrainConfig:
     checkpoint_every: int = 10
     render_backend: str = "drjit"
     ema: float = 0.0
+    lambda_relit: float = 0.0
+    shift_px: int = 0
 
     def __post_init__(self):
         w = "TrainConfig()"
@@ -111,6 +117,21 @@ class TrainConfig:
         check(self.render_backend in BACKENDS, w, "render_backend", f"one of {BACKENDS}",
               self.render_backend)
         check(0.0 <= self.ema < 1.0, w, "ema", "a decay in [0, 1) (0: no weight average)", self.ema)
+        check(self.lambda_relit >= 0.0, w, "lambda_relit", ">= 0 (0: no relighting term)", self.lambda_relit)
+        check(isinstance(self.shift_px, int) and self.shift_px >= 0, w, "shift_px", "an int >= 0 (0: no shifts)",
+              self.shift_px)
+
+
+def shifted(x, dy: int, dx: int):
+    """``x`` (..., H, W) translated by (dy, dx) pixels, zero-filled where it moved in from outside."""
+    if dy == 0 and dx == 0:
+        return x
+    h, w = x.shape[-2:]
+    out = torch.zeros_like(x)
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    out[..., yd, xd] = x[..., ys, xs]
+    return out
 
 
 def phase_of_epoch(epoch: int, cfg: TrainConfig) -> str:
@@ -296,6 +317,8 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
     if resume and checkpoint_dir is None:
         raise InputError(f"{where}: 'checkpoint_dir' must be given with resume=True, got None")
     if loss is None:
+        check(cfg.lambda_relit == 0.0, where, "loss", "a RelightLoss holding the training lightings when "
+              "cfg.lambda_relit > 0", None)
         loss = RelightLoss(RelightRenderer(weights, backend=cfg.render_backend),
                            lambda_rec=cfg.lambda_rec, lambda_render=cfg.lambda_render, l1=cfg.l1)
 
@@ -333,6 +356,10 @@ def run_training(model: UNet, data: TrainData, weights, cfg: TrainConfig | None 
             idx = order[b0: b0 + cfg.batch_size]
             img, m = src_img[idx], src_mask[idx]
             gt = src_gt[idx] if src_gt is not None else None
+            if cfg.shift_px > 0:   # one translation per batch (the generator is checkpointed)
+                dy, dx = (int(v) for v in torch.randint(-cfg.shift_px, cfg.shift_px + 1, (2,), generator=shuffle))
+                img, m = shifted(img, dy, dx), shifted(m, dy, dx)
+                gt = shifted(gt, dy, dx) if gt is not None else None
             pred = model(img * m[:, None])
             terms = loss(pred, img, m, gt)
             opt.zero_grad(set_to_none=True)

@@ -34,6 +34,7 @@ torch = require_torch()
 
 from vhr.relight.losses import EfficientNetFeatures, RelightLoss  # noqa: E402
 from vhr.relight.render_layer import RelightRenderer  # noqa: E402
+from vhr.relight.scoring import training_lightings  # noqa: E402
 from vhr.relight.train import TrainConfig, TrainData, run_training  # noqa: E402
 from vhr.relight.unet import UNet, UNetConfig, load_unet, save_unet  # noqa: E402
 
@@ -44,7 +45,7 @@ CLOCK = "clock.json"    # a run's training-time ledger (vhr.io.run_clock), in it
 # UNetConfig fields added after runs were cached, with the value that reproduces the old
 # network: at that value a field stays out of the run's cache key, so older runs keep theirs
 KEY_LATER_FIELDS = {"output_stride": 1}
-TRAIN_KEY_LATER_FIELDS = {"ema": 0.0}      # the same for TrainConfig
+TRAIN_KEY_LATER_FIELDS = {"ema": 0.0, "lambda_relit": 0.0, "shift_px": 0}      # the same for TrainConfig
 
 
 def to_train_data(ds: RelightDataset, calib: Calibration, video: bool = True):
@@ -121,12 +122,14 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
         # checkpoints evaluated after the same supervised epochs as the full schedule's
         sel_every = max(1, round(every * cfg.supervised_epochs / cycle)) if selector is not None else 10
         tcfg = TrainConfig(epochs=max(1, epochs), supervised_epochs=cfg.supervised_epochs, video_epochs=0,
-                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every, ema=cfg.ema)
+                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every, ema=cfg.ema,
+                           lambda_relit=cfg.relit_loss, shift_px=cfg.shift_px)
     else:
         sel_every = every
         tcfg = TrainConfig(epochs=cfg.epochs, supervised_epochs=cfg.supervised_epochs,
                            video_epochs=cfg.video_epochs, lr=lr, batch_size=cfg.batch_size, seed=seed,
-                           checkpoint_every=sel_every, ema=cfg.ema)
+                           checkpoint_every=sel_every, ema=cfg.ema, lambda_relit=cfg.relit_loss,
+                           shift_px=cfg.shift_px)
     data = to_train_data(ds, calib, video=not sup_only)
     if video_frames is not None and not sup_only:
         idx = torch.as_tensor(list(video_frames), dtype=torch.long)
@@ -139,14 +142,20 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
     model = UNet(_unet_config(cfg, ds.n_conditions, rmax))
     init_head_bias(model, ds, calib.weights)
     extractor = EfficientNetFeatures() if cfg.features else False
+    relit_w, relit_key = None, None
+    if tcfg.lambda_relit > 0:
+        relit_w = training_lightings(ds, cfg.relit_hdris, cfg.relit_rotations)
+        relit_key = [list(cfg.relit_hdris), cfg.relit_rotations]
     loss = RelightLoss(RelightRenderer(calib.weights, backend=tcfg.render_backend), extractor=extractor,
-                       lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1)
+                       lambda_rec=tcfg.lambda_rec, lambda_render=tcfg.lambda_render, l1=tcfg.l1,
+                       lambda_relit=tcfg.lambda_relit, relit_weights=relit_w)
     vf = None if video_frames is None or sup_only else [int(v) for v in video_frames]
     arch = {k: v for k, v in asdict(model.config).items() if KEY_LATER_FIELDS.get(k, object()) != v}
     tkey = {k: v for k, v in asdict(tcfg).items() if TRAIN_KEY_LATER_FIELDS.get(k, object()) != v}
     tag = hashlib.sha1(json.dumps([tkey, arch, cfg.features, calib.to_dict()]
                                   + ([vf, select_key if selector is not None else None]
-                                     if vf is not None or selector is not None else []),
+                                     if vf is not None or selector is not None else [])
+                                  + ([relit_key] if relit_key is not None else []),
                                   sort_keys=True, default=str).encode()).hexdigest()[:12]
     ckdir = Path(checkpoint_dir) if checkpoint_dir is not None else (
         Path(ds.path) / "models" / f"{variant}-{tag}" if ds.path is not None else None)
