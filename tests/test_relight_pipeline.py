@@ -335,6 +335,20 @@ def test_cli_leaves_registered():
     assert callable(a.func)
 
 
+def test_shift_flag_reaches_the_config_and_the_section():
+    from vhr.cli import build_parser
+    from vhr.commands.relight import _eval_config, _overrides
+    from vhr.relight.config import default_config, fast_config
+
+    p = build_parser()
+    a = p.parse_args(["relight", "evaluate"])
+    assert _eval_config(a).shift_px == default_config().shift_px == 24 and "shift-px" not in _overrides(a)
+    a = p.parse_args(["relight", "evaluate", "--fast", "--shift-px", "0"])
+    assert _eval_config(a).shift_px == fast_config().shift_px == 0 and _overrides(a)["shift-px"] == 0
+    a = p.parse_args(["relight", "train", "--data", "d", "--out", "o", "--shift-px", "8"])
+    assert _eval_config(a).shift_px == 8
+
+
 def test_train_and_predict_tiny(tiny, tmp_path):
     from dataclasses import replace
 

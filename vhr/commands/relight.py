@@ -107,13 +107,17 @@ def register(sub, groups: dict) -> None:
 
 
 def _add_head_and_ema(p) -> None:
-    """The --head and --ema flags, the same for 'train' and 'evaluate'."""
+    """The --head, --ema and --shift-px flags, the same for 'train' and 'evaluate'."""
     p.add_argument("--head", choices=["ratio", "olat"], default=None,
                    help="the U-Net's output: 'ratio' (default: quotient images OLAT_i / frame, times the frame) "
                         "or 'olat' (the seed's direct sigmoid output)")
     p.add_argument("--ema", type=float, default=None, metavar="DECAY",
                    help="decay per step of an exponential moving average of the weights, which becomes the "
                         "trained network (0: none; default: the preset's)")
+    p.add_argument("--shift-px", type=int, default=None, metavar="N",
+                   help="largest random translation of the training images, masks and OLAT sets, in pixels "
+                        "on each axis (0: none; default: the preset's, 24 for the default, none for --fast "
+                        "and the seed's)")
 
 
 def cmd_relight_olat(args) -> int:
@@ -187,6 +191,8 @@ def _eval_config(args):
         cfg = replace(cfg, output_stride=int(args.output_stride))
     if getattr(args, "ema", None) is not None:
         cfg = replace(cfg, ema=float(args.ema))
+    if getattr(args, "shift_px", None) is not None:
+        cfg = replace(cfg, shift_px=int(args.shift_px))
     return cfg
 
 
@@ -209,6 +215,8 @@ def _overrides(args) -> dict:
     out = {k: v for k, v in given.items() if v}
     if getattr(args, "ema", None) is not None:      # --ema 0 is a setting too
         out["ema"] = args.ema
+    if getattr(args, "shift_px", None) is not None:
+        out["shift-px"] = args.shift_px
     return out
 
 
