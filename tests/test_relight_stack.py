@@ -89,19 +89,15 @@ def test_relight_bad_power_raises(p):
         relight(np.zeros((4, 5, 6, 3), np.float32), np.ones(4), p)
 
 
-@pytest.mark.parametrize("block", [1, 7, 2048])
-@pytest.mark.parametrize("workers", [1, 2])
-@pytest.mark.parametrize("chunk", [2, 41])
-def test_relight_rgb_blocks_and_threads(monkeypatch, block, workers, chunk):
-    """The per-channel path over several blocks (with a partial last block) and chunks of
-    conditions, split between threads, equals the weighted sum; float64 stacks stay float64,
-    integer stacks become float32."""
+@pytest.mark.parametrize("block_bytes", [1, 7 * 5 * 3 * 4, 4 << 20])
+def test_relight_rgb_blocks(monkeypatch, block_bytes):
+    """The per-channel path over several blocks (with a partial last block; 1 byte means one
+    pixel per block) equals the weighted sum; float64 stacks stay float64, integer stacks
+    become float32."""
     import vhr.render.relighting as rl
 
-    monkeypatch.setattr(rl, "_BLOCK_PIXELS", block)
-    monkeypatch.setattr(rl, "_BLOCK_CONDITIONS", chunk)
-    monkeypatch.setattr(rl, "_workers", lambda: workers)
-    s = _stack(C=5, H=9, W=11, seed=5)  # 99 pixels: 14 blocks of 7 and one of 1
+    monkeypatch.setattr(rl, "_BLOCK_BYTES", block_bytes)
+    s = _stack(C=5, H=9, W=11, seed=5)  # 99 pixels: at 7 per block, 14 blocks of 7 and one of 1
     rng = np.random.default_rng(6)
     w, p = rng.random((5, 3)), rng.uniform(0.5, 2.0, 5)
     np.testing.assert_allclose(relight(s, w, p), _ref(s, w, p), rtol=2e-6, atol=1e-6)
