@@ -290,7 +290,9 @@ class RelightLoss(nn.Module):
 
     def relighting(self, pred, gt, m):
         """The relighting term: the image term of pred and gt relit under each of the L
-        training lightings (eq. 5.3), mean over the lightings and the batch."""
+        training lightings (eq. 5.3), mean over the lightings and the batch. One einsum
+        relights under all L at once (:func:`~vhr.relight.render_layer.relight_torch` takes
+        one lighting and would form a (B, C, 3, H, W) product per lighting)."""
         w = self.relit_weights
         check(w.shape[1] == pred.shape[1], "RelightLoss()", "relit_weights",
               f"of {pred.shape[1]} conditions (the prediction's)", tuple(w.shape))

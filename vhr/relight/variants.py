@@ -118,18 +118,14 @@ def train_variant(ds: RelightDataset, calib: Calibration, cfg: EvalConfig, varia
     every = cfg.select_period if selector is not None else 10
     if sup_only:   # the same number of supervised epochs as the full schedule, no video epochs
         full, rest = divmod(cfg.epochs, cycle)
-        epochs = full * cfg.supervised_epochs + min(rest, cfg.supervised_epochs)
+        epochs, video_epochs = max(1, full * cfg.supervised_epochs + min(rest, cfg.supervised_epochs)), 0
         # checkpoints evaluated after the same supervised epochs as the full schedule's
         sel_every = max(1, round(every * cfg.supervised_epochs / cycle)) if selector is not None else 10
-        tcfg = TrainConfig(epochs=max(1, epochs), supervised_epochs=cfg.supervised_epochs, video_epochs=0,
-                           lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every, ema=cfg.ema,
-                           lambda_relit=cfg.relit_loss, shift_px=cfg.shift_px)
     else:
-        sel_every = every
-        tcfg = TrainConfig(epochs=cfg.epochs, supervised_epochs=cfg.supervised_epochs,
-                           video_epochs=cfg.video_epochs, lr=lr, batch_size=cfg.batch_size, seed=seed,
-                           checkpoint_every=sel_every, ema=cfg.ema, lambda_relit=cfg.relit_loss,
-                           shift_px=cfg.shift_px)
+        epochs, video_epochs, sel_every = cfg.epochs, cfg.video_epochs, every
+    tcfg = TrainConfig(epochs=epochs, supervised_epochs=cfg.supervised_epochs, video_epochs=video_epochs,
+                       lr=lr, batch_size=cfg.batch_size, seed=seed, checkpoint_every=sel_every, ema=cfg.ema,
+                       lambda_relit=cfg.relit_loss, shift_px=cfg.shift_px)
     data = to_train_data(ds, calib, video=not sup_only)
     if video_frames is not None and not sup_only:
         idx = torch.as_tensor(list(video_frames), dtype=torch.long)

@@ -57,14 +57,13 @@ def relight(stack: np.ndarray, weights: np.ndarray, power: np.ndarray | None = N
     wt = np.ascontiguousarray(w.T)  # (3, C)
     out = np.empty((n // 3, 3), dtype=dt)
     step = 3 * max(1, _BLOCK_BYTES // (C * 3 * dt.itemsize))  # whole pixels per block
-    y = np.empty((3, min(step, n)), dtype=dt)
+    y = np.empty(min(step, n), dtype=dt)  # one product at a time: channel k is taken before the next
     for i in range(0, n, step):
         m = min(step, n - i)
-        blk, ob = flat[:, i:i + m], out[i // 3:(i + m) // 3]
+        blk, ob, yb = flat[:, i:i + m], out[i // 3:(i + m) // 3], y[:m]
         for k in range(3):
-            yk = y[k, :m]
-            np.matmul(wt[k], blk, out=yk)
-            ob[:, k] = yk[k::3]
+            np.matmul(wt[k], blk, out=yb)
+            ob[:, k] = yb[k::3]
     return out.reshape(s.shape[1:])
 
 
