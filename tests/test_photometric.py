@@ -146,6 +146,28 @@ def test_poisson_integration_recovers_a_height_field(np_rng):
         integrate_height(gx, gy, mask, screen=0.0)
 
 
+@pytest.mark.parametrize("n", [48, 64])
+def test_central_stencil_returns_fine_detail_of_gradient_made_slopes(np_rng, n):
+    """Slopes made as normal maps are (np.gradient, central differences) of a field with
+    texel-scale detail: the central stencil gives the field back (up to its constant and the
+    2-texel waves, which a central difference does not see), the edge stencil blurs it."""
+    from scipy.ndimage import gaussian_filter
+
+    h = gaussian_filter(np_rng.normal(size=(n, n)), 1.0) + 0.3 * _height_field(n) / 0.05
+    mask = np.zeros(h.shape, bool)
+    mask[3:-3, 3:-3] = True
+    mask[n // 2 - 4: n // 2 + 4, n // 2 - 4: n // 2 + 4] = False      # a hole
+    gx, gy = np.gradient(h, axis=1), np.gradient(h, axis=0)
+    dev = lambda a: a[mask] - a[mask].mean()  # noqa: E731
+    ref = np.abs(dev(h)).mean()
+    central = np.abs(dev(integrate_height(gx, gy, mask, screen=1e-6, stencil="central")) - dev(h)).mean()
+    edge = np.abs(dev(integrate_height(gx, gy, mask, screen=1e-6, stencil="edge")) - dev(h)).mean()
+    assert central < 0.02 * ref
+    assert edge > 0.15 * ref
+    with pytest.raises(InputError, match="stencil"):
+        integrate_height(gx, gy, mask, stencil="forward")
+
+
 def test_small_render_lambertian_sphere_ratios():
     """A small polarized render of a Lambertian sphere: the diffuse ratio vector is 2/3 of
     the true normal (linear fit over the sphere's centre) and the specular part is ~0."""

@@ -303,6 +303,9 @@ def _register_scan(sub) -> None:
     s.add_argument("--res", type=positive_int("--res"), default=512, help="side of the face-chart maps (a power of two)")
     s.add_argument("--cutoff-mm", type=float, default=1.0,
                    help="longest wavelength (mm) the displacement takes from the normals; longer is the base mesh's")
+    s.add_argument("--stencil", choices=("central", "edge"), default="central",
+                   help="what a texel's normal is the slope of when the displacement is integrated: central (the "
+                        "central difference, as normal maps are made; default) or edge (the step along each edge)")
     e = add_leaf(sub, "scan-evaluate", "render the digital human's polarized capture, scan it, score it against the "
                  "exact normals, albedo and displacement", cmd_scan_evaluate)
     e.add_argument("--fast", action="store_true", help="6 views, 512-px sensors cropped to the face, 36 spp, 256 maps "
@@ -334,7 +337,7 @@ def cmd_scan(args) -> int:
     pairs, cams, info = F.read_capture_pairs(args.captures)
     spec = args.subject or (info.get("subject") or {}).get("spec") or "default"
     parts, face = F.base_parts(from_spec(spec))
-    settings = F.ScanSettings(res=args.res, cutoff_mm=args.cutoff_mm)
+    settings = F.ScanSettings(res=args.res, cutoff_mm=args.cutoff_mm, stencil=args.stencil)
     led_t = float(info["polarization"].get("led_transmission", 0.5))
     scan = F.fuse_views(pairs, cams, F.base_geometry(face, args.res), parts, settings, led_t)
     F.write_scan(args.out, scan, {"captures": str(args.captures), "base_mesh": f"{spec} without the fine displacement"})

@@ -158,18 +158,67 @@ def slopes_in_frame(normals, base_normals, tangent_u, tangent_v, min_cos: float 
     return out[0], out[1]
 
 
+#: the slope equations :func:`integrate_height` can fit
+STENCILS = ("edge", "central")
+
+
+def _slope_equations(m: np.ndarray, idx: np.ndarray, w: np.ndarray, gx: np.ndarray, gy: np.ndarray,
+                     stencil: str) -> tuple[list, list, list, list, list]:
+    """(rows' equation index, columns, coefficients, right-hand sides, weights) of the slope
+    equations of :func:`integrate_height` over the texels ``m`` (numbered by ``idx``)."""
+    H, W = m.shape
+    rows, cols, vals, rhs, ew = [], [], [], [], []
+    k0 = 0
+    if stencil == "edge":       # h_j - h_i = (g_i + g_j) / 2 on every edge inside m
+        for dr, dc, g in ((0, 1, gx), (1, 0, gy)):
+            a = m[: H - dr, : W - dc] & m[dr:, dc:]
+            i = idx[: H - dr, : W - dc][a]
+            j = idx[dr:, dc:][a]
+            rhs.append(0.5 * (g[: H - dr, : W - dc][a] + g[dr:, dc:][a]))
+            ew.append(np.sqrt(w[: H - dr, : W - dc][a] * w[dr:, dc:][a]))
+            k = np.arange(len(i)) + k0
+            k0 += len(i)
+            rows += [k, k]
+            cols += [j, i]
+            vals += [np.ones(len(i)), -np.ones(len(i))]
+        return rows, cols, vals, rhs, ew
+    for dr, dc, g in ((0, 1, gx), (1, 0, gy)):  # (h_{i+1} - h_{i-1}) / 2 = g_i where both neighbours are in m
+        a = m[dr: H - dr, dc: W - dc] & m[: H - 2 * dr, : W - 2 * dc] & m[2 * dr:, 2 * dc:]
+        lo = idx[: H - 2 * dr, : W - 2 * dc][a]
+        hi = idx[2 * dr:, 2 * dc:][a]
+        rhs.append(g[dr: H - dr, dc: W - dc][a])
+        ew.append(w[dr: H - dr, dc: W - dc][a])
+        k = np.arange(len(lo)) + k0
+        k0 += len(lo)
+        rows += [k, k]
+        cols += [hi, lo]
+        vals += [np.full(len(lo), 0.5), np.full(len(lo), -0.5)]
+    return rows, cols, vals, rhs, ew
+
+
 def integrate_height(gx, gy, mask, weight=None, screen: float = 1e-3, tol: float = 1e-8,
-                     maxiter: int = 4000) -> np.ndarray:
+                     maxiter: int = 4000, stencil: str = "edge") -> np.ndarray:
     """(H, W) height field h from per-texel slopes: the weighted screened Poisson least-squares
-    fit ``sum_edges w (h_j - h_i - g_ij)^2 + screen sum_i w_i h_i^2`` over the texels in
-    ``mask`` (Nehab et al. 2005; Bhat et al. 2008), g_ij the mean of the two texels' slopes
-    along the edge (gx: dh per column, gy: dh per row, in the unit h comes out in).
+    fit ``sum w (D h - g)^2 + screen sum_i w_i h_i^2`` over the texels in ``mask`` (Nehab et
+    al. 2005; Bhat et al. 2008), gx: dh per column, gy: dh per row, in the unit h comes out in.
+
+    ``stencil`` says what a texel's slope is the slope of:
+
+    - ``"edge"``: the height step along each edge inside the mask, ``h_j - h_i``, matched to
+      the mean of the two texels' slopes (the classic normal integration; solved with
+      ``scipy.sparse``: ``splu`` up to 250k texels, Jacobi-preconditioned conjugate gradients
+      beyond). Its response to a wave of period p texels is ``cos^2(pi / p)`` per axis: it
+      keeps long waves, halves 4-texel ones and loses the finest.
+    - ``"central"``: the central difference ``(h_{i+1} - h_{i-1}) / 2`` at each texel with
+      both neighbours inside the mask, the stencil of ``np.gradient``, by which vhr's normal
+      maps (:func:`vhr.subject.skin.normal_map`) and so the renderer's shading normals are
+      made: every period but 2 texels (which a central difference does not see; the
+      screening holds it at 0) comes back whole. Always solved with ``splu``: the 2-texel
+      waves leave the system conditioned by the screening alone.
 
     ``screen`` (per texel^2) pulls h towards 0: it sets the longest wavelength the normals
     are trusted with, about ``2 pi / sqrt(screen)`` texels; the base mesh holds the longer
-    ones. Solved with ``scipy.sparse``: a direct factorization (``splu``) up to 250k texels,
-    conjugate gradients beyond (the screening keeps the system well conditioned). Texels
-    outside ``mask`` are 0.
+    ones. Texels outside ``mask`` are 0.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
@@ -181,29 +230,17 @@ def integrate_height(gx, gy, mask, weight=None, screen: float = 1e-3, tol: float
     check(gx.shape == gy.shape == mask.shape and gx.ndim == 2, where, "gx/gy/mask", "(H, W) arrays of one shape",
           (gx.shape, gy.shape, mask.shape))
     check(float(screen) > 0.0, where, "screen", "> 0", screen)
+    check(stencil in STENCILS, where, "stencil", f"one of {STENCILS}", stencil)
     w = np.ones(mask.shape) if weight is None else np.asarray(weight, dtype=np.float64)
     check(w.shape == mask.shape, where, "weight", f"an (H, W) array like 'mask' {mask.shape}", w.shape)
     m = mask & (w > 0)
-    H, W = m.shape
     idx = -np.ones(m.shape, np.int64)
     n = int(m.sum())
     out = np.zeros(m.shape)
     if n == 0:
         return out
     idx[m] = np.arange(n)
-    rows, cols, vals, rhs, ew = [], [], [], [], []
-    for dr, dc, g in ((0, 1, gx), (1, 0, gy)):
-        a = m[: H - dr, : W - dc] & m[dr:, dc:]
-        i = idx[: H - dr, : W - dc][a]
-        j = idx[dr:, dc:][a]
-        b = 0.5 * (g[: H - dr, : W - dc][a] + g[dr:, dc:][a])
-        we = np.sqrt(w[: H - dr, : W - dc][a] * w[dr:, dc:][a])
-        k = np.arange(len(i)) + (len(rhs[0]) if rhs else 0)
-        rows += [k, k]
-        cols += [j, i]
-        vals += [np.ones(len(i)), -np.ones(len(i))]
-        rhs.append(b)
-        ew.append(we)
+    rows, cols, vals, rhs, ew = _slope_equations(m, idx, w, gx, gy, stencil)
     rhs = np.concatenate(rhs)
     ew = np.concatenate(ew)
     A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(len(rhs), n))
@@ -211,7 +248,7 @@ def integrate_height(gx, gy, mask, weight=None, screen: float = 1e-3, tol: float
     wi = w[m]
     M = (AtW @ A + sp.diags(float(screen) * wi)).tocsc()
     b = AtW @ rhs
-    if n <= 250_000:
+    if n <= 250_000 or stencil == "central":
         h = spl.splu(M).solve(b)
     else:
         d = M.diagonal()

@@ -17,7 +17,8 @@
    cavity-shaded albedo the normal-mapped render multiplies in, reported beside it).
 4. **Scores** on the visible face: face-chart texels seen by a camera at a view cosine of
    at least 0.5 and at least 2 texels inside the chart. The chart is split in two by u:
-   the validation half (u < 0.5) chooses the displacement's cut-off wavelength, its outlier
+   the validation half (u < 0.5) chooses the displacement's integration stencil
+   (:data:`vhr.recon.photometric.STENCILS`), its cut-off wavelength, its outlier
    threshold (:class:`~vhr.recon.scan_fusion.ScanSettings` ``max_dev_deg``) and its
    constant offset (normals give a height field up to a constant: where the mean skin
    surface lies is the base mesh's business, and the stand-in base is the surface *without*
@@ -27,7 +28,7 @@
    mean absolute error (mm) beside the zero map's, the constant map's (its constant chosen
    on the validation half too), the scan's without the offset, and the ceiling
    (``disp_l1_exact_normals_mm``): the exact shading normals through the same integration,
-   weights and masks, their cut-off (:data:`CEILING_CUTOFFS_MM`) and offset chosen on the
+   weights and masks, their stencil, cut-off (:data:`CEILING_CUTOFFS_MM`) and offset chosen on the
    validation half the same way: what the integration reaches when the normals are exact.
 
 The last line is ``normal_err_deg=<x> albedo_rel_err=<y> disp_l1_mm=<z> disp_l1_zero_mm=<w>``
@@ -47,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from vhr.errors import check
+from vhr.recon.photometric import STENCILS
 from vhr.recon.scan_fusion import (
     BaseGeometry,
     Scan,
@@ -160,19 +162,21 @@ def scores(scan: Scan, truth: dict, mask: np.ndarray, disp: np.ndarray) -> dict:
     }
 
 
-def _choose_displacement(scan: Scan, base, truth: dict, vm: np.ndarray, cutoffs, taus):
-    """The scan's displacement for each cut-off (mm) and outlier threshold (deg), each with
-    its offset (the median residual on the validation mask ``vm``): (every (validation L1,
-    cut-off, threshold, offset), (the best's cut-off, threshold, offset, (R, R) map))."""
+def _choose_displacement(scan: Scan, base, truth: dict, vm: np.ndarray, cutoffs, taus, stencils=STENCILS):
+    """The scan's displacement for each stencil, cut-off (mm) and outlier threshold (deg),
+    each with its offset (the median residual on the validation mask ``vm``): (every
+    (validation L1, stencil, cut-off, threshold, offset), (the best's stencil, cut-off,
+    threshold, offset, (R, R) map))."""
     td = truth["displacement_mm"]
     val, disps = [], {}
-    for c in cutoffs:
-        for tau in taus:
-            disps[c, tau] = scan_displacement(scan, base, c, tau)
-            off = float(np.median((td - disps[c, tau])[vm])) if vm.any() else 0.0
-            val.append((scores(scan, truth, vm, disps[c, tau] + off)["disp_l1_mm"], c, tau, off))
-    _, c, tau, off = min(val)
-    return val, (c, tau, off, disps[c, tau])
+    for st in stencils:
+        for c in cutoffs:
+            for tau in taus:
+                d = disps[st, c, tau] = scan_displacement(scan, base, c, tau, st)
+                off = float(np.median((td - d)[vm])) if vm.any() else 0.0
+                val.append((scores(scan, truth, vm, d + off)["disp_l1_mm"], st, c, tau, off))
+    _, st, c, tau, off = min(val)
+    return val, (st, c, tau, off, disps[st, c, tau])
 
 
 def render_capture(folder: Path, subject, spec: str, *, width: int, views: Sequence[int] | None, spp: int,
@@ -247,13 +251,15 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
     # says where the skin's mean surface is)
     vm = masks["validation"]
     td = truth["displacement_mm"]
-    val, (best_c, best_tau, offset, d_best) = _choose_displacement(scan, base, truth, vm, CUTOFFS_MM, MAX_DEV_DEG)
+    val, (best_st, best_c, best_tau, offset, d_best) = _choose_displacement(scan, base, truth, vm, CUTOFFS_MM,
+                                                                           MAX_DEV_DEG)
     const = float(np.median(td[vm])) if vm.any() else 0.0        # the constant map's baseline, same advantage
     disp = np.where(scan.seen, d_best + offset, 0.0)
     exact = replace(scan, specular_normals=truth["normals"].astype(np.float32))
-    val_x, (ceil_c, _, ceil_off, d_x) = _choose_displacement(exact, base, truth, vm, CEILING_CUTOFFS_MM, (90.0,))
+    val_x, (ceil_st, ceil_c, _, ceil_off, d_x) = _choose_displacement(exact, base, truth, vm, CEILING_CUTOFFS_MM,
+                                                                      (90.0,))
     disp_x = np.where(scan.seen, d_x + ceil_off, 0.0)
-    scan = replace(scan, settings=replace(settings, cutoff_mm=best_c, max_dev_deg=best_tau),
+    scan = replace(scan, settings=replace(settings, cutoff_mm=best_c, max_dev_deg=best_tau, stencil=best_st),
                    displacement_mm=disp.astype(np.float32))
     t_scan = time.perf_counter() - t0
     write_scan(out_p / f"scan{tag}", scan,
@@ -266,17 +272,17 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
         sc["disp_l1_const_mm"] = float(np.mean(np.abs(const - td)[mk])) if mk.any() else float("nan")
         sc["disp_l1_exact_normals_mm"] = float(np.mean(np.abs(disp_x - td)[mk])) if mk.any() else float("nan")
         rows.append({"region": name, **{k: (round(v, 5) if isinstance(v, float) else v) for k, v in sc.items()}})
-    cut_rows = [{"cutoff_mm": c, "max_dev_deg": tau, "validation_disp_l1_mm": round(v, 5), "offset_mm": round(o, 5)}
-                for v, c, tau, o in sorted(val, key=lambda x: x[1:3])]
+    cut_rows = [{"stencil": st, "cutoff_mm": c, "max_dev_deg": tau, "validation_disp_l1_mm": round(v, 5),
+                 "offset_mm": round(o, 5)} for v, st, c, tau, o in sorted(val, key=lambda x: x[1:4])]
     test = scores(scan, truth, masks["test"], disp)
     summary = {"normal_err_deg": round(test["normal_err_deg"], 3), "albedo_rel_err": round(test["albedo_rel_err"], 4),
                "disp_l1_mm": round(test["disp_l1_mm"], 5), "disp_l1_zero_mm": round(test["disp_l1_zero_mm"], 5)}
     table = markdown_table(rows)
     printer(table)
     printer(markdown_table(cut_rows))
-    printer(f"chosen cut-off {best_c:g} mm, outlier threshold {best_tau:g} deg, offset {offset:+.4f} mm "
-            f"(constant map {const:+.4f} mm; ceiling: exact normals, cut-off {ceil_c:g} mm of "
-            f"{list(CEILING_CUTOFFS_MM)}, offset {ceil_off:+.4f} mm); scan {t_scan:.1f} s, capture {t_cap:.0f} s; texel "
+    printer(f"chosen stencil {best_st}, cut-off {best_c:g} mm, outlier threshold {best_tau:g} deg, offset "
+            f"{offset:+.4f} mm (constant map {const:+.4f} mm; ceiling: exact normals, stencil {ceil_st}, cut-off "
+            f"{ceil_c:g} mm of {list(CEILING_CUTOFFS_MM)}, offset {ceil_off:+.4f} mm); scan {t_scan:.1f} s, capture {t_cap:.0f} s; texel "
             f"{base.texel_mm:.3f} mm; views {len(cams)} ({cams[0].width}x{cams[0].height} px)")
     name = "scan-fast" if fast else "scan"
     command = "vhr recon scan-evaluate" + (" --fast" if fast else "")
@@ -290,10 +296,11 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
         name += f"-polarization{tag}"
         command += f" --polarization {polarization}"
     write_results(name, out_p, command=command,
-                  split="face-chart texels seen at cos >= 0.5: validation u < 0.5 chose the displacement cut-off "
+                  split="face-chart texels seen at cos >= 0.5: validation u < 0.5 chose the displacement's "
+                        f"integration stencil ({best_st} of {list(STENCILS)}), its cut-off "
                         f"({best_c:g} mm of {list(CUTOFFS_MM)}), the outlier threshold ({best_tau:g} deg of "
                         f"{list(MAX_DEV_DEG)}) and the offset ({offset:+.4f} mm; the constant map's "
-                        f"{const:+.4f} mm), and the ceiling's cut-off (exact normals: {ceil_c:g} mm of "
+                        f"{const:+.4f} mm), and the ceiling's stencil and cut-off (exact normals: {ceil_st}, {ceil_c:g} mm of "
                         f"{list(CEILING_CUTOFFS_MM)}) and offset; test u >= 0.5 scored",
                   table=rows, summary=summary,
                   config=dict(subject=subject_spec, rig="mvs-12 face crop", width=cfg["width"],
@@ -307,11 +314,12 @@ def run(out: str = "scan-eval", *, fast: bool = False, subject_spec: str = "defa
                         "the cavity-darkened albedo the render uses. Displacement: mm, mean absolute error with the "
                         "validation's offset (no_offset: without it); zero: the zero map's; const: the constant map "
                         "with its own validation offset; exact_normals: the ceiling, the exact shading normals through "
-                        "the same integration (weights, masks), its cut-off and offset chosen on validation."
+                        "the same integration (weights, masks), its stencil, cut-off and offset chosen on validation."
                         "\n\nValidation sweep of the displacement's settings:\n\n"
                         + markdown_table(cut_rows),
                   extra=dict(validation_sweep=cut_rows,
-                             ceiling_sweep=[{"cutoff_mm": c, "validation_disp_l1_mm": round(v, 5), "offset_mm": round(o, 5)}
-                                            for v, c, _, o in sorted(val_x, key=lambda x: x[1])]))
+                             ceiling_sweep=[{"stencil": st, "cutoff_mm": c, "validation_disp_l1_mm": round(v, 5),
+                                             "offset_mm": round(o, 5)}
+                                            for v, st, c, _, o in sorted(val_x, key=lambda x: x[1:3])]))
     printer(" ".join(f"{k}={v:.4g}" for k, v in summary.items()))
     return summary

@@ -44,6 +44,7 @@ from vhr.mesh import RenderPart
 from vhr.recon.photometric import (
     AXES,
     SKIN_ETA,
+    STENCILS,
     albedo_from_full,
     gradient_ratio_vector,
     integrate_height,
@@ -70,6 +71,9 @@ class ScanSettings:
     eta: the skin's relative index for the albedo's Fresnel factors (None: no correction).
     cutoff_mm: longest wavelength (mm on the surface) the displacement takes from the
     normals (the screened Poisson fit's screening; longer ones are the base mesh's).
+    stencil: what a texel's slope is the slope of in the integration
+    (:func:`vhr.recon.photometric.integrate_height`): ``"central"`` (the central difference,
+    as normal maps are made from displacement maps) or ``"edge"`` (the step along each edge).
     max_dev_deg: specular normals further than this from the base normal are outliers for
     the displacement (occlusion, grazing views; the skin's detail tilts the normal by a few
     degrees at these scales): their slopes count as 0 with a small weight.
@@ -88,6 +92,7 @@ class ScanSettings:
     min_cos: float = 0.3
     eta: float | None = SKIN_ETA
     cutoff_mm: float = 1.0
+    stencil: str = "central"
     max_dev_deg: float = 8.0
     bias_mm: float = 8.0
     disp_min_cos: float = 0.85
@@ -103,6 +108,7 @@ class ScanSettings:
         check(0.0 <= self.min_cos < 1.0, w, "min_cos", "in [0, 1)", self.min_cos)
         check(self.eta is None or float(self.eta) > 1.0, w, "eta", "None or > 1", self.eta)
         check(float(self.cutoff_mm) > 0, w, "cutoff_mm", "> 0", self.cutoff_mm)
+        check(self.stencil in STENCILS, w, "stencil", f"one of {STENCILS}", self.stencil)
         check(0 < float(self.max_dev_deg) <= 90, w, "max_dev_deg", "in (0, 90]", self.max_dev_deg)
         check(float(self.bias_mm) >= 0, w, "bias_mm", ">= 0 (0: keep the slopes' local mean)", self.bias_mm)
         check(0.0 <= float(self.disp_min_cos) < 1.0, w, "disp_min_cos", "in [0, 1)", self.disp_min_cos)
@@ -325,13 +331,13 @@ def scan_slopes(scan: Scan, base: BaseGeometry) -> tuple[np.ndarray, np.ndarray]
 
 
 def scan_displacement(scan: Scan, base: BaseGeometry, cutoff_mm: float | None = None,
-                      max_dev_deg: float | None = None) -> np.ndarray:
+                      max_dev_deg: float | None = None, stencil: str | None = None) -> np.ndarray:
     """(R, R) mm: the displacement integrated from the scan's specular normals relative to the
     base (:func:`vhr.recon.photometric.integrate_height`, screened at ``cutoff_mm``), over the
     seen texels, 0 elsewhere. Robust weights (:class:`ScanSettings`): texels whose best view
     is grazing (``disp_min_cos``) or whose normal is more than ``max_dev_deg`` from the base
     normal get slope 0 at a weight of 1 %; the slopes' local mean over ``bias_mm`` is removed
-    first. ``cutoff_mm``, ``max_dev_deg``: override the scan's settings."""
+    first. ``cutoff_mm``, ``max_dev_deg``, ``stencil``: override the scan's settings."""
     from scipy.ndimage import gaussian_filter
 
     s = scan.settings
@@ -350,7 +356,8 @@ def scan_displacement(scan: Scan, base: BaseGeometry, cutoff_mm: float | None = 
         gx = np.where(good, gx - gaussian_filter(gx, sig) / norm, 0.0)
         gy = np.where(good, gy - gaussian_filter(gy, sig) / norm, 0.0)
     wt = np.where(good, np.maximum(w, 0.01), 0.01)
-    return integrate_height(gx, gy, seen, wt, screen=screen_for_cutoff(tmm, cutoff))
+    return integrate_height(gx, gy, seen, wt, screen=screen_for_cutoff(tmm, cutoff),
+                            stencil=s.stencil if stencil is None else stencil)
 
 
 # -- the scan folder ---------------------------------------------------------------------------------
