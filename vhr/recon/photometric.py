@@ -205,20 +205,20 @@ def integrate_height(gx, gy, mask, weight=None, screen: float = 1e-3, tol: float
     ``stencil`` says what a texel's slope is the slope of:
 
     - ``"edge"``: the height step along each edge inside the mask, ``h_j - h_i``, matched to
-      the mean of the two texels' slopes (the classic normal integration; solved with
-      ``scipy.sparse``: ``splu`` up to 250k texels, Jacobi-preconditioned conjugate gradients
-      beyond). Its response to a wave of period p texels is ``cos^2(pi / p)`` per axis: it
-      keeps long waves, halves 4-texel ones and loses the finest.
+      the mean of the two texels' slopes (the classic normal integration). Its response to a
+      wave of period p texels is ``cos^2(pi / p)`` per axis: it keeps long waves, halves
+      4-texel ones and loses the finest.
     - ``"central"``: the central difference ``(h_{i+1} - h_{i-1}) / 2`` at each texel with
       both neighbours inside the mask, the stencil of ``np.gradient``, by which vhr's normal
       maps (:func:`vhr.subject.skin.normal_map`) and so the renderer's shading normals are
       made: every period but 2 texels (which a central difference does not see; the
-      screening holds it at 0) comes back whole. Always solved with ``splu``: the 2-texel
-      waves leave the system conditioned by the screening alone.
+      screening holds it at 0) comes back whole.
 
     ``screen`` (per texel^2) pulls h towards 0: it sets the longest wavelength the normals
     are trusted with, about ``2 pi / sqrt(screen)`` texels; the base mesh holds the longer
-    ones. Texels outside ``mask`` are 0.
+    ones. Solved with ``scipy.sparse``: a direct factorization (``splu``) up to 250k texels,
+    Jacobi-preconditioned conjugate gradients beyond (the screening keeps the system well
+    conditioned). Texels outside ``mask`` are 0.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
@@ -248,7 +248,7 @@ def integrate_height(gx, gy, mask, weight=None, screen: float = 1e-3, tol: float
     wi = w[m]
     M = (AtW @ A + sp.diags(float(screen) * wi)).tocsc()
     b = AtW @ rhs
-    if n <= 250_000 or stencil == "central":
+    if n <= 250_000:
         h = spl.splu(M).solve(b)
     else:
         d = M.diagonal()
