@@ -166,6 +166,10 @@ def test_central_stencil_returns_fine_detail_of_gradient_made_slopes(np_rng, n):
     assert edge > 0.15 * ref
     with pytest.raises(InputError, match="stencil"):
         integrate_height(gx, gy, mask, stencil="forward")
+    from vhr.recon.scan_fusion import ScanSettings
+
+    with pytest.raises(InputError, match="'stencil'"):
+        ScanSettings(stencil="forward")
 
 
 def test_small_render_lambertian_sphere_ratios():

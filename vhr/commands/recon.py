@@ -303,7 +303,9 @@ def _register_scan(sub) -> None:
     s.add_argument("--res", type=positive_int("--res"), default=512, help="side of the face-chart maps (a power of two)")
     s.add_argument("--cutoff-mm", type=float, default=1.0,
                    help="longest wavelength (mm) the displacement takes from the normals; longer is the base mesh's")
-    s.add_argument("--stencil", choices=("central", "edge"), default="central",
+    from vhr.recon.photometric import STENCILS  # numpy only: cheap at parse time
+
+    s.add_argument("--stencil", choices=STENCILS, default="central",
                    help="what a texel's normal is the slope of when the displacement is integrated: central (the "
                         "central difference, as normal maps are made; default) or edge (the step along each edge)")
     e = add_leaf(sub, "scan-evaluate", "render the digital human's polarized capture, scan it, score it against the "
