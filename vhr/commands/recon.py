@@ -292,6 +292,8 @@ def cmd_evaluate(args) -> int:
 
 # -- the light-stage scan (issue 17, part 2) --------------------------------------------------------
 def _register_scan(sub) -> None:
+    from vhr.recon.photometric import STENCILS  # numpy only: cheap at parse time
+
     s = add_leaf(sub, "scan", "light-stage scan of a polarized spherical-gradient capture (normals, albedo, "
                  "displacement in the face chart)", cmd_scan)
     s.add_argument("--captures", required=True, help="polarized capture folder (gradients/<x|y|z|full>_<cross|parallel>/, "
@@ -303,8 +305,6 @@ def _register_scan(sub) -> None:
     s.add_argument("--res", type=positive_int("--res"), default=512, help="side of the face-chart maps (a power of two)")
     s.add_argument("--cutoff-mm", type=float, default=1.0,
                    help="longest wavelength (mm) the displacement takes from the normals; longer is the base mesh's")
-    from vhr.recon.photometric import STENCILS  # numpy only: cheap at parse time
-
     s.add_argument("--stencil", choices=STENCILS, default="central",
                    help="what a texel's normal is the slope of when the displacement is integrated: central (the "
                         "central difference, as normal maps are made; default) or edge (the step along each edge)")

@@ -55,6 +55,7 @@ from vhr.recon.scan_fusion import (
     ScanSettings,
     base_geometry,
     base_parts,
+    displacement_slopes,
     fuse_views,
     read_capture_pairs,
     scan_displacement,
@@ -168,15 +169,18 @@ def _choose_displacement(scan: Scan, base, truth: dict, vm: np.ndarray, cutoffs,
     (validation L1, stencil, cut-off, threshold, offset), (the best's stencil, cut-off,
     threshold, offset, (R, R) map))."""
     td = truth["displacement_mm"]
-    val, disps = [], {}
-    for st in stencils:
-        for c in cutoffs:
-            for tau in taus:
-                d = disps[st, c, tau] = scan_displacement(scan, base, c, tau, st)
+    val, best = [], None
+    for tau in taus:
+        slopes = displacement_slopes(scan, base, tau)      # the same for every stencil and cut-off
+        for st in stencils:
+            for c in cutoffs:
+                d = scan_displacement(scan, base, c, tau, st, slopes)
                 off = float(np.median((td - d)[vm])) if vm.any() else 0.0
                 val.append((scores(scan, truth, vm, d + off)["disp_l1_mm"], st, c, tau, off))
-    _, st, c, tau, off = min(val)
-    return val, (st, c, tau, off, disps[st, c, tau])
+                if best is None or val[-1] < best[0]:
+                    best = (val[-1], d)
+    (_, st, c, tau, off), d = best
+    return val, (st, c, tau, off, d)
 
 
 def render_capture(folder: Path, subject, spec: str, *, width: int, views: Sequence[int] | None, spp: int,

@@ -330,18 +330,15 @@ def scan_slopes(scan: Scan, base: BaseGeometry) -> tuple[np.ndarray, np.ndarray]
     return slopes_in_frame(scan.specular_normals, base.normals, base.tangent_u, base.tangent_v)
 
 
-def scan_displacement(scan: Scan, base: BaseGeometry, cutoff_mm: float | None = None,
-                      max_dev_deg: float | None = None, stencil: str | None = None) -> np.ndarray:
-    """(R, R) mm: the displacement integrated from the scan's specular normals relative to the
-    base (:func:`vhr.recon.photometric.integrate_height`, screened at ``cutoff_mm``), over the
-    seen texels, 0 elsewhere. Robust weights (:class:`ScanSettings`): texels whose best view
-    is grazing (``disp_min_cos``) or whose normal is more than ``max_dev_deg`` from the base
-    normal get slope 0 at a weight of 1 %; the slopes' local mean over ``bias_mm`` is removed
-    first. ``cutoff_mm``, ``max_dev_deg``, ``stencil``: override the scan's settings."""
+def displacement_slopes(scan: Scan, base: BaseGeometry, max_dev_deg: float | None = None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(gx, gy, seen, weight), each (R, R): what :func:`scan_displacement` integrates. Robust
+    weights (:class:`ScanSettings`): texels whose best view is grazing (``disp_min_cos``) or
+    whose normal is more than ``max_dev_deg`` (default: the scan's) from the base normal get
+    slope 0 at a weight of 1 %; the slopes' local mean over ``bias_mm`` is removed first."""
     from scipy.ndimage import gaussian_filter
 
     s = scan.settings
-    cutoff = float(s.cutoff_mm if cutoff_mm is None else cutoff_mm)
     tau = float(s.max_dev_deg if max_dev_deg is None else max_dev_deg)
     gx, gy = scan_slopes(scan, base)
     seen = scan.seen & base.covered
@@ -349,14 +346,26 @@ def scan_displacement(scan: Scan, base: BaseGeometry, cutoff_mm: float | None = 
     w = np.clip((scan.best_cos - s.disp_min_cos) / 0.1, 0.0, 1.0)
     good = seen & (cos_dev >= np.cos(np.radians(tau))) & (w > 0)
     gx, gy = np.where(good, gx, 0.0), np.where(good, gy, 0.0)
-    tmm = base.texel_mm
     if s.bias_mm > 0 and good.any():
-        sig = float(s.bias_mm) / max(tmm, 1e-9) / 2.355
+        sig = float(s.bias_mm) / max(base.texel_mm, 1e-9) / 2.355
         norm = np.maximum(gaussian_filter(good.astype(np.float64), sig), 1e-6)
         gx = np.where(good, gx - gaussian_filter(gx, sig) / norm, 0.0)
         gy = np.where(good, gy - gaussian_filter(gy, sig) / norm, 0.0)
-    wt = np.where(good, np.maximum(w, 0.01), 0.01)
-    return integrate_height(gx, gy, seen, wt, screen=screen_for_cutoff(tmm, cutoff),
+    return gx, gy, seen, np.where(good, np.maximum(w, 0.01), 0.01)
+
+
+def scan_displacement(scan: Scan, base: BaseGeometry, cutoff_mm: float | None = None,
+                      max_dev_deg: float | None = None, stencil: str | None = None,
+                      slopes: tuple | None = None) -> np.ndarray:
+    """(R, R) mm: the displacement integrated from the scan's specular normals relative to the
+    base (:func:`vhr.recon.photometric.integrate_height`, screened at ``cutoff_mm``), over the
+    seen texels, 0 elsewhere, with the robust weights of :func:`displacement_slopes`.
+    ``cutoff_mm``, ``max_dev_deg``, ``stencil``: override the scan's settings; ``slopes``:
+    :func:`displacement_slopes` of this scan at ``max_dev_deg``, when already computed."""
+    s = scan.settings
+    cutoff = float(s.cutoff_mm if cutoff_mm is None else cutoff_mm)
+    gx, gy, seen, wt = displacement_slopes(scan, base, max_dev_deg) if slopes is None else slopes
+    return integrate_height(gx, gy, seen, wt, screen=screen_for_cutoff(base.texel_mm, cutoff),
                             stencil=s.stencil if stencil is None else stencil)
 
 
