@@ -51,7 +51,8 @@ what reading them back from the emitters would add per render (the integrator's 
 for a scene without given tables). Also printed: a film-only render (primary rays, the
 same 3 x C AOVs splatted through Mitsuba's film with the same filter, no other ray), and
 the one-pass render through Mitsuba's film (``own_film=False``) against its own film
-(plugins/olat_film.py; same samples, same image), timed interleaved.
+(plugins/olat_film.py; same samples, same image), timed interleaved. ``--breakdown``
+also times the render with parts of each light sample taken out (:func:`breakdown`).
 
 The last line printed is exactly ``speedup=<min of cold and warm> floor_ratio=<warm, built
 scene>`` (goals: speedup >= 3, floor_ratio <= 1.5).
@@ -62,6 +63,7 @@ Usage::
     python benchmarks/olat_render.py --quick       # 128 px smoke run
     python benchmarks/olat_render.py --res 256 --spp 16
     python benchmarks/olat_render.py --res 256 --spp 16 --rfilter box       # without the Gaussian film
+    python benchmarks/olat_render.py --breakdown   # also: where the one-pass render's time goes
 """
 
 
@@ -92,6 +94,9 @@ def parse_args(argv=None):
                     help="pixel filter of every method, the reference and the film-only render (default gaussian, "
                          "vhr olat render's default)")
     ap.add_argument("--keep-cache", action="store_true", help="use the normal ~/.drjit kernel cache for the cold runs")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also time the one-pass render with parts of its light samples taken out (no shadow "
+                         "rays; a constant Lambert BSDF; empty light samples) and print where its time goes")
     ap.add_argument("--subject", choices=("auto", "spheres", "diffuse"), default="auto",
                     help="auto: vhr.subject.default_subject() if it imports, else two spheres; diffuse: the "
                          "default subject's geometry with a plain diffuse BSDF of its mean albedo and no normal "
@@ -428,6 +433,69 @@ def film_only(parts, dome, cam, spp, seed):
     return t_build, t
 
 
+class _Lambert:
+    """A BSDF stand-in for :func:`breakdown`: Lambert of albedo 0.5 in the shading frame,
+    evaluated inline (no virtual call, no texture)."""
+
+    @staticmethod
+    def eval_pdf(ctx, si, wo, active=True):
+        import drjit as dr
+        import mitsuba as mi
+
+        cos = dr.maximum(mi.Frame3f.cos_theta(wo), 0.0)
+        return mi.Color3f(0.5 / dr.pi) * cos, cos / dr.pi
+
+    @classmethod
+    def eval(cls, ctx, si, wo, active=True):
+        return cls.eval_pdf(ctx, si, wo, active)[0]
+
+
+def breakdown(parts, dome, cam, spp, seed):
+    """Seconds of the warm one-pass render on a built scene (best of ``REPEATS``), as it is
+    and with part of each light sample's work taken out, in this order: ``full``; ``no
+    shadow rays`` (every non-zero light sample counted visible); ``constant BSDF``
+    (:class:`_Lambert` in place of the subject's BSDF, shadow rays kept); ``empty light
+    samples`` (the loop over the conditions runs, each light sample is zero and traces
+    nothing: the camera rays, the MIS sample, the loop and the film). A diagnostic: the
+    variants swap :meth:`OLATIntegrator.visible_light_sample` for the time of their renders."""
+    import drjit as dr
+    import mitsuba as mi
+    from vhr.plugins.olat_integrator import OLATIntegrator
+
+    orig = OLATIntegrator.visible_light_sample
+
+    def no_shadow(self, scene, si, bsdf, sampler, c, nbin, tab, active):
+        _, ok, val = self.light_sample(scene, si, bsdf, sampler, c, nbin, tab, active)
+        return ok, val
+
+    def constant_bsdf(self, scene, si, bsdf, sampler, c, nbin, tab, active):
+        return orig(self, scene, si, _Lambert, sampler, c, nbin, tab, active)
+
+    def empty(self, scene, si, bsdf, sampler, c, nbin, tab, active):
+        return mi.Bool(False), mi.Color3f(0.0)
+
+    scene, integ = one_pass_scene(parts, dome, cam, spp, seed)
+    out = {}
+    try:
+        for name, vls in (("full", orig), ("no shadow rays", no_shadow), ("constant BSDF", constant_bsdf),
+                          ("empty light samples", empty)):
+            OLATIntegrator.visible_light_sample = vls
+            np.asarray(mi.render(scene, integrator=integ, seed=seed, spp=spp))  # compile
+            dr.sync_thread()
+            best = np.inf
+            for k in range(REPEATS):
+                t = time.perf_counter()
+                np.asarray(mi.render(scene, integrator=integ, seed=seed + 1 + k, spp=spp))
+                dr.sync_thread()
+                best = min(best, time.perf_counter() - t)
+            out[name] = best
+    finally:
+        OLATIntegrator.visible_light_sample = orig
+    del integ, scene
+    gc.collect()
+    return out
+
+
 def timed_runs(name, fn, parts, dome, cam, spp, keep_cache, C, label=None):
     import drjit as dr
 
@@ -523,6 +591,17 @@ def main(argv=None) -> int:
           f"{t_mfilm:.2f} s, with vhr_olat's own film {t_render:.2f} s = {t_mfilm / max(t_render, 1e-30):.2f}x "
           f"faster (same seed, same samples: largest difference {diff[0]:.3g} of values up to {diff[1]:.3g})",
           flush=True)
+    if args.breakdown:
+        bd = breakdown(parts, dome, cam, spp_eq, 12)
+        shadow = bd["full"] - bd["no shadow rays"]
+        bsdf = bd["full"] - bd["constant BSDF"]
+        rest = bd["full"] - bd["empty light samples"] - shadow - bsdf
+        print("breakdown (warm, built scene, best of %d): " % REPEATS
+              + ", ".join(f"{k} {v:.2f} s" for k, v in bd.items())
+              + f"; so the shadow rays {shadow:.2f} s, the BSDF {bsdf:.2f} s, the rest of the light samples (LED "
+              f"choice, disk point, sampler, splat) {rest:.2f} s, the camera rays, MIS sample, loop and film "
+              f"{bd['empty light samples']:.2f} s; floor_ratio if the light samples' own work cost nothing: "
+              f"{(bd['empty light samples'] + shadow) / max(floor, 1e-30):.2f}", flush=True)
     sp = {}
     for phase in ("cold", "warm"):
         sp[phase] = times[best][phase] / t_eq[phase]
