@@ -70,6 +70,22 @@ def test_predict_pads_and_decodes(np_rng):
         t2d.predict(net, tex[..., 0])
 
 
+def test_flip_average_is_the_mean_with_the_mirrored_prediction(np_rng):
+    net = t2d.build(t2d.T2DConfig.small(), seed=2)
+    tex = np_rng.uniform(0, 1, (32, 48, 3)).astype(np.float32)
+    plain, mirrored = t2d.predict(net, tex), t2d.predict(net, np.ascontiguousarray(tex[:, ::-1]))
+    avg = t2d.predict(net, tex, flip_average=True)
+    for a, p, m in zip(avg, plain, mirrored):
+        assert a.shape == (32, 48) and a.dtype == np.float32
+        np.testing.assert_allclose(a, 0.5 * (p + m[:, ::-1]), rtol=1e-5, atol=1e-7)
+        assert np.abs(a - p).max() > 1e-4             # the mirrored pass does change the answer
+    sym = np.concatenate([tex[:, :24], tex[:, :24][:, ::-1]], axis=1)
+    for a in t2d.predict(net, sym, flip_average=True):   # a mirror-symmetric texture, a symmetric map
+        np.testing.assert_allclose(a, a[:, ::-1], rtol=1e-5, atol=1e-7)
+    low, high = t2d.predict(net, tex[:, :40], flip_average=True)   # padded widths keep their shape
+    assert low.shape == high.shape == (32, 40) and np.isfinite(low).all()
+
+
 def test_checkpoints_carry_their_config(tmp_path, np_rng):
     cfg = t2d.T2DConfig(depth=3, ngf=4, max_width=16, ndf=4, n_disc_layers=1)
     net = t2d.build(cfg, seed=2)

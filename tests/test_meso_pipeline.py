@@ -179,6 +179,13 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
     # (oracle_input_res need not beat zero here: at a 128 atlas every detail is sub-texel and
     # the bicubic of its box average rings; on the --fast data it does beat zero)
     assert np.isfinite(s["oracle_input_res"]["l1_mm"])
+    # where the error lies: the wrinkle and flat texels partition the evaluated ones
+    for m in ("full", "zero", "oracle_wrinkles"):
+        r, n = s[m], s[m]["texels"]
+        nw = r["wrinkle_texels"]
+        assert 0 < nw < n
+        assert r["l1_wrinkle_mm"] * nw + r["l1_flat_mm"] * (n - nw) == pytest.approx(r["l1_mm"] * n, rel=1e-6)
+    assert s["oracle_wrinkles"]["l1_wrinkle_mm"] < s["zero"]["l1_wrinkle_mm"]
     line = mev.final_line(s, res["best"])
     assert [kv.split("=")[0] for kv in line.split()] == ["l1_mm", "l1_best_baseline_mm", "l1_pigment_mm",
                                                          "l1_pigment_darkdeep_rms_mm", "l1_pigment_best_baseline_mm"]

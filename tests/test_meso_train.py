@@ -68,6 +68,34 @@ def test_texture2disp_resume_equals_uninterrupted(tmp_path):
     assert any(not torch.equal(pa[k], v) for k, v in _params(c).items())
 
 
+def test_weight_average_resumes_and_is_the_running_mean(tmp_path):
+    texs, disps = _pairs()
+    cfg = train.T2DTrainConfig(epochs=3, batch_size=2, seed=4, ema=0.9)
+    a = t2d.build(TINY, seed=1)
+    train.train_texture2disp(a, texs, disps, cfg, checkpoint=tmp_path / "a.pt")
+    b = t2d.build(TINY, seed=1)
+    train.train_texture2disp(b, texs, disps, cfg, checkpoint=tmp_path / "b.pt", stop_after=2)
+    b2 = t2d.build(TINY, seed=99)
+    train.train_texture2disp(b2, texs, disps, cfg, checkpoint=tmp_path / "b.pt")
+    for k, v in _params(a).items():
+        assert torch.equal(v, _params(b2)[k]), k             # the average resumes exactly too
+    ck = torch.load(tmp_path / "a.pt", weights_only=True)
+    raw = t2d.build(TINY)
+    raw.load_state_dict(ck["model"])
+    gen = [p for p in a.generators()]
+    assert all(torch.equal(s, p.detach()) for s, p in zip(ck["ema_g"]["shadow"], gen))
+    assert any(not torch.equal(p.detach(), q.detach()) for p, q in zip(gen, raw.generators()))
+    # the discriminators are not averaged
+    assert all(torch.equal(p.detach(), q.detach()) for p, q in zip(a.discriminators(), raw.discriminators()))
+    # a decay near 0 keeps the last step's weights: the average is the raw end point
+    c = t2d.build(TINY, seed=1)
+    train.train_texture2disp(c, texs, disps, train.T2DTrainConfig(epochs=3, batch_size=2, seed=4, ema=1e-9))
+    for p, q in zip(c.generators(), raw.generators()):
+        torch.testing.assert_close(p.detach(), q.detach(), rtol=1e-6, atol=1e-8)
+    with pytest.raises(InputError, match="'ema' must be in"):
+        train.T2DTrainConfig(ema=1.0)
+
+
 def test_texture2disp_resume_refuses_other_settings(tmp_path):
     texs, disps = _pairs(2, 16)
     ck = tmp_path / "c.pt"

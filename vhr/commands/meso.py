@@ -351,17 +351,18 @@ def cmd_evaluate(args) -> int:
           f"{info['test_samples']} test samples (seeds {info['test_seeds']}); window {info['window']} "
           f"of the {info['atlas_res']} atlas, input {info['input_size']} -> output {info['output_size']}, "
           f"{info['mm_per_texel']:.2f} mm/texel; training seeds {list(seeds)}")
-    print(f"{'method':18s} {'L1 mm':>15s} {'pigment':>15s} {'medium':>15s} {'high':>15s} {'ang deg':>13s} "
-          f"{'ang pig':>13s}")
+    n_l1 = sum(not k.startswith("angular") for k in COLUMNS)
+    print(f"{'method':18s} {'L1 mm':>15s} {'pigment':>15s} {'medium':>15s} {'high':>15s} {'wrinkle':>15s} "
+          f"{'flat':>15s} {'ang deg':>13s} {'ang pig':>13s}")
     for m in METHODS + ORACLES:
         if m in s:
             r, e = s[m], sd[m]
             if m in NETWORK_METHODS:
-                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}±{e[k]:.4f}".rjust(15) for k in COLUMNS[:4]) + " "
-                      + " ".join(f"{r[k]:.3f}±{e[k]:.3f}".rjust(13) for k in COLUMNS[4:]))
+                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}±{e[k]:.4f}".rjust(15) for k in COLUMNS[:n_l1]) + " "
+                      + " ".join(f"{r[k]:.3f}±{e[k]:.3f}".rjust(13) for k in COLUMNS[n_l1:]))
             else:
-                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}".rjust(15) for k in COLUMNS[:4]) + " "
-                      + " ".join(f"{r[k]:.3f}".rjust(13) for k in COLUMNS[4:]))
+                print(f"{m:18s} " + " ".join(f"{r[k]:.4f}".rjust(15) for k in COLUMNS[:n_l1]) + " "
+                      + " ".join(f"{r[k]:.3f}".rjust(13) for k in COLUMNS[n_l1:]))
     b = res["best"]
     print(f"test identities above; {', '.join(NETWORK_METHODS)}: mean ± sample std (ddof 1) over {len(seeds)} "
           f"training seed(s); the other rows do not depend on the training seed (the same each seed); best "

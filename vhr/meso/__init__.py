@@ -35,7 +35,8 @@ def _pow2(n: int) -> bool:
     return n >= 1 and (n & (n - 1)) == 0
 
 
-def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: dict | None = None) -> dict:
+def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: dict | None = None,
+          flip_average: bool = False) -> dict:
     """Displacement (mm) from a texture (Fig. 4.1, 4.2, 4.5).
 
     Parameters
@@ -47,6 +48,8 @@ def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: di
     timings: if a dict is given, filled with wall-clock seconds per stage
         (``texture2disp``, ``medium_up``, ``sr_net``, ``quilting``, ``total``) and the
         process CPU seconds of the same (``cpu_texture2disp``, ..., ``cpu_total``).
+    flip_average: Texture2Disp averages its prediction with the mirrored texture's
+        (:func:`vhr.meso.texture2disp.predict`).
 
     Returns
     -------
@@ -62,7 +65,7 @@ def infer(texture: np.ndarray, t2d, sr, out_size: int | None = None, timings: di
     n = tex.shape[0]
     out_size = sr.cfg.scale * n if out_size is None else int(out_size)
     check(_pow2(out_size), "infer()", "out_size", "a power of two", out_size)
-    low, high = texture2disp.predict(t2d, tex)
+    low, high = texture2disp.predict(t2d, tex, flip_average=flip_average)
     t1, c1 = time.perf_counter(), time.process_time()
     medium = resize(low, out_size)
     t2, c2 = time.perf_counter(), time.process_time()

@@ -19,6 +19,9 @@ The evaluation's ground-truth references (:data:`ORACLES`, :func:`oracle_predict
 a perfect prediction of some of the subject's detail components would score, not methods):
 ``oracle_wrinkles`` knows the wrinkles and raised moles exactly and nothing of the pores and
 creases; ``oracle_input_res`` is the input-texel oracle above (:func:`input_res_oracle`).
+The same components split the evaluated texels into "wrinkle" texels (:func:`wrinkle_masks`:
+wrinkles or raised moles deeper than :data:`WRINKLE_MM`) and "flat" ones, so the scores say where
+a method's error lies.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from vhr.progress import progress
 from vhr.subject.skin import make_skin, surface_maps
 
 ORACLES = ("oracle_wrinkles", "oracle_input_res")
+# texels where the wrinkles and raised moles are deeper than this (mm) are the metrics' "wrinkle" texels
+WRINKLE_MM = 0.01
 
 
 @dataclass(frozen=True)
@@ -114,24 +119,41 @@ def input_res_oracle(disp: np.ndarray, scale: int) -> np.ndarray:
     return resize(area_down(disp, scale), disp.shape[0]) if scale > 1 else disp
 
 
-def oracle_predictions(split_d: dict, scale: int) -> dict[str, list[np.ndarray]] | None:
-    """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each.
-
-    The components come from :func:`vhr.subject.skin.make_skin` (``parts=True``) of each
-    sample's seed and expression; None when they do not reproduce the dataset's displacement
-    (a dataset written by another version of the subject generator)."""
+def wrinkle_maps(split_d: dict) -> list[np.ndarray] | None:
+    """Per sample of a split, the (side, side) mm map of its expression wrinkles (forehead, crow's
+    feet, nasolabial) and raised moles from :func:`vhr.subject.skin.make_skin` (``parts=True``);
+    None when the components do not reproduce the dataset's displacement (a dataset written by
+    another version of the subject generator)."""
     r0, c0, side = split_d["window"]
     win = (slice(r0, r0 + side), slice(c0, c0 + side))
-    out = {k: [] for k in ORACLES}
+    out = []
     for i, (seed, expr) in enumerate(zip(split_d["seed"], split_d["expression"])):
         subj = vs.make(int(seed), expr, 64)
         sk, parts = make_skin(int(seed), subj.identity, subj.expression, int(split_d["atlas_res"]), parts=True)
         if not np.allclose(sk.displacement_mm[win], split_d["total"][i], atol=1e-5):
             return None
         wr = parts["forehead"] + parts["crows_feet"] + parts["nasolabial"] + parts["raised_moles"]
-        out["oracle_wrinkles"].append(wr[win].astype(np.float32))
-        out["oracle_input_res"].append(input_res_oracle(split_d["total"][i], scale))
+        out.append(wr[win].astype(np.float32))
     return out
 
 
-__all__ = ["ORACLES", "Ceiling", "CeilingRow", "input_res_oracle", "oracle_predictions", "texel_ceiling"]
+def wrinkle_masks(split_d: dict, wrinkles: list[np.ndarray], threshold_mm: float = WRINKLE_MM) -> list[np.ndarray]:
+    """The ``eval`` texels of each sample where :func:`wrinkle_maps` is deeper than ``threshold_mm``
+    (the metrics' ``wrinkle`` mask, :func:`vhr.meso.metrics.metrics`; the other eval texels are "flat")."""
+    return [ev & (np.abs(w) > threshold_mm) for ev, w in zip(split_d["eval"], wrinkles)]
+
+
+def oracle_predictions(split_d: dict, scale: int,
+                       wrinkles: list[np.ndarray] | None = None) -> dict[str, list[np.ndarray]] | None:
+    """Ground-truth references (:data:`ORACLES`) of a split's samples, (side, side) mm each
+    (``wrinkles``: :func:`wrinkle_maps` of the split, computed when not given); None when the
+    components do not reproduce the dataset's displacement."""
+    wrinkles = wrinkle_maps(split_d) if wrinkles is None else wrinkles
+    if wrinkles is None:
+        return None
+    return {"oracle_wrinkles": list(wrinkles),
+            "oracle_input_res": [input_res_oracle(t, scale) for t in split_d["total"]]}
+
+
+__all__ = ["ORACLES", "WRINKLE_MM", "Ceiling", "CeilingRow", "input_res_oracle", "oracle_predictions", "texel_ceiling",
+           "wrinkle_maps", "wrinkle_masks"]

@@ -27,8 +27,9 @@ The protocol (choices the seed leaves open are stated here):
   texture; scales fitted on validation); references ``zero`` (no detail) and ``train_mean``
   (the per-texel mean training displacement); the ground-truth oracles of
   :func:`vhr.meso.ceiling.oracle_predictions` (test only).
-* **Metrics**: :mod:`vhr.meso.metrics` (L1 overall, on pigment-only texels and per band;
-  normal-map angular error), pooled over the texels of a split.
+* **Metrics**: :mod:`vhr.meso.metrics` (L1 overall, on pigment-only texels, per band, and on
+  the wrinkle and flat texels of :func:`vhr.meso.ceiling.wrinkle_masks`, so the table says where
+  the error lies; normal-map angular error), pooled over the texels of a split.
 * **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``zero`` and ``dark_is_deep``, the
   one with the lowest validation L1, chosen separately for the overall and the pigment L1;
   the key line reports its test score.
@@ -61,7 +62,7 @@ import numpy as np
 from vhr.errors import check
 from vhr.io.results import key_line, write_results
 from vhr.meso import darkdeep
-from vhr.meso.ceiling import ORACLES, oracle_predictions
+from vhr.meso.ceiling import ORACLES, oracle_predictions, wrinkle_maps, wrinkle_masks
 from vhr.meso.dataset import Dataset, load_split, render_seconds
 from vhr.meso.metrics import metrics, pool
 from vhr.meso.model import load_model
@@ -180,6 +181,14 @@ def final_line(summary: dict, best: dict[str, str]) -> str:
     return key_line(key_summary(summary, best))
 
 
+def _network_choice(st: dict) -> str:
+    """How the network settings of a run were chosen, for the split text."""
+    if st.get("t2d_ema", 0.0) > 0 or st.get("t2d_flip_average", False):
+        return ("network settings fixed in advance, but for the weight average and the mirrored-texture average, "
+                "chosen on the default data's validation identities (docs/meso.md)")
+    return "network settings fixed in advance"
+
+
 def _split_text(info: dict) -> str:
     sp = info["split"]
     val = (f"validation: identities {list(sp['val_seeds'])} ({info['val_samples']} samples"
@@ -189,7 +198,7 @@ def _split_text(info: dict) -> str:
     best = info["best_baseline"]
     return (f"train: identities {list(sp['train_seeds'])} ({info['train_samples']} samples: networks, atlas prior, "
             f"train_mean); {val}: dark-is-deep's high-pass size and scales, darker-is-deeper's scales, the best "
-            f"baseline (L1: {best['l1']}, pigment L1: {best['l1_pigment']}); network settings fixed in advance); "
+            f"baseline (L1: {best['l1']}, pigment L1: {best['l1_pigment']}); {_network_choice(info['settings'])}); "
             f"test: held-out identities {list(sp['test_seeds'])} ({info['test_samples']} samples), scored once at "
             f"the end; nothing was chosen on test")
 
@@ -239,7 +248,8 @@ def aggregate(per_seed: list[dict]) -> dict:
     for m in methods:
         v = {k: np.array([float(s[m][k]) for s in per_seed]) for k in COLUMNS}
         out["mean"][m] = {**{k: float(a.mean()) for k, a in v.items()},
-                          **{k: per_seed[0][m][k] for k in ("texels", "pigment_texels") if k in per_seed[0][m]}}
+                          **{k: per_seed[0][m][k] for k in ("texels", "pigment_texels", "wrinkle_texels")
+                             if k in per_seed[0][m]}}
         out["std"][m] = {k: float(a.std(ddof=1)) if a.size > 1 else 0.0 for k, a in v.items()}
         out["min"][m] = {k: float(a.min()) for k, a in v.items()}
         out["max"][m] = {k: float(a.max()) for k, a in v.items()}
@@ -326,12 +336,18 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     val_d = (train_d if not sp.held_out_validation else
              load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=train_d["window"]))
     test_d = load_split(ds, "test", st.scale, window=train_d["window"])
+    t = time.perf_counter()
+    wrinkles_test = wrinkle_maps(test_d)
+    for d, w in ((val_d, wrinkle_maps(val_d)), (test_d, wrinkles_test)):
+        if w is not None:                              # scores on wrinkle and flat texels (l1_wrinkle_mm, l1_flat_mm)
+            d["wrinkle"] = wrinkle_masks(d, w)
+    wrinkle_s = time.perf_counter() - t
     side = train_d["total"].shape[1]
     check(side % st.scale == 0 and (side // st.scale) % 16 == 0, "evaluate()", "res",
           f"a resolution whose face window / scale is a multiple of 16 (window {side}, scale {st.scale})", ds.res)
     tm = train_d["mm_per_texel"]
     ares = ds.res
-    timing = {"seeds": {}}
+    timing = {"seeds": {}, "wrinkle_maps_s": wrinkle_s}
     mean_map = train_d["total"].mean(0)
     per_seed_test, per_seed_val = {}, {}
     first = None                                       # the first seed's test predictions: the report's figures
@@ -367,7 +383,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             del bval
             best = choose_best_baselines(bval_summary)   # baselines only: the same every seed
             btest = _predict_baselines(test_d, prior, dd, dd_rms, dd2, neutral_test, mean_map)
-            oracles = oracle_predictions(test_d, st.scale)
+            oracles = oracle_predictions(test_d, st.scale, wrinkles_test)
             if oracles is not None:
                 btest.update(oracles)
             bper = {m: [metrics(p, test_d, i, ares, tm) for i, p in enumerate(ps)] for m, ps in btest.items()}

@@ -4,7 +4,7 @@ A bundle (written by :func:`vhr.meso.train.train_model`, kind :data:`MODEL_KIND`
 Texture2Disp network, the SR network (absent for the ``single`` ablation), the atlas prior
 (:attr:`vhr.meso.settings.Settings.prior`), the settings, the face window and the input and
 output sizes. :meth:`Model.predict` runs the pipeline of Fig. 4.1 on one input texture:
-Texture2Disp, D_L bicubic, D_H by the SR network with quilting (:func:`vhr.meso.infer`), or
+Texture2Disp (averaged with the mirrored texture's prediction where the settings say so), D_L bicubic, D_H by the SR network with quilting (:func:`vhr.meso.infer`), or
 bicubic for the ``no_sr`` ablation, plus the prior.
 """
 
@@ -45,16 +45,23 @@ class Model:
         (:attr:`vhr.meso.settings.Settings.prior`; zeros for a model trained without it)."""
         return self.meta["prior_mm"]
 
+    @property
+    def flip_average(self) -> bool:
+        """Whether Texture2Disp averages with the mirrored texture (:attr:`vhr.meso.settings.Settings.t2d_flip_average`
+        of the bundle's training; False for bundles written before the setting)."""
+        return bool(self.meta.get("settings", {}).get("t2d_flip_average", False))
+
     def predict(self, texture_in: np.ndarray, use_sr: bool = True, timings: dict | None = None) -> np.ndarray:
         """(n, n, 3) input texture -> (n scale, n scale) total displacement (mm)."""
         tex = np.asarray(texture_in, dtype=np.float32)
         check(tex.ndim == 3 and tex.shape[2] == 3, "Model.predict()", "texture", "an (H, W, 3) texture", tex.shape)
         check(tex.shape[:2] == (self.input_size, self.input_size), "Model.predict()", "texture",
               f"{self.input_size}x{self.input_size} texels (the model's input size)", tex.shape[:2])
+        fa = self.flip_average
         if self.sr is not None and use_sr:
-            net = infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings)["total"]
+            net = infer(tex, self.t2d, self.sr, out_size=self.output_size, timings=timings, flip_average=fa)["total"]
         else:
-            low, high = texture2disp.predict(self.t2d, tex)
+            low, high = texture2disp.predict(self.t2d, tex, flip_average=fa)
             net = resize(low, self.output_size)
             if not self.meta.get("single"):
                 net = net + resize(high, self.output_size)

@@ -38,7 +38,8 @@ from vhr.meso.emboss import normal_map
 
 SHOWN = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "train_mean")
 PIGMENT_SHOWN = ("full", "dark_is_deep_rms", "dark_is_deep", "darker_is_deeper", "train_mean")
-COLUMNS = ("l1_mm", "l1_pigment_mm", "l1_medium_mm", "l1_high_mm", "angular_deg", "angular_pigment_deg")
+COLUMNS = ("l1_mm", "l1_pigment_mm", "l1_medium_mm", "l1_high_mm", "l1_wrinkle_mm", "l1_flat_mm", "angular_deg",
+           "angular_pigment_deg")
 RAKING_ELEVATION_DEG = 10.0
 RAKING_AZIMUTH_DEG = 135.0
 

@@ -29,6 +29,11 @@ class Settings:
         keeps the network's resolution where the texels are.
     t2d_lambda_l1: weight of pix2pix's L1 term against the adversarial one (100 in pix2pix).
     t2d_lr: Adam's learning rate (2e-4 in pix2pix).
+    t2d_ema: decay of the moving average of the generators' weights the model keeps
+        (:class:`vhr.meso.train.T2DTrainConfig` ``ema``; 0: the last step's weights).
+    t2d_flip_average: at inference, average Texture2Disp's prediction with that of the mirrored
+        texture, mirrored back (test-time augmentation matching ``t2d_flip``; chosen for the default
+        evaluation on its validation identities, ``docs/meso.md``).
     sr_epochs, sr_steps, sr_batch: SR training; sr_patch, sr_overlap: low-res patch grid.
     seed: seeds the networks and the data order.
     prior: the networks learn the residual from the training set's per-texel mean
@@ -49,6 +54,8 @@ class Settings:
     t2d_low_scale_mm: float = 0.25
     t2d_lambda_l1: float = 100.0
     t2d_lr: float = 2e-4
+    t2d_ema: float = 0.0
+    t2d_flip_average: bool = False
     sr_epochs: int = 40
     sr_steps: int = 100
     sr_batch: int = 16
@@ -73,9 +80,12 @@ class Settings:
         (seed 4.5) from the face window's input at about 0.5 mm per texel to its 2K face chart
         at about 0.12 mm; the --fast U-Net and optimizer on whole 256 px inputs, 160 epochs (about
         1600 steps of 3 pairs on the default data's 30 training pairs, as --fast has); the SR network on
-        32-texel patches (128 output texels) overlapping by 8, 20 epochs of 100 steps of 16."""
+        32-texel patches (128 output texels) overlapping by 8, 20 epochs of 100 steps of 16;
+        Texture2Disp keeps the moving average of its weights (decay 0.995, about 20 epochs) and
+        averages its prediction with the mirrored texture's (both chosen on the default data's
+        validation identities, ``docs/meso.md``)."""
         return replace(Settings.fast(), scale=4, t2d_epochs=160, sr_epochs=20, sr_steps=100, sr_batch=16,
-                       sr_patch=32, sr_overlap=8)
+                       sr_patch=32, sr_overlap=8, t2d_ema=0.995, t2d_flip_average=True)
 
 
 __all__ = ["Settings"]

@@ -291,12 +291,15 @@ def discriminator_loss(net, x, y_low, y_high, fake_low, fake_high):
     return total
 
 
-def predict(net, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def predict(net, texture: np.ndarray, flip_average: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 3) texture in [0, 1] -> (D_L, D_H) in mm, each (H, W) float32, at the texture's size.
 
     The texture is padded (mirrored) to a multiple of 2**depth and the result cropped.
     The networks run in eval mode without gradients; a saturated sigmoid output is
     clipped to [1e-7, 1 - 1e-7] before the logit (|D_L| <= 16.1 low_scale_mm).
+    ``flip_average``: also predict from the left-right mirrored texture and average the two
+    (mm) after mirroring that one back (test-time augmentation matching training's ``flip``; the
+    face chart is mirror-symmetric about its centre column).
     """
     torch = _torch()
     cfg: T2DConfig = net.cfg
@@ -308,16 +311,22 @@ def predict(net, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ph, pw = (-H) % m, (-W) % m
     if ph or pw:
         tex = np.pad(tex, ((0, ph), (0, pw), (0, 0)), mode="symmetric")
+    x = texture_to_tensor(tex)
+    if flip_average:
+        x = torch.cat([x, x.flip(-1)])
     was = net.training
     net.eval()
     try:
         with torch.no_grad():
-            e_low, e_high = net(texture_to_tensor(tex))
+            e_low, e_high = net(x)
     finally:
         net.train(was)
     enc = cfg.encoding
-    e_low = np.clip(e_low[0, 0, :H, :W].numpy().astype(np.float64), 1e-7, 1 - 1e-7)
-    return enc.decode_low(e_low), enc.decode_high(e_high[0, 0, :H, :W].numpy())
+    low = enc.decode_low(np.clip(e_low[:, 0].numpy().astype(np.float64), 1e-7, 1 - 1e-7))
+    high = enc.decode_high(e_high[:, 0].numpy())
+    if flip_average:                                 # the mirrored pass, mirrored back onto the padded grid
+        return tuple(0.5 * (a[0] + a[1, :, ::-1])[:H, :W] for a in (low, high))
+    return low[0, :H, :W], high[0, :H, :W]
 
 
 KIND = "vhr.meso.Texture2Disp"

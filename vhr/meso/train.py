@@ -63,6 +63,9 @@ class T2DTrainConfig:
     crop: pix2pix's random jitter: each step trains on one random ``crop`` x ``crop`` window
         of the pairs (a multiple of the U-Net's 2**depth; None or >= the maps' size: whole maps).
     flip: also mirror each step's batch left-right with probability 1/2 (pix2pix).
+    ema: decay of an exponential moving average of the generators' weights, updated after every
+        step (0: off); the network returned holds the average (Polyak averaging), the checkpoint
+        both the raw weights and the average.
     """
 
     epochs: int = 200
@@ -73,8 +76,10 @@ class T2DTrainConfig:
     split_size: int | None = None
     crop: int | None = None
     flip: bool = False
+    ema: float = 0.0
 
     def __post_init__(self) -> None:
+        check(0.0 <= self.ema < 1.0, "T2DTrainConfig()", "ema", "in [0, 1)", self.ema)
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
         check(self.epochs >= 1, "T2DTrainConfig()", "epochs", ">= 1", self.epochs)
         check(self.lr > 0, "T2DTrainConfig()", "lr", "> 0", self.lr)
@@ -185,6 +190,34 @@ def prepare_texture2disp(textures: np.ndarray, disps_mm: np.ndarray, enc: separa
             torch.from_numpy(np.stack(highs)[:, None]))
 
 
+class _WeightAverage:
+    """Exponential moving average of a list of parameters (Polyak averaging), checkpointed with
+    the optimizers (``state_dict`` / ``load_state_dict``). Hand-written: torch's
+    ``optim.swa_utils.AveragedModel`` deep-copies the whole module, discriminators included."""
+
+    def __init__(self, params, decay: float):
+        self.params, self.decay = list(params), float(decay)
+        self.shadow = [p.detach().clone() for p in self.params]
+
+    def update(self) -> None:
+        torch = _torch()
+        with torch.no_grad():
+            for s, p in zip(self.shadow, self.params):
+                s.mul_(self.decay).add_(p.detach(), alpha=1.0 - self.decay)
+
+    def copy_to_params(self) -> None:
+        torch = _torch()
+        with torch.no_grad():
+            for s, p in zip(self.shadow, self.params):
+                p.copy_(s)
+
+    def state_dict(self) -> dict:
+        return {"shadow": [s.clone() for s in self.shadow]}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.shadow = [s.clone() for s in d["shadow"]]
+
+
 T2D_KIND = "vhr.meso.train.Texture2Disp"
 SR_KIND = "vhr.meso.train.SuperRes"
 
@@ -196,6 +229,7 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
     checkpoint: a file path; if it exists the run resumes from it (same architecture and
         settings, ``epochs`` may grow), and it is rewritten after every epoch.
     stop_after: stop after this many epochs in total (to test interruptions).
+    With ``cfg.ema`` the generators end holding the average of their weights.
     Returns the per-epoch mean losses (also kept in the checkpoint).
     """
     torch = _torch()
@@ -210,6 +244,9 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
     opt_d = torch.optim.Adam(net.discriminators(), lr=cfg.lr, betas=cfg.betas)
     order = torch.Generator().manual_seed(cfg.seed)
     opts = {"opt_g": opt_g, "opt_d": opt_d}
+    avg = _WeightAverage(net.generators(), cfg.ema) if cfg.ema > 0 else None
+    if avg is not None:
+        opts["ema_g"] = avg
     ck, start, history = _restore(checkpoint, T2D_KIND, net, cfg, opts, order, "train_texture2disp()")
     end = cfg.epochs if stop_after is None else min(cfg.epochs, int(stop_after))
     net.train()
@@ -242,6 +279,8 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
                 loss_g, parts = generator_loss(net, xb, lb, hb, f_low, f_high)
                 loss_g.backward()
                 opt_g.step()
+                if avg is not None:
+                    avg.update()
                 parts["d"] = float(loss_d.detach())
                 for k, v in parts.items():
                     sums[k] = sums.get(k, 0.0) + v
@@ -251,6 +290,8 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
             history.append({"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()}})
             if checkpoint is not None:
                 _save(checkpoint, T2D_KIND, net, cfg, opts, order, epoch + 1, history)
+    if avg is not None:
+        avg.copy_to_params()                  # the checkpoint keeps the raw weights to resume from
     return history
 
 
@@ -327,7 +368,8 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     cfg = _t2d_config(st)
     net = texture2disp.build(cfg, seed=st.seed)
     tcfg = T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3,
-                          batch_size=st.t2d_batch, crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr)
+                          batch_size=st.t2d_batch, crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr,
+                          ema=st.t2d_ema)
     t0 = time.perf_counter()
     hist = train_texture2disp(net, data["tex_in"], disp_in, tcfg, checkpoint=f"{out}.t2d.train")
     payload = {"kind": MODEL_KIND, "format": 1, "single": bool(single), "settings": asdict(st),
