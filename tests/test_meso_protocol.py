@@ -58,13 +58,16 @@ def test_best_baseline_is_chosen_on_validation_and_reported_on_test():
     val = {"full": row(0.001, 0.001), "train_mean": row(0.010, 0.009), "zero": row(0.012, 0.007),
            "dark_is_deep": row(0.011, 0.008), "dark_is_deep_rms": row(0.02, 0.02)}
     best = mev.choose_best_baselines(val)
-    assert best == {"l1": "train_mean", "l1_pigment": "zero"}        # full never counts as a baseline
+    assert best == {"l1": "train_mean", "l1_pigment": "zero", "l1_named": "train_mean"}        # full never counts as a baseline
     # on test zero would win overall: the key line still reports the baseline chosen on validation
     test = {"full": row(0.005, 0.004), "train_mean": row(0.0121, 0.0091), "zero": row(0.0120, 0.0070),
             "dark_is_deep": row(0.013, 0.009), "dark_is_deep_rms": row(0.02, 0.015)}
     assert mev.final_line(test, best) == ("l1_mm=0.0050 l1_best_baseline_mm=0.0121 l1_pigment_mm=0.0040 "
                                           "l1_pigment_darkdeep_rms_mm=0.0150 l1_pigment_best_baseline_mm=0.0070")
     assert list(mev.key_summary(test, best)) == list(mev.KEYS)
+    # the median map, when it is the best, is the best baseline; the goal of issue 18's three stays reported
+    med = mev.choose_best_baselines({**val, "train_median": row(0.009, 0.0085)})
+    assert med == {"l1": "train_median", "l1_pigment": "zero", "l1_named": "train_mean"}
     with pytest.raises(InputError, match="val_summary"):
         mev.choose_best_baselines({"full": row(0.001, 0.001)})
 

@@ -58,13 +58,13 @@ def test_aggregate_is_mean_and_sample_std_over_seeds():
 def test_key_line_is_the_mean_and_goals_take_the_spread_against_the_method():
     agg = mev.aggregate(_per_seed())
     best = mev.choose_best_baselines(_per_seed()[0])       # validation stand-in: the baselines only matter
-    assert best == {"l1": "train_mean", "l1_pigment": "zero"}
+    assert best == {"l1": "train_mean", "l1_pigment": "zero", "l1_named": "train_mean"}
     line = mev.final_line(agg["mean"], best)
     assert line == ("l1_mm=0.0110 l1_best_baseline_mm=0.0120 l1_pigment_mm=0.0050 "
                     "l1_pigment_darkdeep_rms_mm=0.0150 l1_pigment_best_baseline_mm=0.0050")
     assert mev.seed_line(0, _per_seed()[0], best).startswith("seed=0 l1_mm=0.0100 ")
     g = mev.goal_checks(agg, best)
-    assert [c["baseline"] for c in g] == ["train_mean", "dark_is_deep_rms", "zero"]
+    assert [c["baseline"] for c in g] == ["train_mean", "dark_is_deep_rms", "zero", "train_mean"]
     sd = np.std([0.010, 0.012, 0.011], ddof=1)
     assert g[0]["method_hi"] == pytest.approx(0.011 + sd) and g[0]["baseline_lo"] == pytest.approx(0.012)
     assert g[0]["ratio"] == pytest.approx(0.011 / 0.012) and not g[0]["beats"]

@@ -8,8 +8,9 @@ The protocol (choices the seed leaves open are stated here):
   one) are the validation set; the rest train the networks, the atlas prior and
   ``train_mean``. Chosen on validation: dark-is-deep's high-pass size and both of its scales,
   darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
-  network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance; nothing is
-  chosen on test. A dataset with a single training identity has no identity to spare: its
+  network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance, but for the
+  default's weight average and mirrored-texture average, chosen on its validation identities
+  (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single training identity has no identity to spare: its
   validation set is then the training identity itself, and the split text says so.
 * **Data**: :func:`vhr.meso.dataset.load_split` crops every map to the face window; the
   network input is the window's texture box-downsampled by the SR factor ``scale`` (4 in the
@@ -24,14 +25,15 @@ The protocol (choices the seed leaves open are stated here):
   and scale fitted for L1 on validation), ``dark_is_deep_rms`` (the same size, the scale that
   gives it the RMS of the true high band on validation, as its users set it) and
   ``darker_is_deeper`` (run only when every validation and test identity has its own neutral
-  texture; scales fitted on validation); references ``zero`` (no detail) and ``train_mean``
-  (the per-texel mean training displacement); the ground-truth oracles of
+  texture; scales fitted on validation); references ``zero`` (no detail), ``train_mean``
+  (the per-texel mean training displacement) and ``train_median`` (the per-texel median: the
+  L1-optimal map that ignores the input); the ground-truth oracles of
   :func:`vhr.meso.ceiling.oracle_predictions` (test only).
 * **Metrics**: :mod:`vhr.meso.metrics` (L1 overall, on pigment-only texels, per band, and on
   the wrinkle and flat texels of :func:`vhr.meso.ceiling.wrinkle_masks`, so the table says where
   the error lies; normal-map angular error), pooled over the texels of a split.
-* **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``zero`` and ``dark_is_deep``, the
-  one with the lowest validation L1, chosen separately for the overall and the pigment L1;
+* **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``train_median``, ``zero`` and
+  ``dark_is_deep``, the one with the lowest validation L1, chosen separately for the overall and the pigment L1;
   the key line reports its test score.
 * **Training seeds** (``seeds``; ``vhr meso evaluate --seeds N``, default 3: seeds 0..N-1): a
   trained result is a mean and a spread, not one run. The dataset (cached), the split, the
@@ -72,8 +74,11 @@ from vhr.meso.settings import Settings
 from vhr.meso.train import train_model
 
 METHODS = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
-           "train_mean")
-BASELINES = ("train_mean", "zero", "dark_is_deep")
+           "train_mean", "train_median")
+# the best baseline's candidates: issue 18 names train_mean, zero and dark_is_deep; train_median is
+# train_mean at its best setting for L1 (the per-texel median is the L1-optimal map without input)
+BASELINES = ("train_mean", "train_median", "zero", "dark_is_deep")
+NAMED_BASELINES = ("train_mean", "zero", "dark_is_deep")   # the goal's baselines as issue 18 names them
 NETWORK_METHODS = ("full", "no_sr", "single")     # the methods that depend on the training seed
 KEYS = ("l1_mm", "l1_best_baseline_mm", "l1_pigment_mm", "l1_pigment_darkdeep_rms_mm",
         "l1_pigment_best_baseline_mm")
@@ -156,12 +161,15 @@ def table_rows(summary: dict) -> list[dict]:
 
 
 def choose_best_baselines(val_summary: dict) -> dict[str, str]:
-    """The best of :data:`BASELINES` on validation: ``{"l1": name, "l1_pigment": name}`` (lowest
-    validation L1 overall and on pigment-only texels)."""
+    """The best of :data:`BASELINES` on validation: ``{"l1": name, "l1_pigment": name, "l1_named":
+    name}`` (lowest validation L1 overall and on pigment-only texels; ``l1_named``: overall, of the
+    three baselines issue 18 names, :data:`NAMED_BASELINES`)."""
     cands = [m for m in BASELINES if m in val_summary]
     check(len(cands) > 0, "choose_best_baselines()", "val_summary", f"scores of {list(BASELINES)}", list(val_summary))
+    named = [m for m in NAMED_BASELINES if m in val_summary] or cands
     return {"l1": min(cands, key=lambda m: val_summary[m]["l1_mm"]),
-            "l1_pigment": min(cands, key=lambda m: val_summary[m]["l1_pigment_mm"])}
+            "l1_pigment": min(cands, key=lambda m: val_summary[m]["l1_pigment_mm"]),
+            "l1_named": min(named, key=lambda m: val_summary[m]["l1_mm"])}
 
 
 def key_summary(summary: dict, best: dict[str, str]) -> dict[str, str]:
@@ -215,7 +223,8 @@ def _predict_networks(d: dict, full, single) -> dict:
 
 
 def _predict_baselines(d: dict, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, dd_rms: darkdeep.DarkIsDeepFit,
-                       dd2: darkdeep.DarkerIsDeeper | None, neutral: dict, mean_map: np.ndarray) -> dict:
+                       dd2: darkdeep.DarkerIsDeeper | None, neutral: dict, mean_map: np.ndarray,
+                       median_map: np.ndarray) -> dict:
     """method -> list of (side, side) float32 predictions of the baselines and references for
     split ``d``: none of them depends on the training seed (the atlas prior and ``train_mean``
     are the training set's mean, the fits use validation data and the prior only)."""
@@ -230,6 +239,7 @@ def _predict_baselines(d: dict, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, d
             preds["darker_is_deeper"].append((prior + resize(r["total"], side)).astype(np.float32))
         preds["zero"].append(np.zeros((side, side), np.float32))
         preds["train_mean"].append(mean_map.astype(np.float32))
+        preds["train_median"].append(median_map.astype(np.float32))
     return preds
 
 
@@ -260,7 +270,8 @@ def aggregate(per_seed: list[dict]) -> dict:
 # the best baseline chosen on validation for that column
 GOALS = (("l1 <= 0.5 x best baseline", "l1_mm", "best:l1", "l1_mm", 0.5),
          ("pigment l1 <= 0.33 x dark_is_deep_rms", "l1_pigment_mm", "dark_is_deep_rms", "l1_pigment_mm", 0.33),
-         ("pigment l1 <= 0.6 x best baseline", "l1_pigment_mm", "best:l1_pigment", "l1_pigment_mm", 0.6))
+         ("pigment l1 <= 0.6 x best baseline", "l1_pigment_mm", "best:l1_pigment", "l1_pigment_mm", 0.6),
+         ("l1 <= 0.5 x best of train_mean, zero, dark_is_deep", "l1_mm", "best:l1_named", "l1_mm", 0.5))
 
 
 def goal_checks(agg: dict, best: dict[str, str], method: str = "full") -> list[dict]:
@@ -349,6 +360,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     ares = ds.res
     timing = {"seeds": {}, "wrinkle_maps_s": wrinkle_s}
     mean_map = train_d["total"].mean(0)
+    median_map = np.median(train_d["total"], axis=0)
     per_seed_test, per_seed_val = {}, {}
     first = None                                       # the first seed's test predictions: the report's figures
     base = None
@@ -377,12 +389,12 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                    darkdeep.fit_darker_is_deeper(val_d, neutral_val.__getitem__, dd.size, prior=prior))
             timing["fit_baselines_s"] = time.perf_counter() - t
             t = time.perf_counter()
-            bval = _predict_baselines(val_d, prior, dd, dd_rms, dd2, neutral_val, mean_map)
+            bval = _predict_baselines(val_d, prior, dd, dd_rms, dd2, neutral_val, mean_map, median_map)
             bval_summary = {m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
                             for m, ps in bval.items()}
             del bval
             best = choose_best_baselines(bval_summary)   # baselines only: the same every seed
-            btest = _predict_baselines(test_d, prior, dd, dd_rms, dd2, neutral_test, mean_map)
+            btest = _predict_baselines(test_d, prior, dd, dd_rms, dd2, neutral_test, mean_map, median_map)
             oracles = oracle_predictions(test_d, st.scale, wrinkles_test)
             if oracles is not None:
                 btest.update(oracles)
@@ -444,10 +456,10 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   f"mean ± sample std over the seeds (ddof 1"
                                   f"{'; one seed: std 0' if n == 1 else ''}), and the key line is the mean; the "
                                   "baselines, references and oracles do not depend on the training seed (the "
-                                  "atlas prior and train_mean are the training mean, the dark-is-deep fits use "
+                                  "atlas prior, train_mean and train_median are the training mean and median, the dark-is-deep fits use "
                                   "validation data and the prior only) and are the same each seed. Best baseline "
                                   f"chosen on validation: {best['l1']} (L1), {best['l1_pigment']} (pigment L1); "
-                                  "every baseline but zero and train_mean adds the networks' atlas prior. "
+                                  "every baseline but zero, train_mean and train_median adds the networks' atlas prior. "
                                   + beats_line(goals) + ". " + cost_text(info["timing_s"]) + " Report with error maps (seed "
                                   f"{seeds[0]}), pigment close-ups and raking-light reliefs: report.html beside "
                                   "results.json."),
@@ -458,6 +470,6 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             "goals": goals, "info": info, "record": record}
 
 
-__all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NETWORK_METHODS", "Split", "aggregate", "beats_line",
+__all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NAMED_BASELINES", "NETWORK_METHODS", "Split", "aggregate", "beats_line",
            "choose_best_baselines", "cost_text", "evaluate", "final_line", "goal_checks", "key_summary", "missing_neutrals",
            "seed_line", "split_identities", "table_rows", "table_rows_spread"]
