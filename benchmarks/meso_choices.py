@@ -18,8 +18,10 @@ Usage::
     python benchmarks/meso_choices.py                        # ./meso-eval/data, seeds 0,1
     python benchmarks/meso_choices.py --data DIR --seeds 0,1,2 --ema 0.99
 
-The data set is the default evaluation's (``vhr meso evaluate`` makes it in ``meso-eval/data``).
-The last line printed is ``raw=<L1> raw_flip=<L1> ema=<L1> ema_flip=<L1>``: the means over seeds.
+The data set is the default evaluation's: ``vhr meso evaluate`` makes it in ``meso-eval/data``,
+and so does this probe when ``--data`` does not exist yet (about 1.5 hours on 2 cores).
+The last line printed is ``raw=<L1> raw_flip=<L1> ema=<L1> ema_flip=<L1> ratio=<ema_flip / raw>``:
+the means over seeds, and the ratio of the chosen way to the raw weights'.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ WAYS = ("raw", "raw_flip", "ema", "ema_flip")
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="meso-eval/data", help="the data set (default: the default evaluation's)")
+    ap.add_argument("--data", default="meso-eval/data",
+                    help="the data set (default: the default evaluation's; made there when missing)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated training seeds")
     ap.add_argument("--ema", type=float, default=0.995, help="decay of the weights' moving average, in (0, 1)")
     ap.add_argument("--epochs", type=int, default=None, help="Texture2Disp epochs (default: Settings.evaluation()'s)")
@@ -53,7 +56,7 @@ def parse_args(argv=None):
         ap.error(f"--ema must be in (0, 1), got {a.ema}")
     if a.epochs is not None and a.epochs < 1:
         ap.error(f"--epochs must be >= 1, got {a.epochs}")
-    if not (Path(a.data) / "manifest.json").is_file():
+    if Path(a.data).exists() and not (Path(a.data) / "manifest.json").is_file():
         ap.error(f"--data must be a data set folder with a manifest.json (vhr meso dataset), got {a.data!r}")
     return a
 
@@ -62,8 +65,9 @@ def main(argv=None) -> None:
     a = parse_args(argv)
     import torch
 
+    from vhr.commands.meso import FULL_DATA
     from vhr.meso import resize, separation, texture2disp
-    from vhr.meso.dataset import Dataset, load_split
+    from vhr.meso.dataset import Dataset, DatasetConfig, build, load_split
     from vhr.meso.evaluate import _subset, split_identities
     from vhr.meso.metrics import metrics, pool
     from vhr.meso.resample import area_down
@@ -71,7 +75,11 @@ def main(argv=None) -> None:
     from vhr.meso.train import T2DTrainConfig, _t2d_config, hr_split_size, train_texture2disp
 
     torch.set_num_threads(max(1, int(os.environ.get("VHR_TORCH_THREADS", "1"))))   # as vhr meso evaluate
-    ds = Dataset.open(a.data)
+    if (Path(a.data) / "manifest.json").is_file():
+        ds = Dataset.open(a.data)
+    else:
+        print(f"making the default evaluation's data set in {a.data} (cached for vhr meso evaluate)", flush=True)
+        ds = build(Path(a.data), DatasetConfig(**FULL_DATA), show_progress=True)
     sp = split_identities(ds)
     st = Settings.evaluation()
     st = replace(st, t2d_epochs=a.epochs or st.t2d_epochs)
@@ -107,7 +115,7 @@ def main(argv=None) -> None:
             res["raw_flip"].append(score(net, True))
             print(f"seed {s} ({time.perf_counter() - t0:.0f} s): validation L1 "
                   + " ".join(f"{w} {res[w][-1]:.6f}" for w in WAYS), flush=True)
-    print(" ".join(f"{w}={np.mean(res[w]):.6f}" for w in WAYS))
+    print(" ".join(f"{w}={np.mean(res[w]):.6f}" for w in WAYS) + f" ratio={np.mean(res['ema_flip']) / np.mean(res['raw']):.4f}")
 
 
 if __name__ == "__main__":
