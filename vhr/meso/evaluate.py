@@ -10,8 +10,9 @@ The protocol (choices the seed leaves open are stated here):
   darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
   network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance, but for the
   default's weight average and mirrored-texture average, chosen on its validation identities
-  (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single training identity has no identity to spare: its
-  validation set is then the training identity itself, and the split text says so.
+  (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
+  training identity has no identity to spare: its validation set is then the training
+  identity itself, and the split text says so.
 * **Data**: :func:`vhr.meso.dataset.load_split` crops every map to the face window; the
   network input is the window's texture box-downsampled by the SR factor ``scale`` (4 in the
   seed: 1K -> 4K); every method outputs the displacement at the window's full resolution,
@@ -33,8 +34,9 @@ The protocol (choices the seed leaves open are stated here):
   the wrinkle and flat texels of :func:`vhr.meso.ceiling.wrinkle_masks`, so the table says where
   the error lies; normal-map angular error), pooled over the texels of a split.
 * **Best baseline** (:data:`BASELINES`): of ``train_mean``, ``train_median``, ``zero`` and
-  ``dark_is_deep``, the one with the lowest validation L1, chosen separately for the overall and the pigment L1;
-  the key line reports its test score.
+  ``dark_is_deep``, the one with the lowest validation L1, chosen separately for the overall
+  and the pigment L1; the key line reports its test score. The goal check also reports the
+  overall ratio against the best of the three baselines issue 18 names (:data:`NAMED_BASELINES`).
 * **Training seeds** (``seeds``; ``vhr meso evaluate --seeds N``, default 3: seeds 0..N-1): a
   trained result is a mean and a spread, not one run. The dataset (cached), the split, the
   atlas prior and ``train_mean`` (the training mean), every baseline fit and the best-baseline
