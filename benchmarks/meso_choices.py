@@ -17,6 +17,10 @@ Usage::
 
     python benchmarks/meso_choices.py                        # ./meso-eval/data, seeds 0,1
     python benchmarks/meso_choices.py --data DIR --seeds 0,1,2 --ema 0.99
+    python benchmarks/meso_choices.py --prior median       # the atlas prior as the training median
+
+``--prior median`` trains and scores with the per-texel training median in place of the mean
+as the atlas prior (low-passed the same way; ``vhr meso evaluate`` uses the mean).
 
 The data set is the default evaluation's: ``vhr meso evaluate`` makes it in ``meso-eval/data``,
 and so does this probe when ``--data`` does not exist yet (about 1.5 hours on 2 cores).
@@ -44,6 +48,8 @@ def parse_args(argv=None):
                     help="the data set (default: the default evaluation's; made there when missing)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated training seeds")
     ap.add_argument("--ema", type=float, default=0.995, help="decay of the weights' moving average, in (0, 1)")
+    ap.add_argument("--prior", choices=("mean", "median"), default="mean",
+                    help="the per-texel training statistic behind the atlas prior (the evaluation's: mean)")
     ap.add_argument("--epochs", type=int, default=None, help="Texture2Disp epochs (default: Settings.evaluation()'s)")
     a = ap.parse_args(argv)
     try:
@@ -85,12 +91,13 @@ def main(argv=None) -> None:
     st = replace(st, t2d_epochs=a.epochs or st.t2d_epochs)
     tr = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
     va = load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=tr["window"])
-    # the model's targets and prior, as vhr.meso.train.train_model makes them
-    prior = separation.split(tr["total"].mean(0).astype(np.float32), hr_split_size(st.scale)).low
+    # the model's targets and prior, as vhr.meso.train.train_model makes them (with the mean)
+    stat = np.median(tr["total"], axis=0) if a.prior == "median" else tr["total"].mean(0)
+    prior = separation.split(stat.astype(np.float32), hr_split_size(st.scale)).low
     disp_in = area_down((tr["total"] - prior).transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
     n_out = tr["total"].shape[1]
     print(f"train identities {list(sp.train_seeds)} ({len(tr['name'])} samples), validation {list(sp.val_seeds)} "
-          f"({len(va['name'])} samples); {st.t2d_epochs} epochs, ema {a.ema}", flush=True)
+          f"({len(va['name'])} samples); {st.t2d_epochs} epochs, ema {a.ema}, prior: training {a.prior}", flush=True)
 
     def score(net, flip: bool) -> float:
         rows = []
