@@ -72,13 +72,18 @@ def main(argv=None) -> None:
     import torch
 
     from vhr.commands.meso import FULL_DATA
-    from vhr.meso import resize, separation, texture2disp
+    from vhr.meso import resize, texture2disp
     from vhr.meso.dataset import Dataset, DatasetConfig, build, load_split
     from vhr.meso.evaluate import _subset, split_identities
     from vhr.meso.metrics import metrics, pool
-    from vhr.meso.resample import area_down
     from vhr.meso.settings import Settings
-    from vhr.meso.train import T2DTrainConfig, _t2d_config, hr_split_size, train_texture2disp
+    from vhr.meso.train import (
+        _t2d_config,
+        atlas_prior,
+        input_targets,
+        t2d_train_config,
+        train_texture2disp,
+    )
 
     torch.set_num_threads(max(1, int(os.environ.get("VHR_TORCH_THREADS", "1"))))   # as vhr meso evaluate
     if (Path(a.data) / "manifest.json").is_file():
@@ -92,9 +97,8 @@ def main(argv=None) -> None:
     tr = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
     va = load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=tr["window"])
     # the model's targets and prior, as vhr.meso.train.train_model makes them (with the mean)
-    stat = np.median(tr["total"], axis=0) if a.prior == "median" else tr["total"].mean(0)
-    prior = separation.split(stat.astype(np.float32), hr_split_size(st.scale)).low
-    disp_in = area_down((tr["total"] - prior).transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
+    prior = atlas_prior(tr["total"], st.scale, a.prior)
+    disp_in = input_targets(tr["total"], prior, st.scale)
     n_out = tr["total"].shape[1]
     print(f"train identities {list(sp.train_seeds)} ({len(tr['name'])} samples), validation {list(sp.val_seeds)} "
           f"({len(va['name'])} samples); {st.t2d_epochs} epochs, ema {a.ema}, prior: training {a.prior}", flush=True)
@@ -110,9 +114,9 @@ def main(argv=None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for s in a.seeds:
             t0 = time.perf_counter()
-            net = texture2disp.build(_t2d_config(st), seed=s)
-            cfg = T2DTrainConfig(epochs=st.t2d_epochs, seed=s, split_size=3, batch_size=st.t2d_batch, crop=st.t2d_crop,
-                                 flip=st.t2d_flip, lr=st.t2d_lr, ema=a.ema)
+            sts = replace(st, seed=s, t2d_ema=a.ema)
+            net = texture2disp.build(_t2d_config(sts), seed=s)
+            cfg = t2d_train_config(sts)
             ck = Path(tmp) / f"seed{s}.t2d.train"
             train_texture2disp(net, tr["tex_in"], disp_in, cfg, checkpoint=ck)   # ends with the average
             res["ema"].append(score(net, False))

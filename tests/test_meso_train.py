@@ -170,3 +170,15 @@ def test_trained_superres_beats_bicubic_on_a_held_out_map():
     bic = torch.nn.functional.interpolate(torch.from_numpy(lr)[None, None], scale_factor=4,
                                           mode="bicubic").numpy()[0, 0]
     assert np.mean((up - test) ** 2) < 0.95 * np.mean((bic - test) ** 2)
+
+
+def test_atlas_prior_is_the_low_passed_statistic():
+    rng = np.random.default_rng(3)
+    maps = rng.normal(0, 0.05, (5, 48, 48)).astype(np.float32)
+    maps[:2, 20:28] -= 1.0                   # a deep fold in two of five maps: in the mean, not the median
+    mean, median = train.atlas_prior(maps, 4), train.atlas_prior(maps, 4, "median")
+    assert mean.shape == median.shape == (48, 48)
+    assert mean[24, 24] < -0.3 and abs(median[24, 24]) < 0.1
+    np.testing.assert_allclose(train.input_targets(maps, mean, 4).shape, (5, 12, 12))
+    with pytest.raises(InputError, match="'stat' must be"):
+        train.atlas_prior(maps, 4, "mode")

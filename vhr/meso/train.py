@@ -347,6 +347,27 @@ def hr_split_size(scale: int) -> int:
     return k + 1 if k % 2 == 0 else k
 
 
+def atlas_prior(total: np.ndarray, scale: int, stat: str = "mean") -> np.ndarray:
+    """The atlas prior (:attr:`vhr.meso.settings.Settings.prior`) of (N, H, W) training maps (mm):
+    their per-texel ``stat`` ("mean", as :func:`train_model`; or "median") low-passed to about
+    three input texels (:func:`hr_split_size`): the statistic's finer detail is the training
+    identities' own pores. (H, W) float32."""
+    check(stat in ("mean", "median"), "atlas_prior()", "stat", "'mean' or 'median'", stat)
+    m = np.median(total, axis=0) if stat == "median" else np.asarray(total).mean(0)
+    return separation.split(m.astype(np.float32), hr_split_size(scale)).low
+
+
+def input_targets(total: np.ndarray, prior: np.ndarray, scale: int) -> np.ndarray:
+    """Texture2Disp's (N, H / scale, W / scale) targets: the (N, H, W) maps less the prior, box-downsampled."""
+    return area_down((total - prior).transpose(1, 2, 0), scale).transpose(2, 0, 1)
+
+
+def t2d_train_config(st: Settings, single: bool = False) -> T2DTrainConfig:
+    """The :class:`T2DTrainConfig` of :func:`train_model` for ``st`` (``single``: split size 1)."""
+    return T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3, batch_size=st.t2d_batch,
+                          crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr, ema=st.t2d_ema)
+
+
 def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     """Train Texture2Disp (+ SR unless ``single``) on a :func:`vhr.meso.dataset.load_split`
     dict; save a bundle (:func:`vhr.meso.model.load_model` reads it).
@@ -360,16 +381,12 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     n_in = data["tex_in"].shape[1]
-    prior = np.zeros(data["total"].shape[1:], np.float32)
-    if st.prior:   # the mean's detail finer than an input texel is the training identities' pores: left out
-        prior = separation.split(data["total"].mean(0).astype(np.float32), hr_split_size(st.scale)).low
+    prior = atlas_prior(data["total"], st.scale) if st.prior else np.zeros(data["total"].shape[1:], np.float32)
     target = data["total"] - prior
-    disp_in = area_down(target.transpose(1, 2, 0), st.scale).transpose(2, 0, 1)
+    disp_in = input_targets(data["total"], prior, st.scale)
     cfg = _t2d_config(st)
     net = texture2disp.build(cfg, seed=st.seed)
-    tcfg = T2DTrainConfig(epochs=st.t2d_epochs, seed=st.seed, split_size=1 if single else 3,
-                          batch_size=st.t2d_batch, crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr,
-                          ema=st.t2d_ema)
+    tcfg = t2d_train_config(st, single)
     t0 = time.perf_counter()
     hist = train_texture2disp(net, data["tex_in"], disp_in, tcfg, checkpoint=f"{out}.t2d.train")
     payload = {"kind": MODEL_KIND, "format": 1, "single": bool(single), "settings": asdict(st),
