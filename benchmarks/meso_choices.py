@@ -17,10 +17,11 @@ Usage::
 
     python benchmarks/meso_choices.py                        # ./meso-eval/data, seeds 0,1
     python benchmarks/meso_choices.py --data DIR --seeds 0,1,2 --ema 0.99
-    python benchmarks/meso_choices.py --prior median       # the atlas prior as the training median
+    python benchmarks/meso_choices.py --prior mean         # the atlas prior as the training mean
 
-``--prior median`` trains and scores with the per-texel training median in place of the mean
-as the atlas prior (low-passed the same way; ``vhr meso evaluate`` uses the mean).
+``--prior`` is the per-texel training statistic behind the atlas prior (``Settings.prior_stat``,
+low-passed the same way either way): the default is the evaluation's (the median, chosen by
+comparing the ``ema_flip`` line of the two priors on validation); ``--prior mean`` gives the other.
 
 The data set is the default evaluation's: ``vhr meso evaluate`` makes it in ``meso-eval/data``,
 and so does this probe when ``--data`` does not exist yet (about 1.5 hours on 2 cores).
@@ -39,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vhr.meso.settings import PRIOR_STATS, Settings
+
 WAYS = ("raw", "raw_flip", "ema", "ema_flip")
 
 
@@ -48,8 +51,9 @@ def parse_args(argv=None):
                     help="the data set (default: the default evaluation's; made there when missing)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated training seeds")
     ap.add_argument("--ema", type=float, default=0.995, help="decay of the weights' moving average, in (0, 1)")
-    ap.add_argument("--prior", choices=("mean", "median"), default="mean",
-                    help="the per-texel training statistic behind the atlas prior (the evaluation's: mean)")
+    ap.add_argument("--prior", choices=PRIOR_STATS, default=Settings.evaluation().prior_stat,
+                    help="the per-texel training statistic behind the atlas prior (default: the evaluation's, "
+                         f"{Settings.evaluation().prior_stat})")
     ap.add_argument("--epochs", type=int, default=None, help="Texture2Disp epochs (default: Settings.evaluation()'s)")
     a = ap.parse_args(argv)
     try:
@@ -76,7 +80,6 @@ def main(argv=None) -> None:
     from vhr.meso.dataset import Dataset, DatasetConfig, build, load_split
     from vhr.meso.evaluate import _subset, split_identities
     from vhr.meso.metrics import metrics, pool
-    from vhr.meso.settings import Settings
     from vhr.meso.train import (
         _t2d_config,
         atlas_prior,
@@ -96,7 +99,7 @@ def main(argv=None) -> None:
     st = replace(st, t2d_epochs=a.epochs or st.t2d_epochs)
     tr = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
     va = load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=tr["window"])
-    # the model's targets and prior, as vhr.meso.train.train_model makes them (with the mean)
+    # the model's targets and prior, as vhr.meso.train.train_model makes them
     prior = atlas_prior(tr["total"], st.scale, a.prior)
     disp_in = input_targets(tr["total"], prior, st.scale)
     n_out = tr["total"].shape[1]

@@ -62,6 +62,11 @@ def test_dataset_layout_split_and_cache(data_dir):
     text = mev.cost_text({"dataset": cost, "seeds": {"0": {"train_full_s": 60.0, "train_single_s": 30.0}},
                           "total_s": 120.0})
     assert "6 samples took" in text and "1.5 min per seed" in text and "2.0 min in all" in text
+    text = mev.cost_text({"seeds": {"0": {"train_full_s": 60.0, "train_single_s": 30.0},
+                                    "1": {"train_full_s": 1.0, "train_single_s": 1.0, "reused": True}},
+                          "train_workers": 2, "train_wall_s": 90.0, "total_s": 120.0})
+    assert "1.5 min per seed in this run (min 1.5, max 1.5; 2 seeds at a time in 1.5 min)" in text
+    assert "the networks of 1 seed reused from an earlier run" in text
     # the extracted texture is the albedo times the stage light's shading: 1 where the skin faces
     # the horizon (the light is normalized so), brighter facing up, darker facing down
     ev = s["skin"] & s["face"] & (s["best_cos"] > 0.7)
@@ -228,6 +233,12 @@ def test_evaluate_train_infer_cli(data_dir, tmp_path, monkeypatch):
                                atol=1e-6)
     mtr.train_model(train_d, tmp_path / "np.pt", replace(TINY, prior=False))
     assert not mmod.load_model(tmp_path / "np.pt").prior.any()
+    # the median prior (Settings.prior_stat), and a checkpoint of the mean prior's targets is not resumed with it
+    mtr.train_model(train_d, tmp_path / "med.pt", replace(TINY, prior_stat="median"))
+    med = separation.split(np.median(train_d["total"], 0), mtr.hr_split_size(TINY.scale)).low
+    np.testing.assert_allclose(mmod.load_model(tmp_path / "med.pt").prior, med, atol=1e-6)
+    with pytest.raises(InputError, match="trained on other data"):
+        mtr.train_model(train_d, ck, replace(TINY, t2d_epochs=3, prior_stat="median"))
     bad_prior = tmp_path / "bad_prior.pt"
     ckp = torch.load(ck, weights_only=True)
     ckp["prior_mm"] = torch.zeros(3, 3)

@@ -9,6 +9,7 @@ with two seeds (one split and one set of baselines, two trained model folders, a
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -122,3 +123,50 @@ def test_two_seeds_on_a_tiny_dataset(tmp_path, monkeypatch):
     again = mev.evaluate(ds, tmp_path / "ev", TINY, show_progress=False, seeds=(0, 1))
     assert again["summary"]["full"]["l1_mm"] == pytest.approx(res["summary"]["full"]["l1_mm"])
     assert again["per_seed"][1]["full"] == pytest.approx(p1["full"])
+    assert "the networks of 2 seeds reused from an earlier run" in mev.cost_text(again["info"]["timing_s"])
+    # the seeds trained side by side in worker processes: the same networks, the same scores
+    par = mev.evaluate(ds, tmp_path / "par", TINY, show_progress=False, seeds=(0, 1), workers=2)
+    assert par["info"]["timing_s"]["train_workers"] == 2
+    for s in (0, 1):
+        assert par["per_seed"][s]["full"] == pytest.approx(res["per_seed"][s]["full"])
+    assert "2 seeds at a time" in mev.cost_text(par["info"]["timing_s"])
+
+
+def _split(n=2, side=64, seed=0):
+    """A synthetic training split (the keys :func:`vhr.meso.train.train_model` reads)."""
+    from vhr.meso.resample import area_down
+
+    rng = np.random.default_rng(seed)
+    total = rng.normal(0, 0.05, (n, side, side)).astype(np.float32)
+    tex = np.clip(0.5 - 2 * total[..., None] * np.array([1.0, 0.8, 0.7]), 0, 1).astype(np.float32)
+    return {"tex_in": np.stack([area_down(t, 2) for t in tex]), "total": total, "window": [0, 0, side],
+            "atlas_res": side, "mm_per_texel": 0.1}
+
+
+def test_seeds_trained_in_worker_processes_match_one_process(tmp_path, monkeypatch):
+    """train_seeds(workers=2): each seed in a spawned process gives the same bundles as the
+    one-process loop; a rerun reuses them (and says so)."""
+    torch = pytest.importorskip("torch")
+    from test_meso_pipeline import TINY
+
+    from vhr.meso import seeds as msd
+    from vhr.meso.model import load_model
+
+    monkeypatch.setenv("VHR_NO_PROGRESS", "1")
+    torch.set_num_threads(1)
+    data = _split()
+    one = msd.train_seeds(data, tmp_path / "one", TINY, (0, 1), workers=1, show_progress=False)
+    two = msd.train_seeds(data, tmp_path / "two", TINY, (0, 1), workers=2, show_progress=False)
+    assert (one.workers, two.workers) == (1, 2) and not any(v["reused"] for v in two.per_seed.values())
+    x = data["tex_in"][0]
+    for s in (0, 1):
+        for b in msd.BUNDLES:
+            a, c = load_model(msd.seed_dir(tmp_path / "one", s) / b), load_model(msd.seed_dir(tmp_path / "two", s) / b)
+            np.testing.assert_array_equal(a.predict(x), c.predict(x))
+    assert not np.array_equal(load_model(tmp_path / "two" / "seed0" / "model.pt").predict(x),
+                              load_model(tmp_path / "two" / "seed1" / "model.pt").predict(x))
+    again = msd.train_seeds(data, tmp_path / "two", TINY, (0, 1), workers=2, show_progress=False)
+    assert all(v["reused"] for v in again.per_seed.values()) and again.workers == 1
+    assert not msd.is_reused(tmp_path / "two", replace(TINY, t2d_epochs=3))
+    with pytest.raises(InputError, match="'workers' must be >= 1"):
+        msd.train_seeds(data, tmp_path / "x", TINY, (0,), workers=0)

@@ -108,6 +108,28 @@ def test_texture2disp_resume_refuses_other_settings(tmp_path):
                                  checkpoint=ck)
     with pytest.raises(InputError, match="must be a vhr.meso.train.SuperRes checkpoint"):
         train.train_superres(superres.build(superres.SRConfig.small()), [np.zeros((64, 64))], checkpoint=ck)
+    # other data (here: other targets, as another atlas prior gives) is refused, the same data resumes
+    with pytest.raises(InputError, match="'checkpoint' .* was trained on other data"):
+        train.train_texture2disp(t2d.build(TINY), texs, disps - 0.1, train.T2DTrainConfig(epochs=2), checkpoint=ck)
+    assert len(train.train_texture2disp(t2d.build(TINY), texs, disps, train.T2DTrainConfig(epochs=2),
+                                        checkpoint=ck)) == 2
+    sr_ck = tmp_path / "sr.pt"
+    train.train_superres(superres.build(superres.SRConfig.small()), [np.zeros((64, 64))],
+                         train.SRTrainConfig(epochs=1, steps_per_epoch=1, batch_size=2), checkpoint=sr_ck)
+    with pytest.raises(InputError, match="was trained on other data"):
+        train.train_superres(superres.build(superres.SRConfig.small()), [np.ones((64, 64))],
+                             train.SRTrainConfig(epochs=2, steps_per_epoch=1, batch_size=2), checkpoint=sr_ck)
+
+
+def test_checkpoints_from_before_the_data_digest_still_resume(tmp_path):
+    texs, disps = _pairs(2, 16)
+    ck = tmp_path / "c.pt"
+    train.train_texture2disp(t2d.build(TINY), texs, disps, train.T2DTrainConfig(epochs=1), checkpoint=ck)
+    old = torch.load(ck, weights_only=True)
+    del old["data_digest"]
+    torch.save(old, ck)
+    assert len(train.train_texture2disp(t2d.build(TINY), texs, disps - 0.1, train.T2DTrainConfig(epochs=2),
+                                        checkpoint=ck)) == 2
 
 
 def test_texture2disp_learns_both_bands():
@@ -182,3 +204,11 @@ def test_atlas_prior_is_the_low_passed_statistic():
     np.testing.assert_allclose(train.input_targets(maps, mean, 4).shape, (5, 12, 12))
     with pytest.raises(InputError, match="'stat' must be"):
         train.atlas_prior(maps, 4, "mode")
+
+
+def test_settings_prior_stat():
+    from vhr.meso.settings import Settings
+
+    assert Settings().prior_stat == "mean" and Settings.evaluation().prior_stat == "median"
+    with pytest.raises(InputError, match="'prior_stat' must be 'mean' or 'median'"):
+        Settings(prior_stat="mode")

@@ -171,6 +171,9 @@ def register(subparsers, groups) -> None:
                    help="training seeds 0..N-1 (default 3): the networks are trained once per seed (network init "
                         "and data order) on the same data and split, and scored as mean and sample std over seeds; "
                         "the baselines do not depend on the seed")
+    e.add_argument("--workers", type=positive_int("--workers"), default=None,
+                   help="seeds trained at a time, each in its own process with VHR_TORCH_THREADS threads "
+                        "(default: the smaller of --seeds and the CPU count; the scores do not depend on it)")
     e.add_argument("--out", "--work", dest="work", default=None,
                    help="work folder for the dataset, models (seed<s>/, resumable) and report (default meso-eval "
                         "or meso-eval-fast; --work is the same flag, as the other evaluate commands call it --out)")
@@ -341,8 +344,9 @@ def cmd_evaluate(args) -> int:
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
     st = _settings(args.fast, args.epochs)
     seeds = tuple(range(args.seeds))
+    workers = args.workers or max(1, min(len(seeds), os.cpu_count() or 1))
     res = evaluate(ds, work, st, show_progress=progress_enabled(args), name=_evaluate_name(args, ds),
-                   command=_evaluate_command(args), seeds=seeds)
+                   command=_evaluate_command(args), seeds=seeds, workers=workers)
     s = res["summary"]
     sd = res["spread"]["std"]
     info = res["info"]

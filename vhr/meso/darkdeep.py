@@ -23,7 +23,7 @@ removes pores and keeps wrinkles, with the sign (darker = negative) preserved.
 
 Fitted on the evaluation's validation split (:func:`vhr.meso.dataset.load_split`) as its
 baselines, given the method's advantages (4.7): every fit takes the networks' atlas prior
-``prior`` (the low-passed training mean, :attr:`vhr.meso.model.Model.prior`), fits the
+``prior`` (the low-passed training mean or median, :attr:`vhr.meso.model.Model.prior`), fits the
 residual ``D - prior`` and predicts ``prior + heuristic``. :func:`fit_dark_is_deep` picks
 the high-pass size and fits the scale exactly for the evaluation's own metric (the L1 at
 the output resolution after the same bicubic upsampling; the L1-optimal scale is the

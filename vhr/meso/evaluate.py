@@ -9,8 +9,8 @@ The protocol (choices the seed leaves open are stated here):
   ``train_mean``. Chosen on validation: dark-is-deep's high-pass size and both of its scales,
   darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
   network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance, but for the
-  default's weight average and mirrored-texture average, chosen on its validation identities
-  (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
+  default's weight average, mirrored-texture average and the atlas prior's statistic (the
+  training median), chosen on its validation identities (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
   training identity has no identity to spare: its validation set is then the training
   identity itself, and the split text says so.
 * **Data**: :func:`vhr.meso.dataset.load_split` crops every map to the face window; the
@@ -39,7 +39,7 @@ The protocol (choices the seed leaves open are stated here):
   overall ratio against the best of the three baselines issue 18 names (:data:`NAMED_BASELINES`).
 * **Training seeds** (``seeds``; ``vhr meso evaluate --seeds N``, default 3: seeds 0..N-1): a
   trained result is a mean and a spread, not one run. The dataset (cached), the split, the
-  atlas prior and ``train_mean`` (the training mean), every baseline fit and the best-baseline
+  atlas prior, ``train_mean`` and ``train_median``, every baseline fit and the best-baseline
   choice (validation) are the same for all seeds; per seed only the networks (:data:`NETWORK_METHODS`:
   ``full``, ``no_sr``, ``single``) are trained, with ``Settings.seed`` changing their init and
   data order, into ``out/seed<s>/`` (checkpointed every epoch, atomically: a rerun resumes or
@@ -58,7 +58,7 @@ the section of ``docs/results.md`` (:func:`vhr.io.results.write_results`); its k
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -72,8 +72,8 @@ from vhr.meso.metrics import metrics, pool
 from vhr.meso.model import load_model
 from vhr.meso.report import COLUMNS, write_report
 from vhr.meso.resample import resize
+from vhr.meso.seeds import seed_dir, train_seeds
 from vhr.meso.settings import Settings
-from vhr.meso.train import train_model
 
 METHODS = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
            "train_mean", "train_median")
@@ -108,18 +108,25 @@ class Split:
 def cost_text(timing: dict) -> str:
     """One sentence on what an evaluation cost (``info["timing_s"]``): the dataset's samples (as
     they were made, cached ones included), the networks' training per seed in this run (a
-    resumed seed costs only what was left), and the evaluation itself."""
+    resumed seed costs only what was left; a reused one, nothing, and is named as such), and
+    the evaluation itself."""
     d = timing.get("dataset") or {}
     seeds = list(timing.get("seeds", {}).values())
-    train = [v.get("train_full_s", 0.0) + v.get("train_single_s", 0.0) for v in seeds]
+    train = [v.get("train_full_s", 0.0) + v.get("train_single_s", 0.0) for v in seeds if not v.get("reused")]
+    reused = sum(bool(v.get("reused")) for v in seeds)
     parts = []
     if d.get("timed"):
         parts.append(f"the dataset's {d['samples']} samples took {d['total_s'] / 60:.1f} min to make "
                      f"({d['per_sample_s']:.0f} s each: render, texture extraction, ground truth"
                      + (f"; {d['timed']} of {d['samples']} timed" if d["timed"] < d["samples"] else "") + ")")
     if train:
+        w = int(timing.get("train_workers", 1))
         parts.append(f"training (full + single) {np.mean(train) / 60:.1f} min per seed in this run "
-                     f"(min {min(train) / 60:.1f}, max {max(train) / 60:.1f})")
+                     f"(min {min(train) / 60:.1f}, max {max(train) / 60:.1f}"
+                     + (f"; {w} seeds at a time in {timing['train_wall_s'] / 60:.1f} min"
+                        if w > 1 and "train_wall_s" in timing else "") + ")")
+    if reused:
+        parts.append(f"the networks of {reused} seed{'s' if reused > 1 else ''} reused from an earlier run")
     parts.append(f"the evaluation {timing.get('total_s', 0.0) / 60:.1f} min in all, the dataset aside")
     return "Cost: " + "; ".join(parts) + "."
 
@@ -193,9 +200,9 @@ def final_line(summary: dict, best: dict[str, str]) -> str:
 
 def _network_choice(st: dict) -> str:
     """How the network settings of a run were chosen, for the split text."""
-    if st.get("t2d_ema", 0.0) > 0 or st.get("t2d_flip_average", False):
-        return ("network settings fixed in advance, but for the weight average and the mirrored-texture average, "
-                "chosen on the default data's validation identities (docs/meso.md)")
+    if st.get("t2d_ema", 0.0) > 0 or st.get("t2d_flip_average", False) or st.get("prior_stat", "mean") != "mean":
+        return ("network settings fixed in advance, but for the weight average, the mirrored-texture average and "
+                "the atlas prior's statistic, chosen on the default data's validation identities (docs/meso.md)")
     return "network settings fixed in advance"
 
 
@@ -321,7 +328,8 @@ def table_rows_spread(agg: dict, seed_dependent=NETWORK_METHODS) -> list[dict]:
 
 
 def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name: str = "meso",
-             command: str = "vhr meso evaluate", validation: int | None = None, seeds=None) -> dict:
+             command: str = "vhr meso evaluate", validation: int | None = None, seeds=None,
+             workers: int = 1) -> dict:
     """Train on the training identities, choose on the validation ones, score once on the test
     ones (:func:`split_identities`; ``validation``: its identity count); writes
     ``out/report.html`` and ``out/results.json`` with the section ``name`` of
@@ -331,7 +339,8 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     baselines and every choice on validation are the same for all of them; per seed the networks
     are trained (``Settings.seed``: network init and data order) into ``out/seed<s>/`` (resumable:
     a rerun continues or reuses them) and scored; scores are the mean over seeds with the
-    sample std as spread (:func:`aggregate`).
+    sample std as spread (:func:`aggregate`). ``workers``: seeds trained at a time, each in its
+    own process (:func:`vhr.meso.seeds.train_seeds`; the scores do not depend on it).
 
     Returns ``summary`` (method -> pooled test metrics, the mean over seeds), ``spread``
     (:func:`aggregate` of the per-seed test summaries), ``per_seed`` (seed -> test summary),
@@ -366,21 +375,16 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     per_seed_test, per_seed_val = {}, {}
     first = None                                       # the first seed's test predictions: the report's figures
     base = None
+    trained = train_seeds(train_d, out, st, seeds, workers, show_progress)
+    timing["train_wall_s"], timing["train_workers"] = trained.wall_s, trained.workers
     for s in seeds:
-        sts = replace(st, seed=s)
-        sd = out / f"seed{s}"
-        tt = {}
-        t = time.perf_counter()
-        train_model(train_d, sd / "model.pt", sts)
-        tt["train_full_s"] = time.perf_counter() - t
-        t = time.perf_counter()
-        train_model(train_d, sd / "model_single.pt", sts, single=True)
-        tt["train_single_s"] = time.perf_counter() - t
+        sd = seed_dir(out, s)
+        tt = dict(trained.per_seed[s])
         full = load_model(sd / "model.pt")
         single = load_model(sd / "model_single.pt")
         if base is None:
             # the baselines: fitted on validation, on top of the networks' atlas prior (the training
-            # mean, low-passed: the same for every seed), so fitted once
+            # mean or median, low-passed: the same for every seed), so fitted once
             prior = full.prior.astype(np.float64)
             t = time.perf_counter()
             dd = darkdeep.fit_dark_is_deep(val_d, prior=prior)
@@ -406,7 +410,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             base = True
         else:
             check(np.allclose(full.prior, prior, atol=1e-6), "evaluate()", "seeds",
-                  "models whose atlas prior is the same for every seed (the training mean)", s)
+                  "models whose atlas prior is the same for every seed (the training mean or median)", s)
         t = time.perf_counter()
         nval = _predict_networks(val_d, full, single)
         per_seed_val[s] = {**{m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
@@ -458,7 +462,8 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   f"mean ± sample std over the seeds (ddof 1"
                                   f"{'; one seed: std 0' if n == 1 else ''}), and the key line is the mean; the "
                                   "baselines, references and oracles do not depend on the training seed (the "
-                                  "atlas prior, train_mean and train_median are the training mean and median, the dark-is-deep fits use "
+                                  f"atlas prior is the training {info['settings'].get('prior_stat', 'mean')}, train_mean and train_median are "
+                                  "the training mean and median, the dark-is-deep fits use "
                                   "validation data and the prior only) and are the same each seed. Best baseline "
                                   f"chosen on validation: {best['l1']} (L1), {best['l1_pigment']} (pigment L1); "
                                   "every baseline but zero, train_mean and train_median adds the networks' atlas prior. "

@@ -12,6 +12,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from vhr.errors import check
+
+# the per-texel statistics of the training maps an atlas prior can be (Settings.prior_stat)
+PRIOR_STATS = ("mean", "median")
+
 
 @dataclass(frozen=True)
 class Settings:
@@ -43,6 +48,10 @@ class Settings:
         displacement data parameterized in a common 2D texture space ... helps the network to
         encapsulate the geometric characteristics of each facial region", 4.3); the small CPU
         U-Nets here do not learn where the folds sit by themselves, so the prior is handed to them.
+    prior_stat: the per-texel statistic of the training maps behind the prior: "mean", or
+        "median" (the L1-optimal map without input: an expression wrinkle that only some training
+        expressions have stays out of it, where the mean keeps a faint copy of it on every face;
+        chosen for the default evaluation on its validation identities, ``docs/meso.md``).
     """
 
     scale: int = 4
@@ -63,6 +72,11 @@ class Settings:
     sr_overlap: int = 8
     seed: int = 0
     prior: bool = True
+    prior_stat: str = "mean"
+
+    def __post_init__(self) -> None:
+        check(self.prior_stat in PRIOR_STATS, "Settings()", "prior_stat", " or ".join(map(repr, PRIOR_STATS)),
+              self.prior_stat)
 
     @staticmethod
     def fast() -> "Settings":
@@ -82,10 +96,10 @@ class Settings:
         1600 steps of 3 pairs on the default data's 30 training pairs, as --fast has); the SR network on
         32-texel patches (128 output texels) overlapping by 8, 20 epochs of 100 steps of 16;
         Texture2Disp keeps the moving average of its weights (decay 0.995, about 20 epochs) and
-        averages its prediction with the mirrored texture's (both chosen on the default data's
-        validation identities, ``docs/meso.md``)."""
+        averages its prediction with the mirrored texture's, and the atlas prior is the training
+        median (the three chosen on the default data's validation identities, ``docs/meso.md``)."""
         return replace(Settings.fast(), scale=4, t2d_epochs=160, sr_epochs=20, sr_steps=100, sr_batch=16,
-                       sr_patch=32, sr_overlap=8, t2d_ema=0.995, t2d_flip_average=True)
+                       sr_patch=32, sr_overlap=8, t2d_ema=0.995, t2d_flip_average=True, prior_stat="median")
 
 
-__all__ = ["Settings"]
+__all__ = ["PRIOR_STATS", "Settings"]

@@ -26,6 +26,7 @@ the SR network on the encoded D_H at the window's; saved for :func:`vhr.meso.mod
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,7 +38,7 @@ from vhr.io.atomic import atomic_path
 from vhr.meso import separation, superres, texture2disp
 from vhr.meso.model import MODEL_KIND
 from vhr.meso.resample import area_down
-from vhr.meso.settings import Settings
+from vhr.meso.settings import PRIOR_STATS, Settings
 from vhr.meso.superres import sample_pairs
 from vhr.meso.texture2disp import (
     _torch,
@@ -122,8 +123,23 @@ def _same_except_epochs(a: dict, b: dict) -> dict:
             if k != "epochs" and norm(a.get(k)) != norm(b.get(k))}
 
 
-def _resume(path, kind: str, net, train_cfg, where: str):
+def data_digest(*arrays) -> str:
+    """A digest of the training arrays (float32 values and shapes), kept in the checkpoints so that
+    a run resumes only on the data it started with (a changed prior changes the targets)."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a, dtype=np.float32)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:32]
+
+
+def _resume(path, kind: str, net, train_cfg, where: str, digest: str | None = None):
     ck = read_checkpoint(path, kind, where)
+    stored = ck.get("data_digest")                 # None: a checkpoint from before the digest, unchecked
+    if digest is not None and stored is not None and stored != digest:
+        raise InputError(f"{where}: 'checkpoint' {path} was trained on other data (other maps or another atlas "
+                         f"prior); remove it or train into another folder")
     if ck["model_config"] != asdict(net.cfg):
         diff = {k: (ck["model_config"].get(k), v) for k, v in asdict(net.cfg).items()
                 if ck["model_config"].get(k) != v}
@@ -136,13 +152,13 @@ def _resume(path, kind: str, net, train_cfg, where: str):
     return ck
 
 
-def _restore(checkpoint, kind: str, net, cfg, optimizers: dict, order, where: str):
+def _restore(checkpoint, kind: str, net, cfg, optimizers: dict, order, where: str, digest: str | None = None):
     """(checkpoint dict or None, start epoch, history): the run so far, restored into ``net``,
     the ``optimizers`` (checkpoint key -> optimizer) and the data-order generator ``order``
     when ``checkpoint`` exists; a fresh start otherwise."""
     if checkpoint is None or not Path(checkpoint).exists():
         return None, 0, []
-    ck = _resume(checkpoint, kind, net, cfg, where)
+    ck = _resume(checkpoint, kind, net, cfg, where, digest)
     net.load_state_dict(ck["model"])
     for key, opt in optimizers.items():
         opt.load_state_dict(ck[key])
@@ -162,10 +178,12 @@ def _global_rng(ck: dict | None, seed: int):
         yield
 
 
-def _save(path, kind: str, net, cfg, optimizers: dict, order, epoch: int, history: list) -> None:
+def _save(path, kind: str, net, cfg, optimizers: dict, order, epoch: int, history: list,
+          digest: str | None = None) -> None:
     """Checkpoint a run after ``epoch`` epochs (atomically): everything :func:`_restore` reads."""
     torch = _torch()
-    payload = {"kind": kind, "model_config": asdict(net.cfg), "train_config": asdict(cfg), "model": net.state_dict(),
+    payload = {"kind": kind, "model_config": asdict(net.cfg), "train_config": asdict(cfg), "data_digest": digest,
+               "model": net.state_dict(),
                **{k: o.state_dict() for k, o in optimizers.items()}, "rng_torch": torch.get_rng_state(),
                "rng_order": order.get_state(), "epoch": epoch, "history": history}
     with atomic_path(path) as tmp:
@@ -226,8 +244,8 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
                        checkpoint=None, stop_after: int | None = None) -> list[dict]:
     """Train both branches of a Texture2Disp network (pix2pix, 4.4) on texture/displacement pairs.
 
-    checkpoint: a file path; if it exists the run resumes from it (same architecture and
-        settings, ``epochs`` may grow), and it is rewritten after every epoch.
+    checkpoint: a file path; if it exists the run resumes from it (same architecture,
+        settings and data, :func:`data_digest`; ``epochs`` may grow), and it is rewritten after every epoch.
     stop_after: stop after this many epochs in total (to test interruptions).
     With ``cfg.ema`` the generators end holding the average of their weights.
     Returns the per-epoch mean losses (also kept in the checkpoint).
@@ -247,7 +265,8 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
     avg = _WeightAverage(net.generators(), cfg.ema) if cfg.ema > 0 else None
     if avg is not None:
         opts["ema_g"] = avg
-    ck, start, history = _restore(checkpoint, T2D_KIND, net, cfg, opts, order, "train_texture2disp()")
+    digest = data_digest(textures, disps_mm)
+    ck, start, history = _restore(checkpoint, T2D_KIND, net, cfg, opts, order, "train_texture2disp()", digest)
     end = cfg.epochs if stop_after is None else min(cfg.epochs, int(stop_after))
     net.train()
     with _global_rng(ck, cfg.seed):
@@ -289,7 +308,7 @@ def train_texture2disp(net, textures: np.ndarray, disps_mm: np.ndarray, cfg: T2D
                 p.requires_grad_(True)
             history.append({"epoch": epoch + 1, **{k: v / steps for k, v in sums.items()}})
             if checkpoint is not None:
-                _save(checkpoint, T2D_KIND, net, cfg, opts, order, epoch + 1, history)
+                _save(checkpoint, T2D_KIND, net, cfg, opts, order, epoch + 1, history, digest)
     if avg is not None:
         avg.copy_to_params()                  # the checkpoint keeps the raw weights to resume from
     return history
@@ -309,7 +328,8 @@ def train_superres(net, hr_maps, cfg: SRTrainConfig = SRTrainConfig(), checkpoin
     check(len(maps) >= 1, "train_superres()", "hr_maps", "at least one map", len(maps))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
-    ck, start, history = _restore(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, "train_superres()")
+    digest = data_digest(*maps)
+    ck, start, history = _restore(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, "train_superres()", digest)
     end = cfg.epochs if stop_after is None else min(cfg.epochs, int(stop_after))
     net.train()
     with _global_rng(ck, cfg.seed):
@@ -325,7 +345,7 @@ def train_superres(net, hr_maps, cfg: SRTrainConfig = SRTrainConfig(), checkpoin
                 total += float(loss.detach())
             history.append({"epoch": epoch + 1, "mse": total / cfg.steps_per_epoch})
             if checkpoint is not None:
-                _save(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, epoch + 1, history)
+                _save(checkpoint, SR_KIND, net, cfg, {"opt": opt}, gen, epoch + 1, history, digest)
     return history
 
 
@@ -349,10 +369,10 @@ def hr_split_size(scale: int) -> int:
 
 def atlas_prior(total: np.ndarray, scale: int, stat: str = "mean") -> np.ndarray:
     """The atlas prior (:attr:`vhr.meso.settings.Settings.prior`) of (N, H, W) training maps (mm):
-    their per-texel ``stat`` ("mean", as :func:`train_model`; or "median") low-passed to about
+    their per-texel ``stat`` (:attr:`vhr.meso.settings.Settings.prior_stat`) low-passed to about
     three input texels (:func:`hr_split_size`): the statistic's finer detail is the training
     identities' own pores. (H, W) float32."""
-    check(stat in ("mean", "median"), "atlas_prior()", "stat", "'mean' or 'median'", stat)
+    check(stat in PRIOR_STATS, "atlas_prior()", "stat", " or ".join(map(repr, PRIOR_STATS)), stat)
     m = np.median(total, axis=0) if stat == "median" else np.asarray(total).mean(0)
     return separation.split(m.astype(np.float32), hr_split_size(scale)).low
 
@@ -381,7 +401,7 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     n_in = data["tex_in"].shape[1]
-    prior = atlas_prior(data["total"], st.scale) if st.prior else np.zeros(data["total"].shape[1:], np.float32)
+    prior = atlas_prior(data["total"], st.scale, st.prior_stat) if st.prior else np.zeros(data["total"].shape[1:], np.float32)
     target = data["total"] - prior
     disp_in = input_targets(data["total"], prior, st.scale)
     cfg = _t2d_config(st)
