@@ -92,3 +92,11 @@ def test_pigment_bias_is_the_signed_error_on_pigment():
     pred[2:] = 0.5                                         # off pigment: does not count
     b = mrep.pigment_bias({"m": [pred]}, {"total": gt, "pigment": pig})
     assert b["m"]["bias_mm"] == pytest.approx(-0.02) and b["m"]["l1_mm"] == pytest.approx(0.02)
+
+
+def test_report_figures_show_every_expression():
+    # three identities x three expressions (neutral, smile, brow-raise), in load_split's order
+    seeds = [12, 12, 12, 13, 13, 13, 14, 14, 14]
+    assert mrep.shown_samples(seeds, 3) == [0, 4, 8]            # id 12 neutral, 13 smile, 14 brow-raise
+    assert sorted(mrep.shown_samples(seeds, 9)) == list(range(9))
+    assert mrep.shown_samples([5, 5, 6], 3) == [0, 2, 1] and mrep.shown_samples([], 3) == []

@@ -7,7 +7,8 @@ on the skin, the settings last.
    validation table beside it, and the split;
 2. the false depth on pigment over the whole test set (:func:`pigment_bias`: the mean signed
    error and the L1 on pigment-only texels, per method);
-3. per shown test sample (:func:`shown_samples`: one per identity in turn), one figure: the displacement of the ground truth and of each
+3. per shown test sample (:func:`shown_samples`: one per identity in turn, each at another
+   expression), one figure: the displacement of the ground truth and of each
    method (one diverging colour bar), its absolute error on the scored texels (one colour
    bar, 0 to the 99th percentile of the zero map's error, i.e. of the true detail), and the
    displacement under raking light (:func:`raking`);
@@ -221,11 +222,15 @@ def pore_figure(path: Path, i: int, test: dict, preds: dict, methods, window_mm:
 
 
 def shown_samples(seeds, n_show: int) -> list[int]:
-    """Indices of up to ``n_show`` samples, taken in turn from each identity (first samples first)."""
-    by = {}
+    """Indices of up to ``n_show`` samples, taken in turn from each identity, the j-th identity
+    starting at its j-th sample (so with one sample per expression the first figures show
+    different expressions: wrinkles are in some only, the neutral face has none)."""
+    by: dict = {}
     for i, s in enumerate(seeds):
         by.setdefault(s, []).append(i)
-    order = [lst[k] for k in range(max(map(len, by.values()), default=0)) for lst in by.values() if k < len(lst)]
+    lists = list(by.values())
+    order = [lst[(r + j) % len(lst)] for r in range(max(map(len, lists), default=0))
+             for j, lst in enumerate(lists) if r < len(lst)]
     return order[:n_show]
 
 
