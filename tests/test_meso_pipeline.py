@@ -311,7 +311,7 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     assert rec["command"].startswith("vhr meso evaluate --fast --epochs 1 --data"), rec["command"]
     assert lines[-1] == rec["key_line"], lines[-5:]
     assert rec["key_line"] == mev.final_line(rec["methods"], rec["info"]["best_baseline"])
-    assert [r["method"] for r in rec["table"]][:2] == ["full", "no_sr"]
+    assert [r["method"] for r in rec["table"]][:3] == ["full", "full_raw", "no_sr"]
 
 
 def test_evaluate_work_folder_flag():

@@ -6,8 +6,8 @@ The protocol (choices the seed leaves open are stated here):
 * **Split** (:func:`split_identities`, :class:`Split`): the dataset's held-out identities are
   the test set; the last ``validation`` of its other identities (default a fifth, at least
   one) are the validation set; the rest train the networks, the atlas prior and
-  ``train_mean``. Chosen on validation: dark-is-deep's high-pass size and both of its scales,
-  darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
+  ``train_mean``. Chosen on validation: the networks' soft thresholds, dark-is-deep's high-pass
+  size and both of its scales, darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
   network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance, but for the
   default's weight average, mirrored-texture average and the atlas prior's statistic (the
   training median), chosen on its validation identities (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
@@ -18,9 +18,12 @@ The protocol (choices the seed leaves open are stated here):
   seed: 1K -> 4K); every method outputs the displacement at the window's full resolution,
   compared with the subject's exact ground truth (mm).
 * **Methods** (:data:`METHODS`): ``full`` (:meth:`vhr.meso.model.Model.predict`: Texture2Disp's
-  two branches at the input size, D_L bicubic, D_H by the patch SR network with quilting);
-  ablations ``no_sr`` (D_H bicubic instead of the SR network) and ``single`` (one pix2pix
-  branch trained on the unseparated displacement, bicubic up); baselines
+  two branches at the input size, D_L bicubic, D_H by the patch SR network with quilting, the
+  residual from the atlas prior soft-thresholded at the ``tau`` fitted on validation,
+  :mod:`vhr.meso.shrink`, per seed, and kept in the bundle); ``full_raw`` (the same without the
+  threshold); ablations ``no_sr`` (D_H bicubic instead of the SR network, the full bundle's
+  threshold) and ``single`` (one pix2pix branch trained on the unseparated displacement,
+  bicubic up, its own threshold fitted on validation); baselines
   (:mod:`vhr.meso.darkdeep`, from the same input texture, upsampled bicubically, each added to
   the networks' own atlas prior :attr:`vhr.meso.model.Model.prior`): ``dark_is_deep`` (size
   and scale fitted for L1 on validation), ``dark_is_deep_rms`` (the same size, the scale that
@@ -74,14 +77,15 @@ from vhr.meso.report import COLUMNS, write_report
 from vhr.meso.resample import resize
 from vhr.meso.seeds import seed_dir, train_seeds
 from vhr.meso.settings import Settings
+from vhr.meso.shrink import fit_shrink, shrink_predictions, write_shrink
 
-METHODS = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
+METHODS = ("full", "full_raw", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "zero",
            "train_mean", "train_median")
 # the best baseline's candidates: issue 18 names train_mean, zero and dark_is_deep; train_median is
 # train_mean at its best setting for L1 (the per-texel median is the L1-optimal map without input)
 BASELINES = ("train_mean", "train_median", "zero", "dark_is_deep")
 NAMED_BASELINES = ("train_mean", "zero", "dark_is_deep")   # the goal's baselines as issue 18 names them
-NETWORK_METHODS = ("full", "no_sr", "single")     # the methods that depend on the training seed
+NETWORK_METHODS = ("full", "full_raw", "no_sr", "single")     # the methods that depend on the training seed
 KEYS = ("l1_mm", "l1_best_baseline_mm", "l1_pigment_mm", "l1_pigment_darkdeep_rms_mm",
         "l1_pigment_best_baseline_mm")
 
@@ -221,14 +225,24 @@ def _split_text(info: dict) -> str:
 
 
 def _predict_networks(d: dict, full, single) -> dict:
-    """method -> list of (side, side) float32 predictions of the trained networks (``full``,
-    ``no_sr``, ``single``: the methods that depend on the training seed) for split ``d``."""
-    preds = {m: [] for m in NETWORK_METHODS}
+    """method -> list of (side, side) float32 predictions of the trained networks (the methods
+    that depend on the training seed, :data:`NETWORK_METHODS`) for split ``d``: ``full_raw``
+    without the soft threshold, the others with their bundle's (:func:`_shrunk`)."""
+    raw = {m: [] for m in ("full_raw", "no_sr", "single")}
+    f0, s0 = full.with_shrink(0.0), single.with_shrink(0.0)
     for x in d["tex_in"]:
-        preds["full"].append(full.predict(x))
-        preds["no_sr"].append(full.predict(x, use_sr=False))
-        preds["single"].append(single.predict(x))
-    return preds
+        raw["full_raw"].append(f0.predict(x))
+        raw["no_sr"].append(f0.predict(x, use_sr=False))
+        raw["single"].append(s0.predict(x))
+    return _shrunk(raw, full, single)
+
+
+def _shrunk(raw: dict, full, single) -> dict:
+    """The networks' predictions with the soft thresholds of ``full`` (``full``, ``no_sr``) and
+    ``single`` (:mod:`vhr.meso.shrink`) from their raw ones (``full_raw``, ``no_sr``, ``single``)."""
+    return {"full": shrink_predictions(raw["full_raw"], full.prior, full.shrink_mm), "full_raw": raw["full_raw"],
+            "no_sr": shrink_predictions(raw["no_sr"], full.prior, full.shrink_mm),
+            "single": shrink_predictions(raw["single"], single.prior, single.shrink_mm)}
 
 
 def _predict_baselines(d: dict, prior: np.ndarray, dd: darkdeep.DarkIsDeepFit, dd_rms: darkdeep.DarkIsDeepFit,
@@ -373,6 +387,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
     mean_map = train_d["total"].mean(0)
     median_map = np.median(train_d["total"], axis=0)
     per_seed_test, per_seed_val = {}, {}
+    shrink_fits: dict = {}                             # seed -> the soft thresholds fitted on validation
     first = None                                       # the first seed's test predictions: the report's figures
     base = None
     trained = train_seeds(train_d, out, st, seeds, workers, show_progress)
@@ -412,7 +427,17 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             check(np.allclose(full.prior, prior, atol=1e-6), "evaluate()", "seeds",
                   "models whose atlas prior is the same for every seed (the training mean or median)", s)
         t = time.perf_counter()
+        # the soft thresholds of the networks' residual, fitted on validation (vhr.meso.shrink) and kept in the bundles
+        full, single = full.with_shrink(0.0), single.with_shrink(0.0)
         nval = _predict_networks(val_d, full, single)
+        fits = {"full": fit_shrink(nval["full_raw"], full.prior, val_d),
+                "single": fit_shrink(nval["single"], single.prior, val_d)}
+        full, single = full.with_shrink(fits["full"].tau_mm), single.with_shrink(fits["single"].tau_mm)
+        write_shrink(sd / "model.pt", fits["full"].tau_mm)
+        write_shrink(sd / "model_single.pt", fits["single"].tau_mm)
+        shrink_fits[str(s)] = {m: {k: v for k, v in asdict(f).items() if not k.endswith("grid_mm")}
+                               for m, f in fits.items()}
+        nval = _shrunk(nval, full, single)
         per_seed_val[s] = {**{m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
                               for m, ps in nval.items()}, **bval_summary}
         del nval
@@ -446,6 +471,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             "darker_is_deeper": ({**asdict(dd2), "fitted_on": "validation", "prior": "atlas prior",
                                   "neutral": "the identity's own neutral texture"} if dd2 is not None else
                                  {"not_run": f"identities {missing} have no neutral texture of their own"}),
+            "shrink": {**shrink_fits, "fitted_on": "validation", "no_sr": "the full bundle's threshold"},
             "goals": goals, "settings": asdict(st)}
     info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0, "dataset": render_seconds(ds)}
     write_report(out, test_d, preds, per, summary, info, spread=agg, per_seed=per_seed_test)

@@ -5,17 +5,20 @@ Texture2Disp network, the SR network (absent for the ``single`` ablation), the a
 (:attr:`vhr.meso.settings.Settings.prior`), the settings, the face window and the input and
 output sizes. :meth:`Model.predict` runs the pipeline of Fig. 4.1 on one input texture:
 Texture2Disp (averaged with the mirrored texture's prediction where the settings say so), D_L bicubic, D_H by the SR network with quilting (:func:`vhr.meso.infer`), or
-bicubic for the ``no_sr`` ablation, plus the prior.
+bicubic for the ``no_sr`` ablation, its residual soft-thresholded by the bundle's
+``shrink_mm`` (:mod:`vhr.meso.shrink`, fitted on validation by ``vhr meso evaluate``; 0 for a
+bundle fresh from training), plus the prior.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from vhr.errors import InputError, check
 from vhr.meso import infer, resize, superres, texture2disp
+from vhr.meso.shrink import soft_threshold
 from vhr.meso.texture2disp import T2DConfig, config_from_dict, load_state, read_checkpoint
 
 MODEL_KIND = "vhr.meso.model"
@@ -51,6 +54,17 @@ class Model:
         of the bundle's training; False for bundles written before the setting)."""
         return bool(self.meta.get("settings", {}).get("t2d_flip_average", False))
 
+    @property
+    def shrink_mm(self) -> float:
+        """The soft threshold (mm) on the networks' residual from the prior (:mod:`vhr.meso.shrink`;
+        0: none, as :func:`vhr.meso.train.train_model` writes a bundle)."""
+        return float(self.meta.get("shrink_mm", 0.0))
+
+    def with_shrink(self, tau: float) -> "Model":
+        """The same networks with the soft threshold ``tau`` (mm)."""
+        check(float(tau) >= 0.0, "Model.with_shrink()", "tau", ">= 0 (mm)", tau)
+        return replace(self, meta={**self.meta, "shrink_mm": float(tau)})
+
     def predict(self, texture_in: np.ndarray, use_sr: bool = True, timings: dict | None = None) -> np.ndarray:
         """(n, n, 3) input texture -> (n scale, n scale) total displacement (mm)."""
         tex = np.asarray(texture_in, dtype=np.float32)
@@ -65,6 +79,8 @@ class Model:
             net = resize(low, self.output_size)
             if not self.meta.get("single"):
                 net = net + resize(high, self.output_size)
+        if self.shrink_mm > 0:
+            net = soft_threshold(net, self.shrink_mm)
         return net + self.prior
 
 
