@@ -37,7 +37,8 @@ from vhr.io.plots import pyplot as _plt
 from vhr.io.plots import save_figure
 from vhr.meso.emboss import normal_map
 
-SHOWN = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "train_mean")
+SHOWN = ("full", "no_sr", "single", "dark_is_deep", "dark_is_deep_rms", "darker_is_deeper", "train_mean",
+         "train_median")
 PIGMENT_SHOWN = ("full", "dark_is_deep_rms", "dark_is_deep", "darker_is_deeper", "train_mean")
 COLUMNS = ("l1_mm", "l1_pigment_mm", "l1_medium_mm", "l1_high_mm", "l1_wrinkle_mm", "l1_flat_mm", "angular_deg",
            "angular_pigment_deg")
