@@ -173,7 +173,8 @@ def register(subparsers, groups) -> None:
                         "the baselines do not depend on the seed")
     e.add_argument("--workers", type=positive_int("--workers"), default=None,
                    help="seeds trained at a time, each in its own process with VHR_TORCH_THREADS threads "
-                        "(default: the smaller of --seeds and the CPU count; the scores do not depend on it)")
+                        "(default: the smaller of --seeds and twice the CPU count, so that with 3 seeds on 2 cores "
+                        "no core idles through a last round; the scores do not depend on it)")
     e.add_argument("--out", "--work", dest="work", default=None,
                    help="work folder for the dataset, models (seed<s>/, resumable) and report (default meso-eval "
                         "or meso-eval-fast; --work is the same flag, as the other evaluate commands call it --out)")
@@ -344,7 +345,7 @@ def cmd_evaluate(args) -> int:
         ds = build(work / "data", cfg, show_progress=progress_enabled(args))
     st = _settings(args.fast, args.epochs)
     seeds = tuple(range(args.seeds))
-    workers = args.workers or max(1, min(len(seeds), os.cpu_count() or 1))
+    workers = args.workers or max(1, min(len(seeds), 2 * (os.cpu_count() or 1)))
     res = evaluate(ds, work, st, show_progress=progress_enabled(args), name=_evaluate_name(args, ds),
                    command=_evaluate_command(args), seeds=seeds, workers=workers)
     s = res["summary"]
