@@ -312,6 +312,14 @@ def test_evaluate_cli_ends_with_its_key_line(data_dir, tmp_path, monkeypatch):
     assert lines[-1] == rec["key_line"], lines[-5:]
     assert rec["key_line"] == mev.final_line(rec["methods"], rec["info"]["best_baseline"])
     assert [r["method"] for r in rec["table"]][:3] == ["full", "full_raw", "no_sr"]
+    # the soft thresholds: fitted on validation for the networks and the fitted baselines, kept in the bundle
+    sh = rec["info"]["shrink"]
+    assert sh["fitted_on"] == "validation" and set(sh["0"]) == {"full", "single"} and "dark_is_deep" in sh["baselines"]
+    for f in (sh["0"]["full"], sh["0"]["single"], sh["baselines"]["dark_is_deep"]):
+        assert f["tau_mm"] >= 0 and f["l1_mm"] <= f["l1_raw_mm"]
+    from vhr.meso.model import load_model
+
+    assert load_model(work / "seed0" / "model.pt").shrink_mm == sh["0"]["full"]["tau_mm"]
 
 
 def test_evaluate_work_folder_flag():

@@ -29,7 +29,9 @@ The protocol (choices the seed leaves open are stated here):
   and scale fitted for L1 on validation), ``dark_is_deep_rms`` (the same size, the scale that
   gives it the RMS of the true high band on validation, as its users set it) and
   ``darker_is_deeper`` (run only when every validation and test identity has its own neutral
-  texture; scales fitted on validation); references ``zero`` (no detail), ``train_mean``
+  texture; scales fitted by least squares on validation); ``dark_is_deep`` and
+  ``darker_is_deeper`` (fitted to the truth) also get the networks' soft threshold, fitted on validation (:data:`SHRUNK_BASELINES`);
+  references ``zero`` (no detail), ``train_mean``
   (the per-texel mean training displacement) and ``train_median`` (the per-texel median: the
   L1-optimal map that ignores the input); the ground-truth oracles of
   :func:`vhr.meso.ceiling.oracle_predictions` (test only).
@@ -86,6 +88,8 @@ METHODS = ("full", "full_raw", "no_sr", "single", "dark_is_deep", "dark_is_deep_
 BASELINES = ("train_mean", "train_median", "zero", "dark_is_deep")
 NAMED_BASELINES = ("train_mean", "zero", "dark_is_deep")   # the goal's baselines as issue 18 names them
 NETWORK_METHODS = ("full", "full_raw", "no_sr", "single")     # the methods that depend on the training seed
+# the baselines fitted to the truth on validation also get the networks' soft threshold (vhr.meso.shrink)
+SHRUNK_BASELINES = ("dark_is_deep", "darker_is_deeper")
 KEYS = ("l1_mm", "l1_best_baseline_mm", "l1_pigment_mm", "l1_pigment_darkdeep_rms_mm",
         "l1_pigment_best_baseline_mm")
 
@@ -411,11 +415,17 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             timing["fit_baselines_s"] = time.perf_counter() - t
             t = time.perf_counter()
             bval = _predict_baselines(val_d, prior, dd, dd_rms, dd2, neutral_val, mean_map, median_map)
+            # the fitted baselines get the networks' soft threshold too, fitted on validation the same way
+            base_shrink = {m: fit_shrink(bval[m], prior, val_d) for m in SHRUNK_BASELINES if m in bval}
+            for m, f in base_shrink.items():
+                bval[m] = shrink_predictions(bval[m], prior, f.tau_mm)
             bval_summary = {m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
                             for m, ps in bval.items()}
             del bval
             best = choose_best_baselines(bval_summary)   # baselines only: the same every seed
             btest = _predict_baselines(test_d, prior, dd, dd_rms, dd2, neutral_test, mean_map, median_map)
+            for m, f in base_shrink.items():
+                btest[m] = shrink_predictions(btest[m], prior, f.tau_mm)
             oracles = oracle_predictions(test_d, st.scale, wrinkles_test)
             if oracles is not None:
                 btest.update(oracles)
@@ -471,7 +481,9 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             "darker_is_deeper": ({**asdict(dd2), "fitted_on": "validation", "prior": "atlas prior",
                                   "neutral": "the identity's own neutral texture"} if dd2 is not None else
                                  {"not_run": f"identities {missing} have no neutral texture of their own"}),
-            "shrink": {**shrink_fits, "fitted_on": "validation", "no_sr": "the full bundle's threshold"},
+            "shrink": {**shrink_fits, "fitted_on": "validation", "no_sr": "the full bundle's threshold",
+                       "baselines": {m: {k: v for k, v in asdict(f).items() if not k.endswith("grid_mm")}
+                                     for m, f in base_shrink.items()}},
             "goals": goals, "settings": asdict(st)}
     info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0, "dataset": render_seconds(ds)}
     write_report(out, test_d, preds, per, summary, info, spread=agg, per_seed=per_seed_test)
@@ -492,7 +504,9 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   "the training mean and median, the dark-is-deep fits use "
                                   "validation data and the prior only) and are the same each seed. Best baseline "
                                   f"chosen on validation: {best['l1']} (L1), {best['l1_pigment']} (pigment L1); "
-                                  "every baseline but zero, train_mean and train_median adds the networks' atlas prior. "
+                                  "every baseline but zero, train_mean and train_median adds the networks' atlas prior; "
+                                  "full, no_sr, single, dark_is_deep and darker_is_deeper are soft-thresholded towards "
+                                  "it at a threshold fitted on validation (info.shrink in results.json). "
                                   + beats_line(goals) + ". " + cost_text(info["timing_s"]) + " Report with error maps (seed "
                                   f"{seeds[0]}), pigment close-ups and raking-light reliefs: report.html beside "
                                   "results.json."),
@@ -503,6 +517,6 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
             "goals": goals, "info": info, "record": record}
 
 
-__all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NAMED_BASELINES", "NETWORK_METHODS", "Split", "aggregate", "beats_line",
+__all__ = ["BASELINES", "GOALS", "KEYS", "METHODS", "NAMED_BASELINES", "NETWORK_METHODS", "SHRUNK_BASELINES", "Split", "aggregate", "beats_line",
            "choose_best_baselines", "cost_text", "evaluate", "final_line", "goal_checks", "key_summary", "missing_neutrals",
            "seed_line", "split_identities", "table_rows", "table_rows_spread"]
