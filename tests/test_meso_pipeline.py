@@ -61,12 +61,12 @@ def test_dataset_layout_split_and_cache(data_dir):
     assert cost == mds.render_seconds(ds)
     text = mev.cost_text({"dataset": cost, "seeds": {"0": {"train_full_s": 60.0, "train_single_s": 30.0}},
                           "total_s": 120.0})
-    assert "6 samples took" in text and "1.5 min per seed" in text and "2.0 min in all" in text
+    assert "6 samples took" in text and "1.5 min per seed (min 1.5, max 1.5)" in text and "2.0 min in all" in text
     text = mev.cost_text({"seeds": {"0": {"train_full_s": 60.0, "train_single_s": 30.0},
                                     "1": {"train_full_s": 1.0, "train_single_s": 1.0, "reused": True}},
                           "train_workers": 2, "train_wall_s": 90.0, "total_s": 120.0})
-    assert "1.5 min per seed in this run (min 1.5, max 1.5; 2 seeds at a time in 1.5 min)" in text
-    assert "the networks of 1 seed reused from an earlier run" in text
+    assert "0.8 min per seed (min 0.0, max 1.5; the networks of 1 seed reused from an earlier run, their " in text
+    assert "2 seeds at a time in 1.5 min)" in text
     # the extracted texture is the albedo times the stage light's shading: 1 where the skin faces
     # the horizon (the light is normalized so), brighter facing up, darker facing down
     ev = s["skin"] & s["face"] & (s["best_cos"] > 0.7)

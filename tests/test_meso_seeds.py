@@ -123,7 +123,8 @@ def test_two_seeds_on_a_tiny_dataset(tmp_path, monkeypatch):
     again = mev.evaluate(ds, tmp_path / "ev", TINY, show_progress=False, seeds=(0, 1))
     assert again["summary"]["full"]["l1_mm"] == pytest.approx(res["summary"]["full"]["l1_mm"])
     assert again["per_seed"][1]["full"] == pytest.approx(p1["full"])
-    assert "the networks of 2 seeds reused from an earlier run" in mev.cost_text(again["info"]["timing_s"])
+    assert "the networks of 2 seeds reused from an earlier run, their training time as their bundles record it" \
+        in mev.cost_text(again["info"]["timing_s"])
     # the seeds trained side by side in worker processes: the same networks, the same scores
     par = mev.evaluate(ds, tmp_path / "par", TINY, show_progress=False, seeds=(0, 1), workers=2)
     assert par["info"]["timing_s"]["train_workers"] == 2
@@ -165,8 +166,14 @@ def test_seeds_trained_in_worker_processes_match_one_process(tmp_path, monkeypat
             np.testing.assert_array_equal(a.predict(x), c.predict(x))
     assert not np.array_equal(load_model(tmp_path / "two" / "seed0" / "model.pt").predict(x),
                               load_model(tmp_path / "two" / "seed1" / "model.pt").predict(x))
+    recorded = {s: load_model(msd.seed_dir(tmp_path / "two", s) / "model.pt").meta["train_s"] for s in (0, 1)}
     again = msd.train_seeds(data, tmp_path / "two", TINY, (0, 1), workers=2, show_progress=False)
     assert all(v["reused"] for v in again.per_seed.values()) and again.workers == 1
+    # a reused bundle reports (and keeps) the training time it recorded when it was trained
+    for s in (0, 1):
+        was = recorded[s]
+        assert 0 < was <= again.per_seed[s]["train_full_s"] < was + 30
+        assert load_model(msd.seed_dir(tmp_path / "two", s) / "model.pt").meta["train_s"] >= was
     assert not msd.is_reused(tmp_path / "two", replace(TINY, t2d_epochs=3))
     with pytest.raises(InputError, match="'workers' must be >= 1"):
         msd.train_seeds(data, tmp_path / "x", TINY, (0,), workers=0)

@@ -115,12 +115,12 @@ class Split:
 
 def cost_text(timing: dict) -> str:
     """One sentence on what an evaluation cost (``info["timing_s"]``): the dataset's samples (as
-    they were made, cached ones included), the networks' training per seed in this run (a
-    resumed seed costs only what was left; a reused one, nothing, and is named as such), and
-    the evaluation itself."""
+    they were made, cached ones included), the networks' training per seed (a resumed seed
+    costs only what was left; a reused one, the time its bundles record from the run that
+    trained it, and the sentence says so), and the evaluation itself."""
     d = timing.get("dataset") or {}
     seeds = list(timing.get("seeds", {}).values())
-    train = [v.get("train_full_s", 0.0) + v.get("train_single_s", 0.0) for v in seeds if not v.get("reused")]
+    train = [v.get("train_full_s", 0.0) + v.get("train_single_s", 0.0) for v in seeds]
     reused = sum(bool(v.get("reused")) for v in seeds)
     parts = []
     if d.get("timed"):
@@ -129,12 +129,14 @@ def cost_text(timing: dict) -> str:
                      + (f"; {d['timed']} of {d['samples']} timed" if d["timed"] < d["samples"] else "") + ")")
     if train:
         w = int(timing.get("train_workers", 1))
-        parts.append(f"training (full + single) {np.mean(train) / 60:.1f} min per seed in this run "
-                     f"(min {min(train) / 60:.1f}, max {max(train) / 60:.1f}"
-                     + (f"; {w} seeds at a time in {timing['train_wall_s'] / 60:.1f} min"
-                        if w > 1 and "train_wall_s" in timing else "") + ")")
-    if reused:
-        parts.append(f"the networks of {reused} seed{'s' if reused > 1 else ''} reused from an earlier run")
+        extra = []
+        if reused:
+            extra.append(f"the networks of {reused} seed{'s' if reused > 1 else ''} reused from an earlier run, "
+                         "their training time as their bundles record it")
+        if w > 1 and "train_wall_s" in timing and reused < len(seeds):
+            extra.append(f"{w} seeds at a time in {timing['train_wall_s'] / 60:.1f} min")
+        parts.append(f"training (full + single) {np.mean(train) / 60:.1f} min per seed "
+                     f"(min {min(train) / 60:.1f}, max {max(train) / 60:.1f}" + "".join("; " + e for e in extra) + ")")
     parts.append(f"the evaluation {timing.get('total_s', 0.0) / 60:.1f} min in all, the dataset aside")
     return "Cost: " + "; ".join(parts) + "."
 

@@ -43,26 +43,30 @@ def seed_dir(out, seed: int) -> Path:
     return Path(out) / f"seed{int(seed)}"
 
 
-def _stored_settings(path: Path) -> dict | None:
+def _stored(path: Path) -> dict:
+    """A bundle's ``settings`` and ``train_s`` ({} for a missing or unreadable one)."""
     import torch  # lazy: torch only where networks are trained
 
     try:
-        return torch.load(path, map_location="cpu", weights_only=True).get("settings")
+        ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:  # noqa: BLE001 - an unreadable bundle is simply retrained
-        return None
+        return {}
+    return {"settings": ck.get("settings"), "train_s": float(ck.get("train_s", 0.0))}
 
 
 def is_reused(out, st: Settings) -> bool:
     """Whether both of a seed's bundles already exist with exactly the settings ``st`` (seed
     included): :func:`vhr.meso.train.train_model` then only rewrites them from finished checkpoints."""
     sd = seed_dir(out, st.seed)
-    return all((sd / b).is_file() and _stored_settings(sd / b) == asdict(st) for b in BUNDLES)
+    return all((sd / b).is_file() and _stored(sd / b).get("settings") == asdict(st) for b in BUNDLES)
 
 
 def train_seed(data: dict, out, st: Settings, threads: int | None = None) -> dict:
     """Train (or resume, or reuse) the full and ``single`` bundles of the seed ``st.seed`` into
-    :func:`seed_dir`; returns ``{"train_full_s", "train_single_s", "reused"}``. ``threads``: the
-    torch thread count to set first (a worker process), None: leave it."""
+    :func:`seed_dir`; returns ``{"train_full_s", "train_single_s", "reused"}``: the training
+    seconds of each bundle (for a reused one, the seconds its bundle records from the run that
+    trained it, which the rewritten bundle keeps). ``threads``: the torch thread count to set
+    first (a worker process), None: leave it."""
     if threads is not None:
         import torch
 
@@ -72,9 +76,10 @@ def train_seed(data: dict, out, st: Settings, threads: int | None = None) -> dic
     reused = is_reused(out, st)
     tt = {"reused": reused}
     for key, name, single in (("train_full_s", "model.pt", False), ("train_single_s", "model_single.pt", True)):
+        spent = _stored(sd / name).get("train_s", 0.0) if reused else 0.0
         t = time.perf_counter()
-        train_model(data, sd / name, st, single=single)
-        tt[key] = time.perf_counter() - t
+        train_model(data, sd / name, st, single=single, spent_s=spent)
+        tt[key] = spent + time.perf_counter() - t
     return tt
 
 

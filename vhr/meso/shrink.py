@@ -23,8 +23,10 @@ import numpy as np
 from vhr.errors import check
 from vhr.io.atomic import atomic_path
 
-# candidate thresholds (mm): 0 to 0.02 in steps of 0.0005 (the detail's L1 is about 0.01 mm)
-SHRINK_GRID_MM = tuple(round(0.0005 * k, 4) for k in range(41))
+# candidate thresholds (mm): 0 to 0.02 in steps of 0.0005 (the detail's L1 is about 0.01 mm), then
+# coarser to 1 mm, past the deepest detail (a threshold there leaves the prior alone)
+SHRINK_GRID_MM = tuple(round(0.0005 * k, 4) for k in range(41)) + (0.025, 0.03, 0.04, 0.05, 0.07, 0.1, 0.15,
+                                                                    0.2, 0.3, 0.5, 0.7, 1.0)
 
 
 def soft_threshold(r: np.ndarray, tau: float) -> np.ndarray:

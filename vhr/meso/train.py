@@ -388,13 +388,15 @@ def t2d_train_config(st: Settings, single: bool = False) -> T2DTrainConfig:
                           crop=st.t2d_crop, flip=st.t2d_flip, lr=st.t2d_lr, ema=st.t2d_ema)
 
 
-def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
+def train_model(data: dict, out, st: Settings, single: bool = False, spent_s: float = 0.0) -> dict:
     """Train Texture2Disp (+ SR unless ``single``) on a :func:`vhr.meso.dataset.load_split`
     dict; save a bundle (:func:`vhr.meso.model.load_model` reads it).
 
     Resumable: the loops checkpoint every epoch beside ``out`` (``<out>.t2d.train``,
     ``<out>.sr.train``); a rerun continues them. ``single``: the ablation, one branch on
     the unseparated displacement (split size 1: D_L = D, D_H = 0), no SR network.
+    ``spent_s``: training seconds already spent on these checkpoints by earlier calls, added to
+    the bundle's ``train_s`` (:func:`vhr.meso.seeds.train_seed` passes a reused bundle's own).
     Returns the bundle's metadata.
     """
     torch = _torch()
@@ -424,7 +426,7 @@ def train_model(data: dict, out, st: Settings, single: bool = False) -> dict:
         shist = train_superres(sr, maps, scfg_t, checkpoint=f"{out}.sr.train")
         payload["sr"] = {"config": asdict(scfg), "state": sr.state_dict()}
         payload["sr_history"] = shist[-1:] if shist else []
-    payload["train_s"] = time.perf_counter() - t0
+    payload["train_s"] = float(spent_s) + time.perf_counter() - t0
     with atomic_path(out) as tmp:
         torch.save(payload, tmp)
     return {k: v for k, v in payload.items() if k not in ("t2d", "sr", "prior_mm")}
