@@ -18,13 +18,16 @@ Usage::
     python benchmarks/meso_choices.py                        # ./meso-eval/data, seeds 0,1
     python benchmarks/meso_choices.py --data DIR --seeds 0,1,2 --ema 0.99
     python benchmarks/meso_choices.py --prior mean         # the atlas prior as the training mean
+    python benchmarks/meso_choices.py --fast --prior median  # the --fast evaluation's data and settings
 
 ``--prior`` is the per-texel training statistic behind the atlas prior (``Settings.prior_stat``,
 low-passed the same way either way): the default is the evaluation's (the median, chosen by
 comparing the ``ema_flip`` line of the two priors on validation); ``--prior mean`` gives the other.
 
 The data set is the default evaluation's: ``vhr meso evaluate`` makes it in ``meso-eval/data``,
-and so does this probe when ``--data`` does not exist yet (about 1.5 hours on 2 cores).
+and so does this probe when ``--data`` does not exist yet (about 1.5 hours on 2 cores). With
+``--fast``: ``Settings.fast()`` (its moving average still set by ``--ema``) on the ``--fast``
+evaluation's data (``meso-eval-fast/data``, made when missing in a few minutes).
 ``--every K`` also scores the four ways every K epochs of the same runs (their checkpoints
 resume exactly), so the epoch count can be chosen on validation too: it prints the mean
 ``ema_flip`` per scored epoch and the epoch with the lowest. ``--workers W`` trains W seeds at a
@@ -54,13 +57,16 @@ WAYS = ("raw", "raw_flip", "ema", "ema_flip")
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="meso-eval/data",
-                    help="the data set (default: the default evaluation's; made there when missing)")
+    ap.add_argument("--fast", action="store_true",
+                    help="the --fast evaluation's settings and data (meso-eval-fast/data) instead of the default's")
+    ap.add_argument("--data", default=None,
+                    help="the data set (default: the evaluation's, meso-eval/data or meso-eval-fast/data; made "
+                         "there when missing)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated training seeds")
     ap.add_argument("--ema", type=float, default=0.995, help="decay of the weights' moving average, in (0, 1)")
-    ap.add_argument("--prior", choices=PRIOR_STATS, default=Settings.evaluation().prior_stat,
+    ap.add_argument("--prior", choices=PRIOR_STATS, default=None,
                     help="the per-texel training statistic behind the atlas prior (default: the evaluation's, "
-                         f"{Settings.evaluation().prior_stat})")
+                         f"{Settings.evaluation().prior_stat}; with --fast {Settings.fast().prior_stat})")
     ap.add_argument("--epochs", type=int, default=None, help="Texture2Disp epochs (default: Settings.evaluation()'s)")
     ap.add_argument("--every", type=int, default=None,
                     help="also score every K epochs (default: only at the last epoch)")
@@ -81,6 +87,8 @@ def parse_args(argv=None):
         ap.error(f"--every must be >= 1, got {a.every}")
     if a.workers is not None and a.workers < 1:
         ap.error(f"--workers must be >= 1, got {a.workers}")
+    a.data = a.data or ("meso-eval-fast/data" if a.fast else "meso-eval/data")
+    a.prior = a.prior or (Settings.fast() if a.fast else Settings.evaluation()).prior_stat
     if Path(a.data).exists() and not (Path(a.data) / "manifest.json").is_file():
         ap.error(f"--data must be a data set folder with a manifest.json (vhr meso dataset), got {a.data!r}")
     return a
@@ -138,7 +146,7 @@ def main(argv=None) -> None:
     a = parse_args(argv)
     import torch
 
-    from vhr.commands.meso import FULL_DATA
+    from vhr.commands.meso import FAST_DATA, FULL_DATA
     from vhr.meso.dataset import Dataset, DatasetConfig, build, load_split
     from vhr.meso.evaluate import _subset, split_identities
     from vhr.meso.train import atlas_prior, input_targets
@@ -148,10 +156,10 @@ def main(argv=None) -> None:
     if (Path(a.data) / "manifest.json").is_file():
         ds = Dataset.open(a.data)
     else:
-        print(f"making the default evaluation's data set in {a.data} (cached for vhr meso evaluate)", flush=True)
-        ds = build(Path(a.data), DatasetConfig(**FULL_DATA), show_progress=True)
+        print(f"making the evaluation's data set in {a.data} (cached for vhr meso evaluate)", flush=True)
+        ds = build(Path(a.data), DatasetConfig(**(FAST_DATA if a.fast else FULL_DATA)), show_progress=True)
     sp = split_identities(ds)
-    st = Settings.evaluation()
+    st = Settings.fast() if a.fast else Settings.evaluation()
     st = replace(st, t2d_epochs=a.epochs or st.t2d_epochs, t2d_ema=a.ema, prior_stat=a.prior)
     tr = load_split(_subset(ds, sp.train_seeds), "train", st.scale)
     va = load_split(_subset(ds, sp.val_seeds), "train", st.scale, window=tr["window"])

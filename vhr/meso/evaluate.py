@@ -498,7 +498,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                            table=table_rows_spread(agg), summary=key_summary(summary, best), config=config,
                            seconds=info["timing_s"]["total_s"],
                            notes=(f"Test identities; {n} training seed{'s' if n > 1 else ''} "
-                                  f"({', '.join(map(str, seeds))}): the networks (full, no_sr, single) are "
+                                  f"({', '.join(map(str, seeds))}): the networks ({', '.join(NETWORK_METHODS)}) are "
                                   f"mean ± sample std over the seeds (ddof 1"
                                   f"{'; one seed: std 0' if n == 1 else ''}), and the key line is the mean; the "
                                   "baselines, references and oracles do not depend on the training seed (the "
