@@ -304,7 +304,7 @@ def test_ctrl_c_stops_the_server(olat_dir):
         assert url, p.stderr.read()
         assert json.load(urllib.request.urlopen(url + "api/meta", timeout=10))["n_conditions"] == 41
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=20)
+        out, err = p.communicate(timeout=60)          # generous: CI's 2 cores run two test workers
         assert p.returncode == 0, err
         assert "vhr view: stopped" in out and "Traceback" not in err
     finally:
