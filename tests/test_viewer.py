@@ -290,8 +290,11 @@ def test_ctrl_c_stops_the_server(olat_dir):
     env = dict(os.environ, VHR_NO_PROGRESS="1", PYTHONUNBUFFERED="1")
     env.pop("DISPLAY", None)
     env.pop("WAYLAND_DISPLAY", None)
+    # the server's own Ctrl-C, whatever the test run's: a run started in the background of a
+    # non-interactive shell ignores SIGINT, and a child would inherit that and never stop
     p = subprocess.Popen([sys.executable, "-m", "vhr.cli", "view", str(olat_dir), "--port", "0"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         url = None
         deadline = time.time() + 60
@@ -304,7 +307,7 @@ def test_ctrl_c_stops_the_server(olat_dir):
         assert url, p.stderr.read()
         assert json.load(urllib.request.urlopen(url + "api/meta", timeout=10))["n_conditions"] == 41
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)          # generous: CI's 2 cores run two test workers
+        out, err = p.communicate(timeout=20)
         assert p.returncode == 0, err
         assert "vhr view: stopped" in out and "Traceback" not in err
     finally:

@@ -7,10 +7,11 @@ The protocol (choices the seed leaves open are stated here):
   the test set; the last ``validation`` of its other identities (default a fifth, at least
   one) are the validation set; the rest train the networks, the atlas prior and
   ``train_mean``. Chosen on validation: the networks' soft thresholds, dark-is-deep's high-pass
-  size and both of its scales, darker-is-deeper's scales, and which baseline is "the best baseline" of the key line. The
-  network settings (:class:`vhr.meso.settings.Settings`) are fixed in advance, but for the
-  default's weight average, mirrored-texture average and the atlas prior's statistic (the
-  training median), chosen on its validation identities (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
+  size and both of its scales, darker-is-deeper's scales, and which baseline is "the best
+  baseline" of the key line. The network settings (:class:`vhr.meso.settings.Settings`) are
+  fixed in advance, but for the default's weight average, mirrored-texture average and the
+  atlas prior's statistic (the training median), chosen on its validation identities
+  (``benchmarks/meso_choices.py``); nothing is chosen on test. A dataset with a single
   training identity has no identity to spare: its validation set is then the training
   identity itself, and the split text says so.
 * **Data**: :func:`vhr.meso.dataset.load_split` crops every map to the face window; the
@@ -30,8 +31,8 @@ The protocol (choices the seed leaves open are stated here):
   gives it the RMS of the true high band on validation, as its users set it) and
   ``darker_is_deeper`` (run only when every validation and test identity has its own neutral
   texture; scales fitted by least squares on validation); ``dark_is_deep`` and
-  ``darker_is_deeper`` (fitted to the truth) also get the networks' soft threshold, fitted on validation (:data:`SHRUNK_BASELINES`);
-  references ``zero`` (no detail), ``train_mean``
+  ``darker_is_deeper`` (fitted to the truth) also get the networks' soft threshold, fitted on
+  validation (:data:`SHRUNK_BASELINES`); references ``zero`` (no detail), ``train_mean``
   (the per-texel mean training displacement) and ``train_median`` (the per-texel median: the
   L1-optimal map that ignores the input); the ground-truth oracles of
   :func:`vhr.meso.ceiling.oracle_predictions` (test only).
