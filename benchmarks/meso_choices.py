@@ -126,7 +126,7 @@ def run_seed(s: int, st, tex_in, disp_in, va: dict, prior, res: int, stops, thre
     from vhr.meso.train import _t2d_config, t2d_train_config, train_texture2disp
 
     torch.set_num_threads(threads)
-    os.environ["VHR_NO_PROGRESS"] = os.environ.get("VHR_NO_PROGRESS", "1")
+    os.environ.setdefault("VHR_NO_PROGRESS", "1")
     sts = replace(st, seed=s)
     net = texture2disp.build(_t2d_config(sts), seed=s)
     cfg = t2d_train_config(sts)

@@ -448,8 +448,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
         full, single = full.with_shrink(fits["full"].tau_mm), single.with_shrink(fits["single"].tau_mm)
         write_shrink(sd / "model.pt", fits["full"].tau_mm)
         write_shrink(sd / "model_single.pt", fits["single"].tau_mm)
-        shrink_fits[str(s)] = {m: {k: v for k, v in asdict(f).items() if not k.endswith("grid_mm")}
-                               for m, f in fits.items()}
+        shrink_fits[str(s)] = {m: f.summary() for m, f in fits.items()}
         nval = _shrunk(nval, full, single)
         per_seed_val[s] = {**{m: pool([metrics(p, val_d, i, ares, tm) for i, p in enumerate(ps)])
                               for m, ps in nval.items()}, **bval_summary}
@@ -485,8 +484,7 @@ def evaluate(ds: Dataset, out, st: Settings, show_progress: bool = True, *, name
                                   "neutral": "the identity's own neutral texture"} if dd2 is not None else
                                  {"not_run": f"identities {missing} have no neutral texture of their own"}),
             "shrink": {**shrink_fits, "fitted_on": "validation", "no_sr": "the full bundle's threshold",
-                       "baselines": {m: {k: v for k, v in asdict(f).items() if not k.endswith("grid_mm")}
-                                     for m, f in base_shrink.items()}},
+                       "baselines": {m: f.summary() for m, f in base_shrink.items()}},
             "goals": goals, "settings": asdict(st)}
     info["timing_s"] = {**timing, "total_s": time.perf_counter() - t0, "dataset": render_seconds(ds)}
     write_report(out, test_d, preds, per, summary, info, spread=agg, per_seed=per_seed_test)

@@ -57,8 +57,16 @@ def _stored(path: Path) -> dict:
 def is_reused(out, st: Settings) -> bool:
     """Whether both of a seed's bundles already exist with exactly the settings ``st`` (seed
     included): :func:`vhr.meso.train.train_model` then only rewrites them from finished checkpoints."""
-    sd = seed_dir(out, st.seed)
-    return all((sd / b).is_file() and _stored(sd / b).get("settings") == asdict(st) for b in BUNDLES)
+    return _reused(_read_bundles(out, st), st)
+
+
+def _read_bundles(out, st: Settings) -> dict:
+    """Bundle name -> :func:`_stored` of the seed ``st.seed``'s bundles (read once)."""
+    return {b: _stored(seed_dir(out, st.seed) / b) for b in BUNDLES}
+
+
+def _reused(stored: dict, st: Settings) -> bool:
+    return all(v.get("settings") == asdict(st) for v in stored.values())
 
 
 def train_seed(data: dict, out, st: Settings, threads: int | None = None) -> dict:
@@ -73,10 +81,11 @@ def train_seed(data: dict, out, st: Settings, threads: int | None = None) -> dic
         torch.set_num_threads(int(threads))
         os.environ["VHR_NO_PROGRESS"] = "1"           # one bar in the parent, not one per worker
     sd = seed_dir(out, st.seed)
-    reused = is_reused(out, st)
+    stored = _read_bundles(out, st)
+    reused = _reused(stored, st)
     tt = {"reused": reused}
     for key, name, single in (("train_full_s", "model.pt", False), ("train_single_s", "model_single.pt", True)):
-        spent = _stored(sd / name).get("train_s", 0.0) if reused else 0.0
+        spent = stored[name].get("train_s", 0.0) if reused else 0.0
         t = time.perf_counter()
         train_model(data, sd / name, st, single=single, spent_s=spent)
         tt[key] = spent + time.perf_counter() - t

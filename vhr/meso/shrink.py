@@ -46,6 +46,10 @@ class ShrinkFit:
     grid_mm: tuple[float, ...]
     l1_grid_mm: tuple[float, ...]
 
+    def summary(self) -> dict:
+        """``tau_mm``, ``l1_mm`` and ``l1_raw_mm`` (the grid left out), for ``results.json``."""
+        return {"tau_mm": self.tau_mm, "l1_mm": self.l1_mm, "l1_raw_mm": self.l1_raw_mm}
+
 
 def fit_shrink(preds, prior: np.ndarray, split_d: dict, grid=SHRINK_GRID_MM) -> ShrinkFit:
     """The ``tau`` of ``grid`` (mm, 0 included) with the lowest L1 of ``prior + soft_threshold(p -
